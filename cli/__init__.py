@@ -1,0 +1,1 @@
+"""The `eflux` command line (installed as `eflux_cli`)."""

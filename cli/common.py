@@ -1,0 +1,105 @@
+"""Arguments and steps several commands share."""
+
+from __future__ import annotations
+
+import argparse
+import re
+import sys
+import time
+from pathlib import Path
+
+import attrs
+
+from eflux_core.errors import InputError
+from eflux_core.stages import REASONING_STAGES, STAGES
+
+RUNS_DIR = Path("eflux-runs")
+
+
+def add_scenario_argument(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("scenario", metavar="SCENARIO",
+                        help="a scenario .toml file, or the name of a built-in scenario "
+                             "(`eflux scenario list`)")
+
+
+def add_stage_arguments(parser: argparse.ArgumentParser) -> None:
+    group = parser.add_argument_group("stage plugins")
+    group.add_argument("--use", action="append", default=[], metavar="STAGE=ID",
+                       help=f"choose the implementation of a stage (repeatable); stages: "
+                            f"{', '.join(STAGES)}. Overrides the scenario's [plugins] and "
+                            f"the project's eflux.toml. `eflux plugins` lists the ids.")
+    group.add_argument("--llm", metavar="ID",
+                       help=f"use this implementation for all reasoning stages "
+                            f"({', '.join(REASONING_STAGES)}), e.g. --llm anthropic")
+
+
+def add_planning_arguments(parser: argparse.ArgumentParser) -> None:
+    group = parser.add_argument_group("planning")
+    group.add_argument("--seed", type=int, help="seed of the path planner (Θ.path.seed)")
+    group.add_argument("--attempts", type=int, metavar="K",
+                       help="Stage III attempt budget K (Θ.planning.attempts; 1 = open loop)")
+    group.add_argument("--no-refine", action="store_true",
+                       help="skip the local refiner (ablation)")
+
+
+def add_recording_arguments(parser: argparse.ArgumentParser) -> None:
+    group = parser.add_argument_group("recording")
+    group.add_argument("-o", "--output", metavar="RUN.mcap", type=Path,
+                       help=f"where to record the run (default: {RUNS_DIR}/<scenario>-<time>.mcap)")
+    group.add_argument("--no-record", action="store_true", help="do not write a recording")
+
+
+def parse_uses(args: argparse.Namespace) -> dict[str, str]:
+    uses: dict[str, str] = {}
+    if getattr(args, "llm", None):
+        uses.update({stage: args.llm for stage in REASONING_STAGES})
+    for item in getattr(args, "use", []) or []:
+        match = re.fullmatch(r"\s*([a-z_]+)\s*=\s*([A-Za-z0-9_.\-]+)\s*", item)
+        if not match:
+            raise InputError(f"--use {item!r}: expected STAGE=ID, e.g. --use scene=anthropic; "
+                             f"stages: {', '.join(STAGES)}")
+        uses[match.group(1)] = match.group(2)
+    return uses
+
+
+def load_problem(args: argparse.Namespace):
+    """The scenario with the command line's parameter overrides applied."""
+    from eflux_core import scenario
+
+    problem = scenario.load(args.scenario)
+    params = problem.params
+    if getattr(args, "seed", None) is not None:
+        if args.seed < 0:
+            raise InputError(f"--seed must be 0 or more, got {args.seed}")
+        params = params.override("path", seed=args.seed).override("sim", seed=args.seed)
+    if getattr(args, "attempts", None) is not None:
+        if args.attempts < 1:
+            raise InputError(f"--attempts must be at least 1, got {args.attempts}")
+        params = params.override("planning", attempts=args.attempts)
+    if getattr(args, "no_refine", False):
+        params = params.override("planning", refine=False)
+    return attrs.evolve(problem, params=params)
+
+
+def recording_path(args: argparse.Namespace, problem) -> Path | None:
+    if getattr(args, "no_record", False):
+        return None
+    if getattr(args, "output", None):
+        return args.output
+    stamp = time.strftime("%Y%m%d-%H%M%S")
+    safe = re.sub(r"[^A-Za-z0-9_.\-]+", "_", problem.name)
+    return RUNS_DIR / f"{safe}-{stamp}.mcap"
+
+
+def write_json(path: Path, data) -> None:
+    import json
+
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(json.dumps(data, indent=1, allow_nan=False) + "\n", encoding="utf-8")
+    except OSError as exc:
+        raise InputError(f"cannot write {path}: {exc.strerror or exc}") from exc
+
+
+def err(message: str) -> None:
+    print(message, file=sys.stderr)

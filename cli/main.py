@@ -1,0 +1,137 @@
+"""`eflux`: the command line.
+
+Every command reports problems as one paragraph on stderr and exits 2 for bad input
+(a scenario, a plan file, a flag), 1 when valid input could not be planned or executed,
+130 on Ctrl-C. An unexpected error writes its traceback to a file and says where.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import os
+import sys
+import tempfile
+import traceback
+
+from eflux_core import __version__
+
+from . import inspect_command, plan_command, plugins_command, scenario_command
+
+DESCRIPTION = """\
+EFLUX plans and executes elastic multi-robot formation navigation: a team of disk
+robots crosses a cluttered 2-D workspace, keeping its nominal formation where it can,
+deforming it where passages narrow, and splitting into subgroups where one connected
+formation cannot pass. Every stage is a plugin; every intermediate is recorded to MCAP.
+"""
+
+EPILOG = """\
+examples:
+  eflux scenario list                       built-in scenarios
+  eflux plan corridor-0.7-square            plan offline with the deterministic reasoner
+  eflux plan my.toml --use scene=anthropic  Stage I by Claude, the rest deterministic
+  eflux inspect eflux-runs/LAST.mcap        what a run did, event by event
+
+exit codes: 0 done, 1 no admissible plan or failed episode, 2 bad input, 130 interrupted.
+"""
+
+BUILTIN_COMMANDS = (scenario_command, plugins_command, plan_command, inspect_command)
+
+
+def build_parser(registry=None) -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="eflux", description=DESCRIPTION, epilog=EPILOG,
+        formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--version", action="version", version=f"eflux {__version__}")
+    parser.add_argument("-v", "--verbose", action="count", default=0,
+                        help="more detail: stage progress (-v), dependency logs such as OMPL's (-vv)")
+    parser.add_argument("-q", "--quiet", action="store_true",
+                        help="only errors and the final result")
+    subparsers = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for module in BUILTIN_COMMANDS:
+        module.add_to(subparsers)
+    if registry is not None:
+        _add_plugin_commands(registry, subparsers)
+    return parser
+
+
+def _add_plugin_commands(registry, subparsers) -> None:
+    from eflux_core.errors import PluginError
+
+    taken = set(subparsers.choices)
+    for impl in registry.pm.hook.eflux_add_commands.get_hookimpls():
+        before = set(subparsers.choices)
+        try:
+            impl.function(subparsers=subparsers)
+        except argparse.ArgumentError as exc:
+            raise PluginError(f"plugin {impl.plugin_name!r} adds a command that clashes with an "
+                              f"existing one: {exc}") from exc
+        clash = (set(subparsers.choices) - before) & taken
+        if clash:
+            raise PluginError(f"plugin {impl.plugin_name!r} adds commands that already exist: "
+                              f"{', '.join(sorted(clash))}")
+        taken |= set(subparsers.choices)
+
+
+def configure_logging(verbose: int, quiet: bool) -> None:
+    level = logging.WARNING
+    if verbose >= 2:
+        level = logging.DEBUG
+    elif verbose == 1:
+        level = logging.INFO
+    if quiet:
+        level = logging.ERROR
+    logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s")
+    logging.getLogger("eflux").setLevel(level)
+
+
+def main(argv: list[str] | None = None) -> int:
+    from eflux_core.errors import EfluxError
+
+    argv = sys.argv[1:] if argv is None else list(argv)
+    try:
+        registry = _registry_if_needed(argv)
+        parser = build_parser(registry)
+        args = parser.parse_args(argv)
+        configure_logging(args.verbose, args.quiet)
+        if not getattr(args, "func", None):
+            parser.print_help()
+            return 2
+        args.registry = registry
+        return int(args.func(args) or 0)
+    except EfluxError as exc:
+        print(f"eflux: error: {exc.message}", file=sys.stderr)
+        return exc.exit_code
+    except KeyboardInterrupt:
+        print("eflux: interrupted", file=sys.stderr)
+        return 130
+    except BrokenPipeError:
+        return 0
+    except Exception:
+        return _report_internal_error()
+
+
+def _registry_if_needed(argv: list[str]):
+    """The plugin registry; skipped for plain --help and --version so they answer at once."""
+    if argv[:1] in (["--version"], ["-h"], ["--help"], []):
+        return None
+    from eflux_core.registry import Registry
+
+    return Registry.load()
+
+
+def _report_internal_error() -> int:
+    fd, path = tempfile.mkstemp(prefix="eflux-crash-", suffix=".txt")
+    with os.fdopen(fd, "w") as handle:
+        handle.write(f"eflux {__version__}\nargv: {sys.argv}\n\n")
+        traceback.print_exc(file=handle)
+    kind = sys.exc_info()[0].__name__ if sys.exc_info()[0] else "error"
+    print(f"eflux: internal error ({kind}: {sys.exc_info()[1]}). This is a bug in eflux or in "
+          f"one of its plugins, not in your input. The details are in {path}; please include "
+          f"that file when you report it. Any recording of this run was closed with what it "
+          f"had.", file=sys.stderr)
+    return 1
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,45 @@
+"""One converter for every value class: attrs instances <-> JSON data.
+
+Everything that crosses a process or file boundary (events in recordings, plan files,
+Zenoh payloads, LLM structured output) goes through `to_data` / `from_data`, so no module
+writes its own dictionaries for a class.
+"""
+
+from __future__ import annotations
+
+import json
+from typing import Any, TypeVar
+
+import cattrs
+from cattrs.preconf.json import make_converter
+
+T = TypeVar("T")
+
+converter = make_converter(forbid_extra_keys=True)
+
+
+def to_data(obj: Any) -> Any:
+    """JSON-ready data (dicts, lists, numbers, strings) for an attrs instance."""
+    return converter.unstructure(obj)
+
+
+def from_data(cls: type[T], data: Any) -> T:
+    """An instance of `cls` from JSON data; raises cattrs' ClassValidationError (use
+    `describe_error` for a readable message) when the data does not fit."""
+    return converter.structure(data, cls)
+
+
+def dumps(obj: Any) -> bytes:
+    return json.dumps(to_data(obj), allow_nan=False, separators=(",", ":")).encode()
+
+
+def loads(cls: type[T], raw: bytes | str) -> T:
+    return from_data(cls, json.loads(raw))
+
+
+def describe_error(exc: BaseException) -> str:
+    """A one-line account of why structuring failed, naming the path inside the data."""
+    if isinstance(exc, cattrs.BaseValidationError):
+        notes = cattrs.transform_error(exc)
+        return "; ".join(notes[:3]) + (f" (and {len(notes) - 3} more)" if len(notes) > 3 else "")
+    return str(exc)

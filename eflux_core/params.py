@@ -1,0 +1,211 @@
+"""Planner parameters Θ, grouped by the stage that reads them.
+
+Every field carries its documentation, unit and bounds in its metadata; the scenario
+schema (`schemas/params.schema.json`) and `docs/parameters.md` are generated from these
+classes, so the defaults are written down exactly once. A scenario's `[params]` table
+overrides any of them, section by section:
+
+    [params.path]
+    time_budget = 0.5
+"""
+
+from __future__ import annotations
+
+from typing import Any, Literal
+
+import attrs
+from attrs import field, frozen
+
+
+def param(default: Any, doc: str, *, unit: str = "", minimum: float | None = None,
+          exclusive_minimum: float | None = None, maximum: float | None = None) -> Any:
+    """A parameter field: its default, one sentence of documentation, unit and bounds."""
+    meta = {"doc": doc, "unit": unit}
+    if minimum is not None:
+        meta["minimum"] = minimum
+    if exclusive_minimum is not None:
+        meta["exclusiveMinimum"] = exclusive_minimum
+    if maximum is not None:
+        meta["maximum"] = maximum
+    return field(default=default, metadata=meta)
+
+
+@frozen
+class PathParams:
+    """Centroid reference path γ (the `path` stage)."""
+
+    planner: Literal["rrtstar", "informed_rrtstar", "bitstar", "prmstar", "rrtconnect"] = param(
+        "rrtstar", "OMPL planner; the asymptotically optimal ones use the whole budget "
+        "unless they reach `cost_threshold`")
+    time_budget: float = param(0.25, "planning time before simplification", unit="s",
+                               exclusive_minimum=0)
+    simplify_time: float = param(0.05, "time for OMPL's path simplification", unit="s", minimum=0)
+    cost_threshold: float = param(1.02, "stop early once the path is at most this factor "
+                                  "longer than the straight line", minimum=1)
+    seed: int = param(1, "seed of OMPL's random number generator; the same seed gives the same path",
+                      minimum=0)
+    turn_spacing: float = param(0.25, "sample spacing of the resampled γ at sharp turns", unit="m",
+                                exclusive_minimum=0)
+    straight_spacing: float = param(1.0, "sample spacing of the resampled γ on straight runs",
+                                    unit="m", exclusive_minimum=0)
+
+
+@frozen
+class AnalysisParams:
+    """Environment analysis: measurement waypoints q_m and narrow-region records B."""
+
+    measure_step: float = param(0.1, "spacing of the measurement waypoints q_m along γ", unit="m",
+                                exclusive_minimum=0)
+    ray_pairs: int = param(36, "opposing ray pairs cast over 360 degrees for the corridor width",
+                           minimum=2)
+    context_radius: float = param(1.5, "obstacles this close to a narrow region, but not bounding "
+                                  "it, are listed as its context", unit="m", minimum=0)
+    continuous_gap: float = param(1.0, "regions closer than this along γ are `continuous`",
+                                  unit="m", minimum=0)
+    independent_gap: float = param(4.0, "regions at least this far apart are `independent`; "
+                                   "in between they are `progressive`", unit="m", minimum=0)
+
+
+@frozen
+class StrategyParams:
+    """Stage II: choosing and scheduling adaptations."""
+
+    max_distortion: float = param(1.0, "largest formation-shape error e_sim a connected deformation "
+                                  "may cause before reconfiguration is preferred where channels "
+                                  "exist", minimum=0)
+    lead_in: float = param(1.5, "distance before a narrow region over which the team adapts",
+                           unit="m", minimum=0)
+    recovery: float = param(1.5, "distance after a narrow region over which the team recovers "
+                            "its nominal formation", unit="m", minimum=0)
+    width_slack: float = param(0.05, "extra lateral room kept beyond the safe width when choosing "
+                               "a target width", unit="m", minimum=0)
+
+
+@frozen
+class WaypointParams:
+    """Stage III: synchronized stations."""
+
+    station_spacing: float = param(0.4, "arc-length spacing of the synchronized stations along γ",
+                                   unit="m", exclusive_minimum=0)
+
+
+@frozen
+class ValidationParams:
+    """The deterministic validator M."""
+
+    progress_tolerance: float = param(0.3, "largest backwards step of the centroid's progress "
+                                      "along γ", unit="m", minimum=0)
+    direction_tolerance: float = param(1.5708, "largest angle between the centroid's motion and "
+                                       "γ's tangent", unit="rad", minimum=0)
+    turn_limit: float = param(2.0, "turn angles above this at a station are reported as "
+                              "non-smooth", unit="rad", minimum=0)
+
+
+@frozen
+class PlanningParams:
+    """Algorithm 1: attempts, refinement and repair mode."""
+
+    attempts: int = param(5, "maximum Stage III attempts K", minimum=1)
+    refine: bool = param(True, "run the local refiner on candidates with blocking violations")
+    local_fix_violations: int = param(6, "the best candidate counts as nearly feasible (repair "
+                                      "mode local-fix) with at most this many blocking violations",
+                                      minimum=0)
+
+
+@frozen
+class RefineParams:
+    """The CasADi local refiner."""
+
+    trust_region: float = param(0.3, "largest move of any waypoint coordinate, δ_max", unit="m",
+                                exclusive_minimum=0)
+    repulsion_weight: float = param(0.05, "λ_rep, weight of the repulsion from nearby obstacles",
+                                    minimum=0)
+    repulsion_range: float = param(0.3, "clearance beyond r+δ within which waypoints are repelled",
+                                   unit="m", minimum=0)
+    slack_weight: float = param(1.0e4, "λ_ε, weight of the constraint slack", minimum=0)
+    max_iterations: int = param(200, "iteration limit of the nonlinear solver", minimum=1)
+
+
+@frozen
+class LimitParams:
+    """Dynamic limits of every robot, shared by time parameterization and tracking."""
+
+    v_max: float = param(2.2, "largest linear speed", unit="m/s", exclusive_minimum=0)
+    omega_max: float = param(2.0, "largest turn rate", unit="rad/s", exclusive_minimum=0)
+    a_max: float = param(1.0, "largest linear acceleration", unit="m/s^2", exclusive_minimum=0)
+    cruise_fraction: float = param(0.5, "fraction of v_max the reference trajectories use, so "
+                                   "trackers keep headroom to correct errors", exclusive_minimum=0,
+                                   maximum=1)
+
+
+@frozen
+class TrackingParams:
+    """One MPC per robot on unicycle kinematics."""
+
+    rate: float = param(10.0, "control rate", unit="Hz", exclusive_minimum=0)
+    horizon: int = param(12, "prediction steps", minimum=2)
+    position_weight: float = param(10.0, "weight of the position tracking error", minimum=0)
+    heading_weight: float = param(0.5, "weight of the heading tracking error", minimum=0)
+    control_weight: float = param(0.05, "weight of the control effort", minimum=0)
+    smoothness_weight: float = param(0.5, "weight of control changes between steps", minimum=0)
+    avoidance_weight: float = param(50.0, "weight of the short-range soft avoidance term", minimum=0)
+    avoidance_range: float = param(0.15, "extra distance beyond contact at which avoidance starts",
+                                   unit="m", minimum=0)
+    solver: Literal["sqp", "ipopt", "fatrop"] = param("sqp", "CasADi solver for each MPC")
+    late_after: float = param(0.05, "a solve slower than this falls back to braking", unit="s",
+                              exclusive_minimum=0)
+
+
+@frozen
+class SimParams:
+    """The kinematic simulator that executes plans."""
+
+    substeps: int = param(10, "integration steps per control period", minimum=1)
+    actuation_noise: float = param(0.0, "standard deviation of the noise added to commands, as a "
+                                   "fraction of the limits", minimum=0)
+    sensing_noise: float = param(0.0, "standard deviation of the noise on reported positions",
+                                 unit="m", minimum=0)
+    seed: int = param(0, "seed of the simulator's noise", minimum=0)
+    deadlock_time: float = param(8.0, "no centroid progress for this long is a deadlock", unit="s",
+                                 exclusive_minimum=0)
+    time_limit: float = param(300.0, "an episode longer than this fails", unit="s",
+                              exclusive_minimum=0)
+    goal_tolerance: float = param(0.3, "the centroid must end this close to the goal", unit="m",
+                                  exclusive_minimum=0)
+    slot_tolerance: float = param(0.3, "every robot must end this close to its nominal slot",
+                                  unit="m", exclusive_minimum=0)
+
+
+@frozen
+class LlmParams:
+    """The LLM client of the `anthropic` stage plugins."""
+
+    model: str = param("claude-sonnet-4-5", "model name")
+    temperature: float = param(0.2, "sampling temperature (the paper uses 0.2)", minimum=0,
+                               maximum=1)
+    max_tokens: int = param(8192, "largest reply", minimum=1)
+    timeout: float = param(120.0, "time allowed for one request", unit="s", exclusive_minimum=0)
+    retries: int = param(2, "retries of rate-limited, failed or timed-out requests", minimum=0)
+    tool_rounds: int = param(8, "largest number of tool-calling rounds in one Stage III attempt",
+                             minimum=0)
+
+
+@frozen
+class Params:
+    """Θ: every tunable of the pipeline, one section per stage."""
+
+    path: PathParams = field(factory=PathParams)
+    analysis: AnalysisParams = field(factory=AnalysisParams)
+    strategy: StrategyParams = field(factory=StrategyParams)
+    waypoints: WaypointParams = field(factory=WaypointParams)
+    validation: ValidationParams = field(factory=ValidationParams)
+    planning: PlanningParams = field(factory=PlanningParams)
+    refine: RefineParams = field(factory=RefineParams)
+    limits: LimitParams = field(factory=LimitParams)
+    tracking: TrackingParams = field(factory=TrackingParams)
+    sim: SimParams = field(factory=SimParams)
+    llm: LlmParams = field(factory=LlmParams)
+
+    def override(self, section: str, **values: Any) -> "Params":
+        """A copy with some fields of one section replaced."""
+        return attrs.evolve(self, **{section: attrs.evolve(getattr(self, section), **values)})

@@ -1,0 +1,106 @@
+"""Payloads of the run lifecycle: what a recording says before and after the stages."""
+
+from __future__ import annotations
+
+from typing import Literal
+
+from attrs import field, frozen
+
+from .params import Params
+from .plan import WaypointPlan
+from .verdict import Verdict
+
+Outcome = Literal["admissible", "no_admissible_plan", "no_path", "stage_missing",
+                  "input_error", "interrupted", "internal_error",
+                  "success", "contact", "deadlock", "time_limit"]
+
+
+@frozen
+class StageChoice:
+    """The implementation a stage runs: its id and the plugin that registered it."""
+
+    stage: str
+    id: str
+    plugin: str
+    version: str
+
+
+@frozen
+class RunStarted:
+    """The first event of every run: what is being run, with what."""
+
+    command: str = field(metadata={"doc": "the eflux command, e.g. plan or run"})
+    scenario: str
+    scenario_text: str = field(metadata={"doc": "the scenario file as written"})
+    params: Params
+    stages: tuple[StageChoice, ...] = field(converter=tuple)
+    eflux_version: str
+
+    def summary(self) -> str:
+        chosen = ", ".join(f"{c.stage}={c.id}" for c in self.stages)
+        return f"eflux {self.command} {self.scenario} ({chosen})"
+
+
+
+@frozen
+class StageFailure:
+    """A stage that could not produce its result."""
+
+    stage: str
+    reason: str = field(metadata={"doc": "machine-readable cause, e.g. no_path, stage_missing"})
+    message: str
+
+    def summary(self) -> str:
+        return f"{self.stage} failed ({self.reason}): {self.message}"
+
+
+
+@frozen
+class FinalPlan:
+    """The result of Algorithm 1: the first admissible candidate, or on failure the best
+    candidate Π* over all attempts."""
+
+    admissible: bool
+    attempts: int
+    plan: WaypointPlan
+    verdict: Verdict
+
+    def summary(self) -> str:
+        state = "admissible" if self.admissible else "NOT admissible (best candidate)"
+        return f"{state} after {self.attempts} attempt(s): {self.verdict.summary()}"
+
+
+
+@frozen
+class RefinedPlan:
+    """The local refiner's output for one candidate and whether Algorithm 1 kept it."""
+
+    attempt: int
+    accepted: bool = field(metadata={"doc": "kept: the blocking score did not increase after revalidation"})
+    score_before: float
+    score_after: float
+    solve_time: float = field(metadata={"unit": "s"})
+    solver_status: str
+    plan: WaypointPlan
+
+    def summary(self) -> str:
+        kept = "kept" if self.accepted else "rejected"
+        return (f"attempt {self.attempt}: score {self.score_before:.3f} -> {self.score_after:.3f}, "
+                f"{kept} ({self.solver_status}, {self.solve_time:.3f} s)")
+
+
+
+@frozen
+class RunFinished:
+    """The last event of every run."""
+
+    outcome: Outcome
+    exit_code: int
+    message: str
+    stage_times: dict[str, float] = field(metadata={"doc": "wall time spent in each stage", "unit": "s"})
+    metrics: dict[str, float] = field(metadata={"doc": "the paper's metrics this run measured"})
+
+    def summary(self) -> str:
+        metrics = ", ".join(f"{k}={v:g}" for k, v in self.metrics.items())
+        return f"{self.outcome} (exit {self.exit_code})" + (f": {metrics}" if metrics else "")
+

@@ -1,0 +1,9 @@
+"""The built-in plugins of EFLUX, installed as the package `eflux_plugins`.
+
+One module per plugin; each registers its stage implementations through the hooks of
+`eflux_core.hookspecs` and imports its heavy dependencies (OMPL, CasADi, the Anthropic
+SDK) only when a stage actually runs, so listing plugins stays fast.
+"""
+
+#: Module names of the built-in plugins, in the order they are registered.
+BUILTIN_PLUGINS: tuple[str, ...] = ()

@@ -1,0 +1,106 @@
+"""Reading recordings back: every event, the metadata, and whether the file is complete.
+
+The reader streams the file record by record, so a recording whose writer was killed
+(no summary, no footer, maybe a torn last chunk) still yields every message up to the
+last complete chunk; `Recording.complete` says whether the writer finished.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+from attrs import frozen
+
+from eflux_core.errors import RecordingError
+from eflux_core.events import Event, event_from_data
+
+
+@frozen
+class RawMessage:
+    topic: str
+    schema: str
+    log_time: int
+    data: Any
+
+
+@frozen
+class Recording:
+    path: str
+    metadata: dict[str, dict[str, str]]
+    events: tuple[Event, ...]
+    other: tuple[RawMessage, ...]  # channels that are not EFLUX events (e.g. Foxglove scenes)
+    complete: bool
+    damage: str  # what stopped the reading early, if anything
+    undecodable: int  # event messages that could not be decoded
+
+    @property
+    def eflux(self) -> dict[str, str]:
+        return self.metadata.get("eflux", {})
+
+    def of_kind(self, kind: str) -> list[Event]:
+        return [e for e in self.events if e.kind == kind]
+
+    def last(self, kind: str) -> Event | None:
+        found = self.of_kind(kind)
+        return found[-1] if found else None
+
+
+def read(path: str | Path) -> Recording:
+    from mcap.exceptions import McapError
+    from mcap.records import Channel, DataEnd, Footer, Message, Metadata, Schema
+    from mcap.stream_reader import StreamReader
+
+    path = Path(path)
+    try:
+        handle = open(path, "rb")
+    except OSError as exc:
+        raise RecordingError(f"cannot open the recording {path}: {exc.strerror or exc}") from exc
+    schemas: dict[int, str] = {}
+    channels: dict[int, tuple[str, str]] = {}
+    metadata: dict[str, dict[str, str]] = {}
+    events: list[Event] = []
+    other: list[RawMessage] = []
+    complete, damage, undecodable, records = False, "", 0, 0
+    with handle:
+        try:
+            for record in StreamReader(handle, skip_magic=False):
+                records += 1
+                if isinstance(record, Schema):
+                    schemas[record.id] = record.name
+                elif isinstance(record, Channel):
+                    channels[record.id] = (record.topic, schemas.get(record.schema_id, ""))
+                elif isinstance(record, Metadata):
+                    metadata[record.name] = dict(record.metadata)
+                elif isinstance(record, Message):
+                    topic, schema = channels.get(record.channel_id, ("?", ""))
+                    try:
+                        data = json.loads(record.data)
+                    except ValueError:
+                        undecodable += 1
+                        continue
+                    if schema.startswith("eflux."):
+                        try:
+                            events.append(event_from_data(data))
+                        except Exception:
+                            undecodable += 1
+                    else:
+                        other.append(RawMessage(topic, schema, record.log_time, data))
+                elif isinstance(record, (DataEnd, Footer)):
+                    complete = True
+        except McapError as exc:
+            if records == 0:
+                raise RecordingError(f"{path} is not an MCAP recording ({exc}).") from exc
+            damage = f"{type(exc).__name__}: {exc}" if str(exc) else type(exc).__name__
+        except Exception as exc:  # a torn chunk surfaces as struct/zstd errors
+            if records == 0:
+                raise RecordingError(f"{path} is not an MCAP recording ({exc}).") from exc
+            damage = f"{type(exc).__name__}: {exc}"
+    if not complete and not damage:
+        damage = "the file ends before the writer finished"
+    if metadata.get("eflux") is None and not events:
+        raise RecordingError(f"{path} is an MCAP file but holds no EFLUX events or metadata.")
+    events.sort(key=lambda e: e.seq)
+    return Recording(str(path), metadata, tuple(events), tuple(other), complete, damage,
+                     undecodable)

@@ -1,0 +1,133 @@
+"""The MCAP recorder: an observer plugin that writes every event of a run to one file.
+
+One JSON channel per event kind and stage (`/eflux/<stage>/<kind>`), each with the JSON
+Schema of its kind from `schemas/`, and a metadata record `eflux` with the scenario
+text, Θ, and the versions of eflux and of every selected plugin. Chunks are closed and
+the file flushed at most `flush_interval` seconds after an event arrives (a background
+timer does it when no further event comes), so a run killed with SIGKILL loses at most
+about that much.
+"""
+
+from __future__ import annotations
+
+import json
+import threading
+import time
+from pathlib import Path
+from typing import IO, Mapping
+
+from eflux_core import __version__
+from eflux_core.errors import RecordingError
+from eflux_core.events import Event, event_kind, event_to_data
+from eflux_core.hookspecs import hookimpl
+
+PROFILE = "eflux"
+METADATA_NAME = "eflux"
+
+
+class McapRecorder:
+    """Writes events to `path`. Register it as a plugin for the duration of a run."""
+
+    version = __version__
+
+    def __init__(self, path: str | Path, metadata: Mapping[str, str] | None = None, *,
+                 flush_interval: float = 1.0, chunk_size: int = 256 * 1024) -> None:
+        from mcap.writer import CompressionType, Writer
+
+        self.path = Path(path)
+        try:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            self._file: IO[bytes] = open(self.path, "wb")
+        except OSError as exc:
+            raise RecordingError(f"cannot write the recording {self.path}: {exc.strerror or exc}. "
+                                 "Choose another path with -o.") from exc
+        self._writer = Writer(self._file, chunk_size=chunk_size,
+                              compression=CompressionType.ZSTD)
+        self._writer.start(profile=PROFILE, library=f"eflux {__version__}")
+        if metadata:
+            self._writer.add_metadata(METADATA_NAME, {k: str(v) for k, v in metadata.items()})
+        self._schemas: dict[str, int] = {}
+        self._channels: dict[str, int] = {}
+        self._lock = threading.Lock()
+        self._pending_since: float | None = None
+        self._interval = flush_interval
+        self._closed = False
+        self.count = 0
+        self._timer = threading.Thread(target=self._flush_loop, name="mcap-flush", daemon=True)
+        self._timer.start()
+
+    # ---- observer hook ------------------------------------------------------------------
+
+    @hookimpl
+    def eflux_event(self, event: Event) -> None:
+        self.write_event(event)
+
+    def write_event(self, event: Event) -> None:
+        data = json.dumps(event_to_data(event), allow_nan=False, ensure_ascii=False).encode()
+        stamp = int(event.time * 1e9)
+        self.write_raw(event.channel, event_kind(event.kind), data, stamp, event.seq)
+
+    def write_raw(self, topic: str, kind, data: bytes, log_time_ns: int, sequence: int = 0) -> None:
+        """A JSON message on `topic` whose schema is that of event kind `kind`, or a
+        (schema_name, schema_dict) pair for non-event channels such as Foxglove scenes."""
+        with self._lock:
+            if self._closed:
+                return
+            channel = self._channel(topic, kind)
+            self._writer.add_message(channel, log_time=log_time_ns, data=data,
+                                     publish_time=log_time_ns, sequence=sequence)
+            self.count += 1
+            if self._pending_since is None:
+                self._pending_since = time.monotonic()
+
+    def _channel(self, topic: str, kind) -> int:
+        if topic in self._channels:
+            return self._channels[topic]
+        if isinstance(kind, tuple):
+            schema_name, schema = kind
+        else:
+            import eflux_schemas
+
+            schema_name, schema = kind.schema_name, eflux_schemas.load(kind.schema_file)
+        if schema_name not in self._schemas:
+            self._schemas[schema_name] = self._writer.register_schema(
+                schema_name, "jsonschema", json.dumps(schema).encode())
+        self._channels[topic] = self._writer.register_channel(
+            topic, "json", self._schemas[schema_name])
+        return self._channels[topic]
+
+    # ---- durability ---------------------------------------------------------------------
+
+    def flush(self) -> None:
+        with self._lock:
+            self._flush_locked()
+
+    def _flush_locked(self) -> None:
+        if self._closed or self._pending_since is None:
+            return
+        self._writer.flush()  # closes the open chunk
+        self._file.flush()
+        self._pending_since = None
+
+    def _flush_loop(self) -> None:
+        tick = min(0.2, self._interval / 4)
+        while not self._closed:
+            time.sleep(tick)
+            with self._lock:
+                if self._pending_since is not None and \
+                        time.monotonic() - self._pending_since >= self._interval:
+                    self._flush_locked()
+
+    def close(self) -> None:
+        with self._lock:
+            if self._closed:
+                return
+            self._writer.finish()
+            self._file.close()
+            self._closed = True
+
+    def __enter__(self) -> "McapRecorder":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
