@@ -1,0 +1,73 @@
+"""Shared fixtures: scenario files written on the fly, the eflux command as a real
+subprocess, free loopback ports."""
+
+from __future__ import annotations
+
+import os
+import socket
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parent.parent
+
+CORRIDOR = """\
+name = "test-corridor"
+description = "a straight corridor of width 0.7 m between two walls"
+[workspace]
+size = [20.0, 8.0]
+[[obstacles]]
+id = "wall-north"
+rectangle = { center = [10.0, 6.175], size = [6.0, 3.65] }
+[[obstacles]]
+id = "wall-south"
+rectangle = { center = [10.0, 1.825], size = [6.0, 3.65] }
+[team]
+robot_radius = 0.15
+safety_margin = 0.1
+formation = "square"
+size = 1.5
+[task]
+start = [2.5, 4.0]
+goal = [17.5, 4.0]
+"""
+
+
+@pytest.fixture
+def write_scenario(tmp_path):
+    """write_scenario(text, name="s.toml") -> Path of a scenario file in tmp_path."""
+
+    def write(text: str, name: str = "scenario.toml") -> Path:
+        path = tmp_path / name
+        path.write_text(textwrap.dedent(text), encoding="utf-8")
+        return path
+
+    return write
+
+
+@pytest.fixture
+def corridor_file(write_scenario) -> Path:
+    return write_scenario(CORRIDOR, "corridor.toml")
+
+
+def run_eflux(*args: str, cwd: Path | None = None, env: dict | None = None,
+              timeout: float = 300, input: str | None = None) -> subprocess.CompletedProcess:
+    """The real `eflux` command in a subprocess (the installed console entry point)."""
+    full_env = {**os.environ, **(env or {})}
+    return subprocess.run([sys.executable, "-m", "eflux_cli.main", *map(str, args)],
+                          capture_output=True, text=True, cwd=cwd, env=full_env,
+                          timeout=timeout, input=input)
+
+
+@pytest.fixture
+def eflux():
+    return run_eflux
+
+
+def free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
