@@ -16,7 +16,8 @@ import traceback
 
 from eflux_core import __version__
 
-from . import inspect_command, plan_command, plugins_command, scenario_command
+from . import (check_plan_command, inspect_command, plan_command, plugins_command,
+               scenario_command)
 
 DESCRIPTION = """\
 EFLUX plans and executes elastic multi-robot formation navigation: a team of disk
@@ -35,7 +36,8 @@ examples:
 exit codes: 0 done, 1 no admissible plan or failed episode, 2 bad input, 130 interrupted.
 """
 
-BUILTIN_COMMANDS = (scenario_command, plugins_command, plan_command, inspect_command)
+BUILTIN_COMMANDS = (scenario_command, plugins_command, plan_command, check_plan_command,
+                    inspect_command)
 
 
 def build_parser(registry=None) -> argparse.ArgumentParser:

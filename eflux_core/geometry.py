@@ -1,9 +1,14 @@
-"""Vectorized geometry of a workspace and its obstacles.
+"""Vectorized geometry of a workspace and its convex obstacles.
 
-`World` stacks every obstacle edge and boundary edge into arrays once, so clearance
-queries, segment checks and ray casts run as numpy operations over all points and edges
-together. Signed clearances are positive in free space and negative inside an obstacle
-or outside the workspace; `owner` says which obstacle (or the boundary) is nearest.
+`World` answers the questions every stage asks (how far is each of these points from
+the nearest obstacle or the boundary, how close does each of these segments come, where
+do these lines first hit something) as numpy operations over many points at once. Each
+obstacle is culled by its bounding circle: a query with a finite `reach` is exact where
+the answer is below `reach` and a lower bound elsewhere, which keeps dense maps fast.
+
+Signed clearances are positive in free space and negative inside an obstacle or outside
+the workspace. `owner` indices name the nearest obstacle; the boundary is index
+`len(obstacles)` (`World.boundary_index`).
 """
 
 from __future__ import annotations
@@ -29,8 +34,7 @@ def polygon_problem(points: Sequence[Sequence[float]]) -> str | None:
     xy = np.asarray(points, dtype=float)
     if len(np.unique(xy, axis=0)) < 3:
         return "has fewer than 3 distinct vertices"
-    ring = LinearRing(xy)
-    if not ring.is_simple:
+    if not LinearRing(xy).is_simple:
         return "its edges cross each other (" + validation.explain_validity(Polygon(xy)) + ")"
     if Polygon(xy).area <= 1e-12:
         return "has no area (all vertices on one line)"
@@ -41,11 +45,10 @@ def convexity_problem(points: Sequence[Sequence[float]]) -> str | None:
     """Why the simple polygon `points` is not convex, or None (collinear vertices allowed)."""
     xy = np.asarray(points, dtype=float)
     e = np.roll(xy, -1, axis=0) - xy
-    cross = e[:, 0] * np.roll(e, -1, axis=0)[:, 1] - e[:, 1] * np.roll(e, -1, axis=0)[:, 0]
+    cross = _cross2(e, np.roll(e, -1, axis=0))
     scale = max(float(np.abs(cross).max()), 1e-12)
     if (cross > 1e-9 * scale).any() and (cross < -1e-9 * scale).any():
-        sign = np.sign(cross.sum())
-        k = int(np.argmax(cross * sign < -1e-9 * scale))
+        k = int(np.argmax(cross * np.sign(cross.sum()) < -1e-9 * scale))
         vertex = xy[(k + 1) % len(xy)]
         return f"is not convex (it turns the other way at vertex [{vertex[0]:g}, {vertex[1]:g}])"
     return None
@@ -58,7 +61,7 @@ def polygons_overlap(a: np.ndarray, b: np.ndarray) -> bool:
 
 
 def point_in_polygon(point: Sequence[float], polygon: np.ndarray) -> bool:
-    return bool(_inside_polygon(np.asarray([point], dtype=float), np.asarray(polygon))[0])
+    return bool(inside_polygon(np.asarray([point], dtype=float), np.asarray(polygon))[0])
 
 
 def clearance_and_owner(points: np.ndarray, workspace: Workspace,
@@ -71,18 +74,54 @@ def clearance_and_owner(points: np.ndarray, workspace: Workspace,
 # ---- elementary vectorized pieces -----------------------------------------------------------
 
 
+def _cross2(u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    return u[..., 0] * v[..., 1] - u[..., 1] * v[..., 0]
+
+
 def point_segment_distance(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Distances from points p (..., 1, 2) to segments a-b (E, 2), broadcast to (..., E)."""
+    """Distances from points p (P, 2) to segments a-b (E, 2): shape (P, E)."""
     ab = b - a
     denom = np.maximum(np.einsum("ij,ij->i", ab, ab), 1e-18)
-    ap = p - a
-    f = np.clip(np.einsum("...ij,ij->...i", ap, ab) / denom, 0.0, 1.0)
+    ap = p[:, None, :] - a[None, :, :]
+    f = np.clip(np.einsum("pej,ej->pe", ap, ab) / denom, 0.0, 1.0)
     d = ap - f[..., None] * ab
-    return np.sqrt(np.einsum("...ij,...ij->...i", d, d))
+    return np.sqrt(np.einsum("pej,pej->pe", d, d))
 
 
-def _inside_polygon(points: np.ndarray, polygon: np.ndarray) -> np.ndarray:
-    """Even-odd rule for a simple polygon (N, 2); points (P, 2) -> (P,) bool."""
+def closest_on_segments(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """For points p (P, 2): the closest point on any of the segments a-b (E, 2) and its distance."""
+    ab = b - a
+    denom = np.maximum(np.einsum("ij,ij->i", ab, ab), 1e-18)
+    ap = p[:, None, :] - a[None, :, :]
+    f = np.clip(np.einsum("pej,ej->pe", ap, ab) / denom, 0.0, 1.0)
+    d = np.linalg.norm(ap - f[..., None] * ab, axis=-1)
+    k = np.argmin(d, axis=1)
+    rows = np.arange(len(p))
+    return a[k] + f[rows, k, None] * ab[k], d[rows, k]
+
+
+def segment_segment_distance(a: np.ndarray, b: np.ndarray, c: np.ndarray, d: np.ndarray) -> np.ndarray:
+    """Distance (S, E) between segments a[s]-b[s] (S, 2) and c[e]-d[e] (E, 2); 0 where they cross."""
+    dist = np.minimum(
+        np.minimum(point_segment_distance(a, c, d), point_segment_distance(b, c, d)),
+        np.minimum(point_segment_distance(c, a, b).T, point_segment_distance(d, a, b).T))
+    return np.where(segments_cross(a, b, c, d), 0.0, dist)
+
+
+def segments_cross(a: np.ndarray, b: np.ndarray, c: np.ndarray, d: np.ndarray) -> np.ndarray:
+    """Whether segment a[s]-b[s] (S) touches or crosses segment c[e]-d[e] (E): (S, E)."""
+    r = (b - a)[:, None, :]
+    s = (d - c)[None, :, :]
+    qp = c[None, :, :] - a[:, None, :]
+    denom = _cross2(r, s)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = _cross2(qp, s) / denom
+        u = _cross2(qp, r) / denom
+    return (np.abs(denom) > 1e-15) & (t >= 0) & (t <= 1) & (u >= 0) & (u <= 1)
+
+
+def inside_polygon(points: np.ndarray, polygon: np.ndarray) -> np.ndarray:
+    """Even-odd rule for a simple polygon (V, 2); points (P, 2) -> (P,) bool."""
     a = polygon
     b = np.roll(polygon, -1, axis=0)
     px, py = points[:, None, 0], points[:, None, 1]
@@ -92,39 +131,55 @@ def _inside_polygon(points: np.ndarray, polygon: np.ndarray) -> np.ndarray:
     return (np.count_nonzero(straddles & (px < x_cross), axis=1) % 2) == 1
 
 
-def _cross2(u: np.ndarray, v: np.ndarray) -> np.ndarray:
-    return u[..., 0] * v[..., 1] - u[..., 1] * v[..., 0]
+class ConvexPolygon:
+    """One convex obstacle's edges, outward normals and bounding circle."""
+
+    def __init__(self, vertices: np.ndarray) -> None:
+        self.a = np.asarray(vertices, dtype=float)
+        self.b = np.roll(self.a, -1, axis=0)
+        edge = self.b - self.a
+        normal = np.column_stack([edge[:, 1], -edge[:, 0]])  # outward for CCW vertices
+        self.normal = normal / np.maximum(np.linalg.norm(normal, axis=1, keepdims=True), 1e-18)
+        self.offset = np.einsum("ij,ij->i", self.normal, self.a)
+        self.center = self.a.mean(axis=0)
+        self.radius = float(np.linalg.norm(self.a - self.center, axis=1).max())
+
+    def side(self, p: np.ndarray) -> np.ndarray:
+        """Signed distance (P, V) of points to each edge's supporting line (positive outside)."""
+        return p @ self.normal.T - self.offset
+
+    def signed_distance(self, p: np.ndarray) -> np.ndarray:
+        d = point_segment_distance(p, self.a, self.b).min(axis=1)
+        inside = self.side(p).max(axis=1) < 0
+        return np.where(inside, -d, d)
+
+    def segment_signed_distance(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        """Smallest signed distance along each segment a[s]-b[s]: exact when the segment
+        stays outside; for a segment that enters, minus its deepest penetration (sampled)."""
+        d = segment_segment_distance(a, b, self.a, self.b).min(axis=1)
+        entering = (d <= 0) | (self.side(a).max(axis=1) < 0)
+        if entering.any():
+            tau = np.linspace(0.0, 1.0, 33)
+            pa, pb = a[entering], b[entering]
+            pts = pa[:, None, :] + tau[None, :, None] * (pb - pa)[:, None, :]
+            depth = -self.side(pts.reshape(-1, 2)).max(axis=1).reshape(len(pa), len(tau))
+            d = d.copy()
+            d[entering] = -np.maximum(depth.max(axis=1), 0.0)
+        return d
 
 
 class World:
-    """Obstacles and boundary of one problem as edge arrays, for vectorized queries."""
+    """Obstacles and boundary of one problem, for vectorized clearance queries."""
 
-    def __init__(self, workspace: Workspace, obstacles: tuple[Obstacle, ...]) -> None:
+    def __init__(self, workspace: Workspace, obstacles: Sequence[Obstacle]) -> None:
         self.workspace = workspace
-        self.obstacles = obstacles
-        starts, ends, owner = [], [], []
-        for k, obstacle in enumerate(obstacles):
-            v = obstacle.array
-            starts.append(v)
-            ends.append(np.roll(v, -1, axis=0))
-            owner.append(np.full(len(v), k))
-        self.obstacle_a = np.concatenate(starts) if starts else np.zeros((0, 2))
-        self.obstacle_b = np.concatenate(ends) if ends else np.zeros((0, 2))
-        self.edge_owner = np.concatenate(owner) if owner else np.zeros(0, dtype=int)
+        self.obstacles = tuple(obstacles)
+        self.polygons = [ConvexPolygon(o.array) for o in self.obstacles]
+        self.centers = np.array([p.center for p in self.polygons]).reshape(-1, 2)
+        self.radii = np.array([p.radius for p in self.polygons])
         self.boundary = workspace.array
         self.boundary_a = self.boundary
         self.boundary_b = np.roll(self.boundary, -1, axis=0)
-        # all edges together, boundary edges owned by index len(obstacles)
-        self.all_a = np.concatenate([self.obstacle_a, self.boundary_a])
-        self.all_b = np.concatenate([self.obstacle_b, self.boundary_b])
-        self.all_owner = np.concatenate([self.edge_owner,
-                                         np.full(len(self.boundary_a), len(obstacles))])
-        # obstacle edges sorted by owner, for per-obstacle reductions
-        self._starts = np.searchsorted(self.edge_owner, np.arange(len(obstacles)))
-        edge = self.obstacle_b - self.obstacle_a
-        self._outward = np.column_stack([edge[:, 1], -edge[:, 0]])  # CCW -> outward normal
-        norm = np.linalg.norm(self._outward, axis=1, keepdims=True)
-        self._outward = self._outward / np.maximum(norm, 1e-18)
 
     @property
     def boundary_index(self) -> int:
@@ -137,126 +192,131 @@ class World:
     def obstacle_ids(self) -> tuple[str, ...]:
         return tuple(o.id for o in self.obstacles)
 
-    # ---- clearance of points ----------------------------------------------------------------
+    # ---- points -------------------------------------------------------------------------
 
-    def obstacle_distances(self, points: np.ndarray) -> np.ndarray:
-        """Signed distance (P, O) from each point to each obstacle (negative inside)."""
+    def _center_bound(self, p: np.ndarray) -> np.ndarray:
+        """Lower bound (P, O) of the distance from each point to each obstacle."""
+        return np.linalg.norm(p[:, None, :] - self.centers[None], axis=-1) - self.radii
+
+    def obstacle_distances(self, points: np.ndarray, reach: float = np.inf) -> np.ndarray:
+        """Signed distance (P, O) from each point to each obstacle: exact below `reach`."""
         p = np.asarray(points, dtype=float).reshape(-1, 2)
-        if not len(self.obstacles):
-            return np.zeros((len(p), 0))
-        d = point_segment_distance(p[:, None, :], self.obstacle_a, self.obstacle_b)
-        per_obstacle = np.minimum.reduceat(d, self._starts, axis=1)
-        # inside a convex CCW polygon: on the inner side of every edge
-        side = np.einsum("pej,ej->pe", p[:, None, :] - self.obstacle_a, self._outward)
-        inside = np.maximum.reduceat(side, self._starts, axis=1) < 0
-        return np.where(inside, -per_obstacle, per_obstacle)
+        out = self._center_bound(p)
+        for k, polygon in enumerate(self.polygons):
+            rows = np.flatnonzero(out[:, k] < reach)
+            if rows.size:
+                out[rows, k] = polygon.signed_distance(p[rows])
+        return out
 
     def boundary_distances(self, points: np.ndarray) -> np.ndarray:
         """Signed distance (P,) to the boundary ∂X (negative outside the workspace)."""
         p = np.asarray(points, dtype=float).reshape(-1, 2)
-        d = point_segment_distance(p[:, None, :], self.boundary_a, self.boundary_b).min(axis=1)
-        return np.where(_inside_polygon(p, self.boundary), d, -d)
+        d = point_segment_distance(p, self.boundary_a, self.boundary_b).min(axis=1)
+        return np.where(inside_polygon(p, self.boundary), d, -d)
 
-    def clearance(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Signed clearance (P,) to the nearest obstacle or the boundary, and its owner index
-        (len(obstacles) for the boundary)."""
+    def clearance(self, points: np.ndarray, reach: float = np.inf) -> tuple[np.ndarray, np.ndarray]:
+        """Signed clearance (P,) to the nearest obstacle or the boundary, and the owner
+        index of what is nearest. Exact where the clearance is below `reach`."""
         p = np.asarray(points, dtype=float).reshape(-1, 2)
-        obstacle = self.obstacle_distances(p)
-        boundary = self.boundary_distances(p)
-        table = np.column_stack([obstacle, boundary])
+        table = np.column_stack([self.obstacle_distances(p, reach), self.boundary_distances(p)])
         owner = np.argmin(table, axis=1)
         return table[np.arange(len(p)), owner], owner
 
-    # ---- clearance of segments --------------------------------------------------------------
+    def closest_points(self, points: np.ndarray, owners: np.ndarray) -> np.ndarray:
+        """The closest point (P, 2) on the given owner (obstacle index or boundary) of each point."""
+        p = np.asarray(points, dtype=float).reshape(-1, 2)
+        out = np.empty_like(p)
+        for owner in np.unique(owners):
+            rows = np.flatnonzero(owners == owner)
+            if owner >= len(self.polygons):
+                a, b = self.boundary_a, self.boundary_b
+            else:
+                a, b = self.polygons[owner].a, self.polygons[owner].b
+            out[rows] = closest_on_segments(p[rows], a, b)[0]
+        return out
 
-    def segment_clearance(self, a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Smallest signed clearance (S,) along each segment a[k]-b[k], and its owner.
+    # ---- segments -----------------------------------------------------------------------
 
-        Exact while a segment stays outside every obstacle (the distance between two
-        segments is attained at an endpoint of one of them); a segment that enters an
-        obstacle or leaves the workspace gets the signed clearance of its worst endpoint or
-        crossing, at most zero."""
+    def segment_clearance(self, a: np.ndarray, b: np.ndarray, reach: float = np.inf
+                          ) -> tuple[np.ndarray, np.ndarray]:
+        """Smallest signed clearance (S,) along each segment a[s]-b[s] to obstacles and the
+        boundary, and the owner index; exact where below `reach`."""
         a = np.asarray(a, dtype=float).reshape(-1, 2)
         b = np.asarray(b, dtype=float).reshape(-1, 2)
-        ea, eb, owner = self.all_a, self.all_b, self.all_owner
-        d = np.minimum(
-            np.minimum(point_segment_distance(a[:, None, :], ea, eb),
-                       point_segment_distance(b[:, None, :], ea, eb)),
-            np.minimum(_endpoint_to_segments(ea, a, b), _endpoint_to_segments(eb, a, b)))
-        crossing = _segments_cross(a, b, ea, eb)
-        d = np.where(crossing, 0.0, d)
-        n_obs = len(self.obstacles)
-        starts = np.concatenate([self._starts, [len(self.obstacle_a)]]) if n_obs else np.array([0])
-        per_owner = np.minimum.reduceat(d, starts, axis=1)
-        endpoint_a, owner_a = self.clearance(a)
-        endpoint_b, owner_b = self.clearance(b)
-        worst_end = np.minimum(endpoint_a, endpoint_b)
-        k = np.argmin(per_owner, axis=1)
-        best = per_owner[np.arange(len(a)), k]
-        bad = worst_end < 0
-        clearance = np.where(bad, worst_end, np.where(best <= 0, 0.0, best))
-        owner_idx = np.where(bad, np.where(endpoint_a <= endpoint_b, owner_a, owner_b), k)
-        return clearance, owner_idx
+        n = len(self.polygons)
+        table = np.empty((len(a), n + 1))
+        if n:
+            # distance from each centre to each segment bounds the obstacle's distance below
+            centre_to_segment = point_segment_distance(self.centers, a, b).T  # (S, O)
+            table[:, :n] = centre_to_segment - self.radii
+            for k, polygon in enumerate(self.polygons):
+                rows = np.flatnonzero(table[:, k] < reach)
+                if rows.size:
+                    table[rows, k] = polygon.segment_signed_distance(a[rows], b[rows])
+        table[:, n] = self._segment_boundary_clearance(a, b)
+        owner = np.argmin(table, axis=1)
+        return table[np.arange(len(a)), owner], owner
 
-    # ---- ray casting ------------------------------------------------------------------------
+    def _segment_boundary_clearance(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        d = segment_segment_distance(a, b, self.boundary_a, self.boundary_b).min(axis=1)
+        outside = ~(inside_polygon(a, self.boundary) & inside_polygon(b, self.boundary))
+        crossing = d <= 0
+        worst_end = np.minimum(self.boundary_distances(a), self.boundary_distances(b))
+        return np.where(outside | crossing, np.minimum(worst_end, 0.0), d)
+
+    # ---- rays ---------------------------------------------------------------------------
 
     def line_hits(self, points: np.ndarray, directions: np.ndarray, max_range: float
                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """For each point (M, 2) and line direction (L, 2) through it: the first-hit
-        distance forward and backward (M, L), capped at max_range, and what was hit
-        (owner index, -1 for nothing within range). Edges farther than max_range from a
-        point are skipped."""
+        """For each point (M, 2) and each line direction (L, 2) through it: the first-hit
+        distance forward and backward (M, L), capped at max_range, and the owner index of
+        what was hit (-1 for nothing within range)."""
         p = np.asarray(points, dtype=float).reshape(-1, 2)
         u = np.asarray(directions, dtype=float).reshape(-1, 2)
-        ea, eb, owner = self.all_a, self.all_b, self.all_owner
-        m, l = len(p), len(u)
-        forward = np.full((m, l), max_range)
-        backward = np.full((m, l), max_range)
-        hit_f = np.full((m, l), -1)
-        hit_b = np.full((m, l), -1)
-        near = point_segment_distance(p[:, None, :], ea, eb) <= max_range  # (M, E)
-        chunk = 64
-        for lo in range(0, m, chunk):
-            rows = slice(lo, min(lo + chunk, m))
-            cols = np.flatnonzero(near[rows].any(axis=0))
-            if not len(cols):
+        shape = (len(p), len(u))
+        forward, backward = np.full(shape, float(max_range)), np.full(shape, float(max_range))
+        hit_f, hit_b = np.full(shape, -1), np.full(shape, -1)
+        sources = [(k, poly.a, poly.b) for k, poly in enumerate(self.polygons)]
+        sources.append((self.boundary_index, self.boundary_a, self.boundary_b))
+        near_obstacle = self._center_bound(p) < max_range if self.polygons else None
+        for owner, ea, eb in sources:
+            rows = (np.flatnonzero(near_obstacle[:, owner]) if owner < len(self.polygons)
+                    else np.arange(len(p)))
+            if not rows.size:
                 continue
-            a, e = ea[cols], eb[cols] - ea[cols]
-            rel = a[None, :, :] - p[rows, None, :]               # (C, K, 2)
-            denom = _cross2(u[:, None, :], e[None, :, :])        # (L, K)
-            with np.errstate(divide="ignore", invalid="ignore"):
-                t = _cross2(rel[:, None, :, :], e[None, None, :, :]) / denom      # (C, L, K)
-                f = _cross2(rel[:, None, :, :], u[None, :, None, :]) / denom      # (C, L, K)
-            valid = (np.abs(denom) > 1e-12) & (f >= 0) & (f <= 1) & near[rows][:, None, :][..., cols]
-            t_pos = np.where(valid & (t >= 0), t, np.inf)
-            t_neg = np.where(valid & (t <= 0), -t, np.inf)
-            kf, kb = np.argmin(t_pos, axis=2), np.argmin(t_neg, axis=2)
-            df = np.take_along_axis(t_pos, kf[..., None], 2)[..., 0]
-            db = np.take_along_axis(t_neg, kb[..., None], 2)[..., 0]
-            forward[rows] = np.minimum(df, max_range)
-            backward[rows] = np.minimum(db, max_range)
-            hit_f[rows] = np.where(df <= max_range, owner[cols][kf], -1)
-            hit_b[rows] = np.where(db <= max_range, owner[cols][kb], -1)
+            tf, tb = _line_edge_hits(p[rows], u, ea, eb)
+            closer_f = tf < forward[rows]
+            closer_b = tb < backward[rows]
+            forward[rows] = np.where(closer_f, tf, forward[rows])
+            backward[rows] = np.where(closer_b, tb, backward[rows])
+            hit_f[rows] = np.where(closer_f, owner, hit_f[rows])
+            hit_b[rows] = np.where(closer_b, owner, hit_b[rows])
         return forward, backward, hit_f, hit_b
 
+    # ---- shapely views ------------------------------------------------------------------
 
-def _endpoint_to_segments(e: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Distance (S, E) from edge endpoints e (E, 2) to segments a[k]-b[k] (S, 2)."""
-    ab = b - a
-    denom = np.maximum(np.einsum("ij,ij->i", ab, ab), 1e-18)
-    ap = e[None, :, :] - a[:, None, :]
-    f = np.clip(np.einsum("sej,sj->se", ap, ab) / denom[:, None], 0.0, 1.0)
-    d = ap - f[..., None] * ab[:, None, :]
-    return np.sqrt(np.einsum("sej,sej->se", d, d))
+    @cached_property
+    def free_space(self):
+        """Workspace minus obstacles, as a shapely geometry (not inflated)."""
+        from shapely.geometry import Polygon
+        from shapely.ops import unary_union
+
+        region = Polygon(self.boundary)
+        if self.obstacles:
+            region = region.difference(unary_union([Polygon(o.array) for o in self.obstacles]))
+        return region
 
 
-def _segments_cross(a: np.ndarray, b: np.ndarray, c: np.ndarray, d: np.ndarray) -> np.ndarray:
-    """Whether segment a[k]-b[k] (S) properly or improperly crosses edge c[e]-d[e] (E)."""
-    r = (b - a)[:, None, :]
-    s = (d - c)[None, :, :]
-    qp = c[None, :, :] - a[:, None, :]
-    denom = _cross2(r, s)
+def _line_edge_hits(p: np.ndarray, u: np.ndarray, a: np.ndarray, b: np.ndarray
+                    ) -> tuple[np.ndarray, np.ndarray]:
+    """Nearest hit distance forward and backward (P, L) of lines p + t u on edges a-b."""
+    e = b - a
+    rel = a[None, :, :] - p[:, None, :]                        # (P, E, 2)
+    denom = _cross2(u[:, None, :], e[None, :, :])              # (L, E)
     with np.errstate(divide="ignore", invalid="ignore"):
-        t = _cross2(qp, s) / denom
-        u = _cross2(qp, r) / denom
-    return (np.abs(denom) > 1e-15) & (t >= 0) & (t <= 1) & (u >= 0) & (u <= 1)
+        t = _cross2(rel[:, None, :, :], e[None, None, :, :]) / denom      # (P, L, E)
+        f = _cross2(rel[:, None, :, :], u[None, :, None, :]) / denom      # (P, L, E)
+    valid = (np.abs(denom) > 1e-12) & (f >= 0) & (f <= 1)
+    forward = np.where(valid & (t >= 0), t, np.inf).min(axis=2)
+    backward = np.where(valid & (t <= 0), -t, np.inf).min(axis=2)
+    return forward, backward

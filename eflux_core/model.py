@@ -206,14 +206,26 @@ class Team:
         return self.formation.lateral_extent() + 2.0 * self.robot_radius
 
 
+def to_robot_points(value) -> dict[str, Point] | None:
+    return None if value is None else {str(k): to_point(v) for k, v in value.items()}
+
+
 @frozen
 class Task:
-    """Start X_s and goal X_g of the team centroid; the heading at the start is that of
-    the centroid path unless given."""
+    """Start X_s and goal X_g of the team centroid, and the team's heading at the start
+    (towards the goal unless given). `positions` holds the robots' actual positions when
+    a plan must start from wherever they stopped (online replanning); otherwise the team
+    starts in its nominal formation at X_s."""
 
     start: Point = field(converter=to_point)
     goal: Point = field(converter=to_point)
     heading: float | None = None
+    positions: dict[str, Point] | None = field(default=None, converter=to_robot_points)
+
+    def initial_heading(self) -> float:
+        if self.heading is not None:
+            return float(self.heading)
+        return math.atan2(self.goal[1] - self.start[1], self.goal[0] - self.start[0])
 
 
 def to_plugin_choices(value: dict[str, str] | Iterable[tuple[str, str]]) -> tuple[tuple[str, str], ...]:
@@ -243,3 +255,9 @@ class Problem:
 
     def with_params(self, params: Params) -> "Problem":
         return attrs.evolve(self, params=params)
+
+    def start_positions(self) -> np.ndarray:
+        """(N, 2) robot positions the plan must start from, in team order."""
+        if self.task.positions is not None:
+            return np.array([self.task.positions[r] for r in self.team.robot_ids], dtype=float)
+        return self.team.formation.placed(self.task.start, self.task.initial_heading())

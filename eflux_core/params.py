@@ -34,11 +34,14 @@ def param(default: Any, doc: str, *, unit: str = "", minimum: float | None = Non
 class PathParams:
     """Centroid reference path γ (the `path` stage)."""
 
-    planner: Literal["rrtstar", "informed_rrtstar", "bitstar", "prmstar", "rrtconnect"] = param(
-        "rrtstar", "OMPL planner; the asymptotically optimal ones use the whole budget "
-        "unless they reach `cost_threshold`")
-    time_budget: float = param(0.25, "planning time before simplification", unit="s",
-                               exclusive_minimum=0)
+    planner: Literal["bitstar", "rrtstar", "informed_rrtstar", "prmstar", "rrtconnect"] = param(
+        "bitstar", "OMPL planner (BIT* is asymptotically optimal and stops early at "
+        "`cost_threshold`)")
+    iterations: int = param(3000, "planner iterations: the budget that keeps γ reproducible for "
+                            "a seed (planners without an iteration count use `time_budget`)",
+                            minimum=1)
+    time_budget: float = param(1.0, "hard cap on planning time; a plan stopped by it depends on "
+                               "the machine's speed", unit="s", exclusive_minimum=0)
     simplify_time: float = param(0.05, "time for OMPL's path simplification", unit="s", minimum=0)
     cost_threshold: float = param(1.02, "stop early once the path is at most this factor "
                                   "longer than the straight line", minimum=1)
@@ -58,6 +61,10 @@ class AnalysisParams:
                                 exclusive_minimum=0)
     ray_pairs: int = param(36, "opposing ray pairs cast over 360 degrees for the corridor width",
                            minimum=2)
+    ray_range: float = param(5.0, "rays see this far each way; wider corridors count as this wide",
+                             unit="m", exclusive_minimum=0)
+    cross_section_range: float = param(4.0, "how far each side of γ the lateral free-space profile "
+                                       "of a narrow region reaches", unit="m", exclusive_minimum=0)
     context_radius: float = param(1.5, "obstacles this close to a narrow region, but not bounding "
                                   "it, are listed as its context", unit="m", minimum=0)
     continuous_gap: float = param(1.0, "regions closer than this along γ are `continuous`",
@@ -99,6 +106,9 @@ class ValidationParams:
                                        "γ's tangent", unit="rad", minimum=0)
     turn_limit: float = param(2.0, "turn angles above this at a station are reported as "
                               "non-smooth", unit="rad", minimum=0)
+    endpoint_tolerance: float = param(0.05, "the first station must put every robot this close to "
+                                      "its start, the last one the nominal formation this close to "
+                                      "the goal (any orientation)", unit="m", exclusive_minimum=0)
 
 
 @frozen
@@ -154,6 +164,8 @@ class TrackingParams:
     solver: Literal["sqp", "ipopt", "fatrop"] = param("sqp", "CasADi solver for each MPC")
     late_after: float = param(0.05, "a solve slower than this falls back to braking", unit="s",
                               exclusive_minimum=0)
+    max_iterations: int = param(25, "iteration limit of each MPC solve; a solve that reaches it "
+                                "falls back to braking", minimum=1)
 
 
 @frozen
@@ -174,6 +186,11 @@ class SimParams:
                                   exclusive_minimum=0)
     slot_tolerance: float = param(0.3, "every robot must end this close to its nominal slot",
                                   unit="m", exclusive_minimum=0)
+    progress_step: float = param(0.05, "the centroid's advance along the planned centroid "
+                                 "trajectory that counts as progress for deadlock detection",
+                                 unit="m", exclusive_minimum=0)
+    stop_on_contact: bool = param(True, "end the episode at the first contact; otherwise run on "
+                                  "and count every contact onset")
 
 
 @frozen

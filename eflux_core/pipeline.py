@@ -24,7 +24,7 @@ from attrs import define, field
 
 from .errors import PlanningFailed, StageMissing
 from .events import Event, EventBus
-from .model import Point, Problem
+from .model import Problem
 from .path import CentroidPath
 from .plan import TimedPlan, WaypointPlan
 from .regions import EnvironmentRecords
@@ -89,14 +89,12 @@ class Planner:
     def __init__(self, problem: Problem, stages: Mapping[str, Implementation | None],
                  bus: EventBus, *, options: Mapping[str, Mapping[str, Any]] | None = None,
                  on_progress: Callable[[str, str], None] | None = None,
-                 start_positions: Mapping[str, Point] | None = None,
                  path: CentroidPath | None = None) -> None:
         self.problem = problem
         self.stages = stages
         self.bus = bus
         self.options = options or {}
         self.on_progress = on_progress
-        self.start_positions = start_positions
         self.given_path = path
         self.result = PlanningResult()
 
@@ -165,15 +163,11 @@ class Planner:
 
     def _run(self) -> None:
         problem, result = self.problem, self.result
-        team = problem.team
 
         # line 1: (γ, B) ← EnvironmentAnalysis(I, Θ)
         if self.given_path is None:
             self.progress("path", "planning the centroid path γ")
-            query = PathQuery(start=problem.task.start, goal=problem.task.goal,
-                              clearance=team.clearance, workspace=problem.workspace,
-                              obstacles=problem.obstacles)
-            result.path = self.call("path", query)
+            result.path = self.call("path", PathQuery.for_centroid(problem))
             path_event = self.emit("path", "path", result.path)
         else:
             result.path = self.given_path
@@ -216,8 +210,7 @@ class Planner:
             request = WaypointRequest(
                 problem=problem, path=result.path, records=result.records, scene=result.scene,
                 strategy=result.strategy, validator=validator, attempt=k, best=best,
-                best_verdict=best_verdict, feedback=tuple(feedback),
-                start_positions=self.start_positions)
+                best_verdict=best_verdict, feedback=tuple(feedback))
             candidate = self.call("waypoints", request,
                                   parents=context_events + tuple(feedback_events[-1:]))
             candidate_event = self.emit("waypoints", "candidate", candidate,

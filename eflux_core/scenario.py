@@ -355,8 +355,7 @@ class _Loader:
     def check_start_clear(self, problem: Problem) -> None:
         from . import geometry
 
-        heading = initial_heading(problem)
-        positions = problem.team.formation.placed(problem.task.start, heading)
+        positions = problem.start_positions()
         clearance, owner = geometry.clearance_and_owner(positions, problem.workspace,
                                                         problem.obstacles)
         need = problem.team.clearance
@@ -373,14 +372,6 @@ class _Loader:
             raise self.fail(["task", "start"], f"the nominal formation does not fit at the start: "
                             f"{placed}, but needs a clearance of r+δ = {need:.3f} m. Move the "
                             f"start or the obstacle, or shrink the formation.")
-
-
-def initial_heading(problem: Problem) -> float:
-    """The team's heading at the start: the task's, else towards the goal."""
-    if problem.task.heading is not None:
-        return float(problem.task.heading)
-    (sx, sy), (gx, gy) = problem.task.start, problem.task.goal
-    return math.atan2(gy - sy, gx - sx)
 
 
 def _a(expected: Any) -> str:

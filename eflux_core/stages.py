@@ -59,6 +59,13 @@ class PathQuery:
     obstacles: tuple["Obstacle", ...] = field(converter=tuple)
     purpose: str = "centroid"
 
+    @classmethod
+    def for_centroid(cls, problem: "Problem") -> "PathQuery":
+        """The query for γ: the team centroid from X_s to X_g with clearance r + δ."""
+        return cls(start=problem.task.start, goal=problem.task.goal,
+                   clearance=problem.team.clearance, workspace=problem.workspace,
+                   obstacles=problem.obstacles)
+
 
 @frozen
 class SceneRequest:
@@ -90,7 +97,6 @@ class WaypointRequest:
     best: "WaypointPlan | None" = None
     best_verdict: "Verdict | None" = None
     feedback: tuple["Feedback", ...] = ()
-    start_positions: "Mapping[str, Point] | None" = None  # replanning from stopped robots
 
 
 @frozen

@@ -8,14 +8,14 @@ from attrs import field, frozen
 
 #: violation kinds that reject a plan
 BLOCKING_KINDS: tuple[str, ...] = (
-    "schema", "separation", "swept_separation", "obstacle_clearance", "boundary",
+    "schema", "endpoints", "separation", "swept_separation", "obstacle_clearance", "boundary",
     "segment_clearance", "progress", "direction", "connectivity",
 )
 #: diagnostics kept for feedback, never rejecting a plan
 DIAGNOSTIC_KINDS: tuple[str, ...] = ("temporal_order", "formation_shape", "smoothness")
 
 ViolationKind = Literal[
-    "schema", "separation", "swept_separation", "obstacle_clearance", "boundary",
+    "schema", "endpoints", "separation", "swept_separation", "obstacle_clearance", "boundary",
     "segment_clearance", "progress", "direction", "connectivity",
     "temporal_order", "formation_shape", "smoothness",
 ]
@@ -49,7 +49,7 @@ class Verdict:
 
     admissible: bool
     blocking: int = field(metadata={"doc": "number of blocking violation records"})
-    score: float = field(metadata={"doc": "blocking score: blocking records plus their summed error; lower is better"})
+    score: float = field(metadata={"doc": "blocking score: the number of blocking records plus a tie-break in [0, 1) that grows with their summed error; lower is better"})
     violations: tuple[Violation, ...] = field(converter=tuple)
     min_clearance: float | None = field(metadata={"doc": "smallest robot-obstacle/boundary clearance of a centre", "unit": "m"})
     min_separation: float | None = field(metadata={"doc": "smallest robot-robot centre distance, swept", "unit": "m"})

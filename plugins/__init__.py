@@ -6,4 +6,8 @@ SDK) only when a stage actually runs, so listing plugins stays fast.
 """
 
 #: Module names of the built-in plugins, in the order they are registered.
-BUILTIN_PLUGINS: tuple[str, ...] = ()
+BUILTIN_PLUGINS: tuple[str, ...] = (
+    "eflux_plugins.ompl_path",
+    "eflux_plugins.geometric_analysis",
+    "eflux_plugins.geometric_validator",
+)

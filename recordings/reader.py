@@ -65,7 +65,7 @@ def read(path: str | Path) -> Recording:
     complete, damage, undecodable, records = False, "", 0, 0
     with handle:
         try:
-            for record in StreamReader(handle, skip_magic=False):
+            for record in StreamReader(handle, skip_magic=False).records:
                 records += 1
                 if isinstance(record, Schema):
                     schemas[record.id] = record.name

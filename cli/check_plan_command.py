@@ -1,0 +1,77 @@
+"""`eflux check-plan`: validate any plan in the --plan-json form against a scenario."""
+
+from __future__ import annotations
+
+import json
+import sys
+
+from . import common
+
+
+def add_to(subparsers) -> None:
+    parser = subparsers.add_parser(
+        "check-plan", help="validate a plan file against a scenario",
+        description="Validate a plan in the stable --plan-json form (written by `eflux plan` or "
+                    "by any other tool) with the deterministic validator: plans the centroid "
+                    "path γ for the scenario (progress and direction are measured along it), "
+                    "then prints every violation. Exit 0 if the plan is admissible, 1 if not, "
+                    "2 if the scenario or the file cannot be read.")
+    common.add_scenario_argument(parser)
+    parser.add_argument("plan", metavar="PLAN.json", type=common.Path)
+    parser.add_argument("--json", action="store_true", help="print the verdict as JSON")
+    parser.add_argument("--use", action="append", default=[], metavar="STAGE=ID",
+                        help="choose the path or validation implementation, e.g. "
+                             "--use validation=geometric")
+    parser.set_defaults(func=run)
+
+
+def read_plan(path) -> dict:
+    from eflux_core.errors import InputError
+
+    try:
+        text = path.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise InputError(f"cannot read the plan {path}: {exc.strerror or exc}") from exc
+    try:
+        data = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise InputError(f"{path} is not JSON: {exc.msg} at line {exc.lineno}, column "
+                         f"{exc.colno}. Write it with `eflux plan --plan-json`.") from exc
+    if not isinstance(data, dict):
+        raise InputError(f"{path} must hold a JSON object with 'robots' and 'stations', "
+                         f"got {type(data).__name__}")
+    return data
+
+
+def run(args) -> int:
+    from eflux_core.codec import to_data
+    from eflux_core.events import EventBus
+    from eflux_core.pipeline import Planner
+    from eflux_core.session import merge_choices
+    from eflux_core.stages import PathQuery
+
+    problem = common.load_problem(args)
+    data = read_plan(args.plan)
+    if data.get("scenario") not in (None, problem.name):
+        common.err(f"eflux: note: the plan was made for scenario {data['scenario']!r}, "
+                   f"checking it against {problem.name!r}")
+    stages = args.registry.select(merge_choices(problem, common.parse_uses(args)))
+    planner = Planner(problem, stages, EventBus(lambda event: None))
+    path = planner.call("path", PathQuery.for_centroid(problem))
+    validator = planner.call("validation", problem, path)
+    verdict = validator.validate(data)
+    if args.json:
+        print(json.dumps(to_data(verdict), indent=1))
+    else:
+        print(f"{args.plan}: {'admissible' if verdict.admissible else 'NOT admissible'} "
+              f"({verdict.summary()})")
+        for v in verdict.violations:
+            print(f"  {'BLOCKING' if v.blocking else 'note    '} {v.kind:18s} {v.message}")
+        if verdict.min_clearance is not None:
+            print(f"  min clearance {verdict.min_clearance:.3f} m (need "
+                  f"{problem.team.clearance:.3f}), min separation "
+                  f"{verdict.min_separation:.3f} m (need {problem.team.separation:.3f}), "
+                  f"mean e_sim {verdict.shape_error:.4f}")
+    sys.stdout.flush()
+    return 0 if verdict.admissible else 1
+

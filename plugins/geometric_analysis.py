@@ -1,0 +1,240 @@
+"""Environment analysis plugin `geometric`: γ -> narrow-region records B.
+
+At measurement waypoints q_m every Θ.analysis.measure_step along γ it measures the
+corridor width w_m (the shortest summed first hit over N_ray opposing ray pairs) and
+the formation margin c_m (the nominal formation centred on q_m, aligned with γ: the
+smallest robot clearance minus r). Maximal runs with c_m < δ are the narrow regions;
+each record names what bounds it on either side, its width ratio ρ = w / W_nom, its safe
+width w - 2δ, its relation to the next region, and the lateral free-space profile at its
+narrowest point (the channels a reconfiguration could use).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from attrs import frozen
+
+from eflux_core.geometry import World
+from eflux_core.hookspecs import hookimpl
+from eflux_core.model import Problem
+from eflux_core.path import CentroidPath
+from eflux_core.regions import Channel, CrossSection, EnvironmentRecords, NarrowRegion
+from eflux_core.stages import StageContext
+
+TREND_WINDOW = 1.0  # m of γ before a region included when fitting its width trend
+
+
+@hookimpl
+def eflux_register_environment_analysers(register) -> None:
+    register("geometric", analyse, description="ray-cast corridor widths and formation margins along γ")
+
+
+def analyse(problem: Problem, path: CentroidPath, ctx: StageContext) -> EnvironmentRecords:
+    params = ctx.params.analysis
+    team = problem.team
+    world = World(problem.workspace, problem.obstacles)
+    m = measure(world, team, path, params)
+    runs = narrow_runs(m.margins < team.safety_margin)
+    regions = _with_relations([_region(k, run, problem, path, world, m, params)
+                               for k, run in enumerate(runs)], params)
+    return EnvironmentRecords(measure_step=params.measure_step, ray_pairs=params.ray_pairs,
+                              nominal_width=team.nominal_width(), arc_lengths=m.s.round(6).tolist(),
+                              widths=m.widths.round(6).tolist(),
+                              margins=m.margins.round(6).tolist(), regions=regions)
+
+
+@frozen
+class Measurements:
+    """Everything measured at the waypoints q_m: arc lengths s (M,), points q (M, 2),
+    corridor widths (M,), formation margins c_m (M,), and per placed robot (M, N) its
+    clearance, nearest owner and position (M, N, 2)."""
+
+    s: np.ndarray
+    q: np.ndarray
+    widths: np.ndarray
+    margins: np.ndarray
+    clearance: np.ndarray
+    owner: np.ndarray
+    positions: np.ndarray
+
+
+def measure(world: World, team, path: CentroidPath, params) -> Measurements:
+    s = measurement_arc_lengths(path.length, params.measure_step)
+    q, heading = path.at(s), path.heading(s)
+    widths = corridor_widths(world, q, params.ray_pairs, params.ray_range)
+    clearance, owner, positions = placed_clearances(world, team, q, heading, params.ray_range)
+    margins = clearance.min(axis=1) - team.robot_radius
+    return Measurements(s, q, widths, margins, clearance, owner, positions)
+
+
+# ---- measurements -----------------------------------------------------------------------------
+
+
+def measurement_arc_lengths(length: float, step: float) -> np.ndarray:
+    count = max(int(math.ceil(length / step)), 1)
+    return np.linspace(0.0, length, count + 1)
+
+
+def ray_directions(pairs: int) -> np.ndarray:
+    """One unit direction per opposing ray pair, spread over 180 degrees."""
+    angles = np.pi * np.arange(pairs) / pairs
+    return np.column_stack([np.cos(angles), np.sin(angles)])
+
+
+def corridor_widths(world: World, points: np.ndarray, pairs: int, ray_range: float) -> np.ndarray:
+    """w_m: the minimum over opposing ray pairs of the summed first-hit distances."""
+    forward, backward, _, _ = world.line_hits(points, ray_directions(pairs), ray_range)
+    return (forward + backward).min(axis=1)
+
+
+def placed_clearances(world: World, team, q: np.ndarray, heading: np.ndarray, reach: float):
+    """Clearance and owner (M, N) of every robot of the nominal formation placed at each
+    q_m, aligned with γ, and the positions (M, N, 2)."""
+    offsets = team.formation.array
+    c, s = np.cos(heading), np.sin(heading)
+    rotation = np.stack([np.stack([c, s], -1), np.stack([-s, c], -1)], -2)  # (M, 2, 2), row form
+    positions = np.einsum("nj,mjk->mnk", offsets, rotation) + q[:, None, :]
+    clearance, owner = world.clearance(positions.reshape(-1, 2), reach=reach)
+    shape = positions.shape[:2]
+    return clearance.reshape(shape), owner.reshape(shape), positions
+
+
+def narrow_runs(mask: np.ndarray) -> list[tuple[int, int]]:
+    """Maximal runs [first, last] of True in a boolean array."""
+    padded = np.concatenate([[False], mask, [False]]).astype(np.int8)
+    edges = np.diff(padded)
+    starts = np.flatnonzero(edges == 1)
+    ends = np.flatnonzero(edges == -1) - 1
+    return list(zip(starts.tolist(), ends.tolist()))
+
+
+# ---- one region ---------------------------------------------------------------------------------
+
+
+def _region(k: int, run: tuple[int, int], problem: Problem, path: CentroidPath, world: World,
+            m: Measurements, params) -> NarrowRegion:
+    team = problem.team
+    s, q, widths, margins = m.s, m.q, m.widths, m.margins
+    first, last = run
+    rows = np.arange(first, last + 1)
+    at_min = rows[np.argmin(widths[rows])]
+    left, right = bounding_obstacles(world, path, s[rows], q[rows], m.clearance[rows],
+                                     m.owner[rows], m.positions[rows], team.clearance)
+    w = float(widths[at_min])
+    nominal = team.nominal_width()
+    turns = np.angle(np.exp(1j * np.diff(path.heading(s[rows])))) if len(rows) > 1 else np.zeros(1)
+    return NarrowRegion(
+        id=f"NR{k + 1}", index_range=(first, last),
+        arc_range=(round(float(s[first]), 6), round(float(s[last]), 6)),
+        length=round(float(s[last] - s[first]), 6),
+        min_width=round(w, 6), min_width_s=round(float(s[at_min]), 6),
+        min_width_point=q[at_min].round(6).tolist(),
+        min_margin=round(float(margins[rows].min()), 6),
+        left_obstacles=left, right_obstacles=right,
+        context_obstacles=context_obstacles(world, q[rows], left + right,
+                                            nominal / 2 + params.context_radius),
+        nominal_width=round(nominal, 6), width_ratio=round(w / nominal, 6),
+        safe_width=round(w - 2 * team.safety_margin, 6),
+        width_trend=round(width_trend(s, widths, first, at_min), 6),
+        heading_change=round(float(turns.sum()), 6), total_turn=round(float(np.abs(turns).sum()), 6),
+        gap_to_next=None, relation_to_next=None,
+        cross_section=cross_section(world, path, float(s[at_min]), params.cross_section_range,
+                                    team.separation))
+
+
+def bounding_obstacles(world: World, path: CentroidPath, s: np.ndarray, q: np.ndarray,
+                       clearance: np.ndarray, owner: np.ndarray, positions: np.ndarray,
+                       required: float) -> tuple[tuple[str, ...], tuple[str, ...]]:
+    """Obstacles (or the boundary) that the placed formation comes too close to, split by
+    the side of γ their nearest point lies on."""
+    hit = clearance < required
+    m_idx, n_idx = np.nonzero(hit)
+    if not len(m_idx):
+        return (), ()
+    owners = owner[m_idx, n_idx]
+    nearest = world.closest_points(positions[m_idx, n_idx], owners)
+    tangent = path.tangent(s[m_idx])
+    side = np.sign(tangent[:, 0] * (nearest[:, 1] - q[m_idx, 1])
+                   - tangent[:, 1] * (nearest[:, 0] - q[m_idx, 0]))
+    left = _ordered_ids(world, owners[side > 0])
+    right = _ordered_ids(world, owners[side <= 0])
+    return left, right
+
+
+def _ordered_ids(world: World, owners: np.ndarray) -> tuple[str, ...]:
+    """Distinct owner ids in order of first appearance along γ."""
+    _, first = np.unique(owners, return_index=True)
+    return tuple(world.owner_id(int(owners[i])) for i in sorted(first))
+
+
+def context_obstacles(world: World, q: np.ndarray, bounding: tuple[str, ...],
+                      radius: float) -> tuple[str, ...]:
+    if not world.obstacles:
+        return ()
+    near = world.obstacle_distances(q, reach=radius).min(axis=0) < radius
+    return tuple(oid for oid, close in zip(world.obstacle_ids, near)
+                 if close and oid not in bounding)
+
+
+def width_trend(s: np.ndarray, widths: np.ndarray, first: int, at_min: int) -> float:
+    """Slope of the corridor width from TREND_WINDOW before the region to its narrowest
+    point: negative when the passage narrows on the way in (a funnel)."""
+    lo = int(np.searchsorted(s, s[first] - TREND_WINDOW))
+    if at_min - lo < 2:
+        return 0.0
+    return float(np.polyfit(s[lo:at_min + 1], widths[lo:at_min + 1], 1)[0])
+
+
+def cross_section(world: World, path: CentroidPath, s: float, half_range: float,
+                  separation: float) -> CrossSection:
+    """Free intervals of the line through γ(s) perpendicular to γ, within half_range."""
+    from shapely.geometry import LineString
+
+    point = path.at(s)
+    tangent = path.tangent(s)
+    normal = np.array([-tangent[1], tangent[0]])
+    line = LineString([point - half_range * normal, point + half_range * normal])
+    pieces = line.intersection(world.free_space)
+    segments = [g for g in getattr(pieces, "geoms", [pieces]) if g.geom_type == "LineString"
+                and g.length > 1e-9]
+    channels = []
+    for segment in segments:
+        ends = np.asarray(segment.coords)[[0, -1]]
+        offsets = (ends - point) @ normal
+        order = np.argsort(offsets)
+        lo, hi = offsets[order]
+        lo_end, hi_end = ends[order]
+        channels.append(Channel(
+            offset_min=round(float(lo), 6), offset_max=round(float(hi), 6),
+            width=round(float(hi - lo), 6), traversable=bool(hi - lo >= separation),
+            left_obstacle=_what_is_at(world, hi_end, hi, half_range),
+            right_obstacle=_what_is_at(world, lo_end, lo, half_range)))
+    channels.sort(key=lambda c: c.offset_min)
+    return CrossSection(s=round(s, 6), point=point.round(6).tolist(),
+                        heading=round(float(np.arctan2(tangent[1], tangent[0])), 6),
+                        half_range=half_range, channels=channels)
+
+
+def _what_is_at(world: World, end: np.ndarray, offset: float, half_range: float) -> str:
+    if abs(abs(offset) - half_range) < 1e-6:
+        return "open"
+    _, owner = world.clearance(end[None])
+    return world.owner_id(int(owner[0]))
+
+
+def _with_relations(regions: list[NarrowRegion], params) -> list[NarrowRegion]:
+    import attrs
+
+    out = []
+    for k, region in enumerate(regions):
+        if k + 1 < len(regions):
+            gap = regions[k + 1].arc_range[0] - region.arc_range[1]
+            relation = ("continuous" if gap < params.continuous_gap else
+                        "independent" if gap >= params.independent_gap else "progressive")
+            region = attrs.evolve(region, gap_to_next=round(gap, 6), relation_to_next=relation)
+        out.append(region)
+    return out
+

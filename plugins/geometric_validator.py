@@ -1,0 +1,503 @@
+"""Validation plugin `geometric`: the deterministic validator M of the paper's Table II.
+
+Tool-calling checks (plain functions of the validator, also offered to LLMs):
+    Point     clearance to obstacles and the boundary >= r + δ
+    Path      smallest clearance along one segment or all segments of a polyline
+    Snapshot  pairwise separation >= 2(r + δ), the realized L^ and λ2 of each subgroup
+
+Plan checks on a whole candidate Π. Blocking: schema (parseable, the team's robot ids,
+the same stations for every robot, finite numbers, groups that partition the team),
+endpoints (start where the robots are, end in the nominal formation at the goal),
+separation at every station and along every synchronized segment (closest approach of
+two robots moving linearly between the same two stations), obstacle clearance, boundary
+containment, segment clearance, progress along γ, centroid direction, and subgroup
+connectivity. Diagnostics: temporal order, formation-shape error e_sim, smoothness.
+Each violation record covers a run of consecutive stations (or segments) for one robot,
+pair or obstacle, with its worst value.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any, Mapping, Sequence
+
+import numpy as np
+
+from eflux_core.codec import describe_error, from_data
+from eflux_core.geometry import World
+from eflux_core.hookspecs import hookimpl
+from eflux_core.metrics import algebraic_connectivity, normalized_laplacian, shape_error
+from eflux_core.model import Problem
+from eflux_core.path import CentroidPath
+from eflux_core.plan import WaypointPlan
+from eflux_core.stages import StageContext
+from eflux_core.verdict import Verdict, Violation
+
+REACH_MARGIN = 1.0  # clearances are computed exactly up to required + this
+SCHEMA_LIMIT = 20   # schema records kept per plan; the rest are counted in the last one
+
+
+@hookimpl
+def eflux_register_validators(register) -> None:
+    register("geometric", build_validator,
+             description="clearance, separation (swept), progress, direction, connectivity checks")
+
+
+def build_validator(problem: Problem, path: CentroidPath, ctx: StageContext) -> "GeometricValidator":
+    return GeometricValidator(problem, path)
+
+
+class GeometricValidator:
+    """M, built once per problem and centroid path."""
+
+    def __init__(self, problem: Problem, path: CentroidPath) -> None:
+        self.problem = problem
+        self.path = path
+        self.params = problem.params.validation
+        self.world = World(problem.workspace, problem.obstacles)
+        team = problem.team
+        self.robots = team.robot_ids
+        self.clearance = team.clearance
+        self.separation = team.separation
+        self.nominal = team.formation.array
+        self.adjacency = team.formation.adjacency
+        self.start = problem.start_positions()
+        self.reach = self.clearance + REACH_MARGIN
+
+    # ---- tool-calling checks -------------------------------------------------------------
+
+    def check_point(self, point: Sequence[float]) -> dict[str, Any]:
+        p = _finite_array(point, (2,), "point")
+        obstacle = self.world.obstacle_distances(p[None], self.reach)[0]
+        boundary = float(self.world.boundary_distances(p[None])[0])
+        clearance, owner = self.world.clearance(p[None], self.reach)
+        return {"point": p.round(4).tolist(), "ok": bool(clearance[0] >= self.clearance),
+                "clearance": round(float(clearance[0]), 4), "required": self.clearance,
+                "nearest": self.world.owner_id(int(owner[0])),
+                "obstacle_clearance": round(float(obstacle.min()), 4) if obstacle.size else None,
+                "boundary_clearance": round(boundary, 4)}
+
+    def check_path(self, points: Sequence[Sequence[float]]) -> dict[str, Any]:
+        p = _finite_array(points, (-1, 2), "points")
+        if len(p) < 2:
+            raise ValueError("a path needs at least two points")
+        clearance, owner = self.world.segment_clearance(p[:-1], p[1:], self.reach)
+        bad = np.flatnonzero(clearance < self.clearance)
+        worst = int(np.argmin(clearance))
+        return {"ok": not bad.size, "min_clearance": round(float(clearance[worst]), 4),
+                "required": self.clearance, "worst_segment": worst,
+                "violating_segments": [{"segment": int(k), "clearance": round(float(clearance[k]), 4),
+                                        "nearest": self.world.owner_id(int(owner[k]))}
+                                       for k in bad[:20]]}
+
+    def check_snapshot(self, positions: Mapping[str, Sequence[float]],
+                       groups: Sequence[Sequence[str]] | None = None) -> dict[str, Any]:
+        ids = list(positions)
+        unknown = sorted(set(ids) - set(self.robots))
+        if unknown:
+            raise ValueError(f"unknown robot ids {unknown}; the team is {list(self.robots)}")
+        p = _finite_array([positions[r] for r in ids], (-1, 2), "positions")
+        index = [self.robots.index(r) for r in ids]
+        adjacency = self.adjacency[np.ix_(index, index)]
+        d = np.linalg.norm(p[:, None] - p[None], axis=-1)
+        i, j = np.triu_indices(len(ids), 1)
+        close = [{"robots": [ids[a], ids[b]], "distance": round(float(d[a, b]), 4)}
+                 for a, b in zip(i, j) if d[a, b] < self.separation]
+        out: dict[str, Any] = {
+            "ok": not close, "min_separation": round(float(d[i, j].min()), 4) if len(i) else None,
+            "required": self.separation, "too_close": close,
+            "laplacian": normalized_laplacian(p, adjacency).round(4).tolist(),
+            "robot_order": ids}
+        if len(ids) == len(self.robots):
+            order = np.argsort(index)
+            out["shape_error"] = round(float(shape_error(p[order], self.nominal, self.adjacency)), 5)
+        lambdas = {}
+        for group in groups or [ids]:
+            members = [ids.index(r) for r in group if r in ids]
+            lambdas[",".join(group)] = round(algebraic_connectivity(
+                p[members], adjacency[np.ix_(members, members)]), 5) if len(members) > 1 else None
+        out["lambda2"] = lambdas
+        return out
+
+    # ---- plan checks ---------------------------------------------------------------------
+
+    def validate(self, plan: WaypointPlan | Mapping[str, Any]) -> Verdict:
+        parsed, problems = self._parse(plan)
+        if problems:
+            return _verdict(problems[:SCHEMA_LIMIT], None, None, None)
+        column = {r: k for k, r in enumerate(parsed.robots)}
+        x = parsed.array[:, [column[r] for r in self.robots]]  # team order from here on
+        violations: list[Violation] = []
+        violations += self._endpoints(x)
+        station_sep, sep_records = self._separation(x)
+        violations += sep_records
+        violations += self._swept_separation(x, station_sep)
+        station_ok, clearance_records, min_clearance = self._station_clearance(x)
+        violations += clearance_records
+        violations += self._segment_clearance(x, station_ok)
+        violations += self._progress_and_direction(x)
+        violations += self._connectivity(parsed, x)
+        errors = shape_error(x, self.nominal, self.adjacency)
+        violations += self._diagnostics(parsed, x, errors)
+        swept = _swept_min(x) if x.shape[0] > 1 and x.shape[1] > 1 else None
+        min_sep = float(min(station_sep.min(), swept.min())) if swept is not None else None
+        return _verdict(violations, min_clearance, min_sep, float(errors.mean()))
+
+    # -- parsing
+
+    def _parse(self, plan) -> tuple[WaypointPlan | None, list[Violation]]:
+        if not isinstance(plan, WaypointPlan):
+            if not isinstance(plan, Mapping):
+                return None, [_schema(f"a plan must be an object with robots and stations, got "
+                                      f"{type(plan).__name__}")]
+            data = {"robots": plan.get("robots", list(self.robots)),
+                    "stations": plan.get("stations")}
+            try:
+                plan = from_data(WaypointPlan, data)
+            except Exception as exc:
+                return None, [_schema(f"the plan does not fit the schema: {describe_error(exc)}")]
+        return plan, self._schema_problems(plan)
+
+    def _schema_problems(self, plan: WaypointPlan) -> list[Violation]:
+        team = set(self.robots)
+        out = []
+        unknown = [r for r in plan.robots if r not in team]
+        missing = [r for r in self.robots if r not in set(plan.robots)]
+        if unknown or missing or len(plan.robots) != len(set(plan.robots)):
+            out.append(_schema(f"the plan's robots {list(plan.robots)} are not the team "
+                               f"{list(self.robots)}" + (f"; unknown: {unknown}" if unknown else "")
+                               + (f"; missing: {missing}" if missing else ""),
+                               robots=unknown + missing))
+        if len(plan.stations) < 2:
+            out.append(_schema(f"a plan needs at least 2 stations, got {len(plan.stations)}"))
+        for k, station in enumerate(plan.stations):
+            keys = set(station.positions)
+            if keys != set(plan.robots):
+                odd = sorted(keys ^ set(plan.robots))
+                out.append(_schema(f"station {k} has positions for {sorted(keys)}, not for exactly "
+                                   f"the plan's robots (differs in {odd})", stations=(k, k),
+                                   robots=odd))
+                continue
+            coords = np.array(list(station.positions.values()), dtype=float)
+            if not np.isfinite(coords).all():
+                out.append(_schema(f"station {k} has a coordinate that is not a finite number",
+                                   stations=(k, k)))
+            members = [r for g in station.groups for r in g]
+            if sorted(members) != sorted(plan.robots):
+                out.append(_schema(f"station {k}: groups {[list(g) for g in station.groups]} do "
+                                   f"not partition the team {list(plan.robots)}", stations=(k, k)))
+        return out
+
+    # -- blocking geometric checks
+
+    def _endpoints(self, x: np.ndarray) -> list[Violation]:
+        out = []
+        tol = self.params.endpoint_tolerance
+        start_err = np.linalg.norm(x[0] - self.start, axis=1)
+        far = np.flatnonzero(start_err > tol)
+        if far.size:
+            out.append(Violation(
+                kind="endpoints", blocking=True, robots=[self.robots[i] for i in far],
+                obstacle=None, stations=(0, 0), segments=None, required=tol,
+                actual=_round(start_err.max()), error=_round(start_err.max() - tol),
+                message=f"the first station must put every robot at its start position; "
+                        f"{', '.join(self.robots[i] for i in far)} are up to "
+                        f"{start_err.max():.3f} m away"))
+        goal = np.asarray(self.problem.task.goal)
+        centroid_err = float(np.linalg.norm(x[-1].mean(axis=0) - goal))
+        residual = _rigid_residual(x[-1], self.nominal)
+        last = len(x) - 1
+        if centroid_err > tol or residual.max() > tol:
+            worst = float(max(centroid_err, residual.max()))
+            out.append(Violation(
+                kind="endpoints", blocking=True, robots=[], obstacle=None, stations=(last, last),
+                segments=None, required=tol, actual=_round(worst), error=_round(worst - tol),
+                message=f"the last station must be the nominal formation centred on the goal "
+                        f"(any orientation): its centroid is {centroid_err:.3f} m from the goal "
+                        f"and a robot is {residual.max():.3f} m from its nominal slot"))
+        return out
+
+    def _separation(self, x: np.ndarray) -> tuple[np.ndarray, list[Violation]]:
+        i, j = np.triu_indices(x.shape[1], 1)
+        d = np.linalg.norm(x[:, i] - x[:, j], axis=-1) if len(i) else np.full((len(x), 0), np.inf)
+        records = []
+        for col, first, last in _runs(d < self.separation):
+            worst = float(d[first:last + 1, col].min())
+            a, b = self.robots[i[col]], self.robots[j[col]]
+            records.append(_record("separation", (a, b), None, (first, last), None,
+                                   self.separation, worst,
+                                   f"robots {a} and {b} are {worst:.3f} m apart at stations "
+                                   f"{_span(first, last)}; they must keep 2(r+δ) = "
+                                   f"{self.separation:.3f} m"))
+        return (d.min(axis=1) if d.size else np.full(len(x), np.inf)), records
+
+    def _swept_separation(self, x: np.ndarray, station_min: np.ndarray) -> list[Violation]:
+        if x.shape[0] < 2 or x.shape[1] < 2:
+            return []
+        i, j = np.triu_indices(x.shape[1], 1)
+        swept = _swept_pairs(x, i, j)                                # (S-1, P)
+        ends = np.linalg.norm(x[:, i] - x[:, j], axis=-1)
+        only_between = (ends[:-1] >= self.separation) & (ends[1:] >= self.separation)
+        records = []
+        for col, first, last in _runs((swept < self.separation) & only_between):
+            worst = float(swept[first:last + 1, col].min())
+            a, b = self.robots[i[col]], self.robots[j[col]]
+            records.append(_record("swept_separation", (a, b), None, None, (first, last),
+                                   self.separation, worst,
+                                   f"robots {a} and {b} come within {worst:.3f} m of each other "
+                                   f"while moving along segments {_span(first, last)} (both "
+                                   f"stations are fine); they must keep {self.separation:.3f} m"))
+        return records
+
+    def _station_clearance(self, x: np.ndarray) -> tuple[np.ndarray, list[Violation], float]:
+        s, n = x.shape[:2]
+        clearance, owner = self.world.clearance(x.reshape(-1, 2), self.reach)
+        clearance, owner = clearance.reshape(s, n), owner.reshape(s, n)
+        ok = clearance >= self.clearance
+        records = []
+        for robot in range(n):
+            for first, last, who in _owner_runs(~ok[:, robot], owner[:, robot]):
+                worst = float(clearance[first:last + 1, robot].min())
+                what = self.world.owner_id(who)
+                boundary = what == "boundary"
+                kind = "boundary" if boundary else "obstacle_clearance"
+                where = ("outside the workspace" if boundary and worst < 0 else
+                         f"inside obstacle {what}" if worst < 0 else
+                         f"{worst:.3f} m from {'the boundary' if boundary else 'obstacle ' + what}")
+                records.append(_record(kind, (self.robots[robot],), what, (first, last), None,
+                                       self.clearance, worst,
+                                       f"robot {self.robots[robot]} is {where} at stations "
+                                       f"{_span(first, last)}; it must keep r+δ = "
+                                       f"{self.clearance:.3f} m"))
+        return ok, records, float(clearance.min())
+
+    def _segment_clearance(self, x: np.ndarray, station_ok: np.ndarray) -> list[Violation]:
+        s, n = x.shape[:2]
+        if s < 2:
+            return []
+        a = x[:-1].reshape(-1, 2)
+        b = x[1:].reshape(-1, 2)
+        clearance, owner = self.world.segment_clearance(a, b, self.reach)
+        clearance, owner = clearance.reshape(s - 1, n), owner.reshape(s - 1, n)
+        between = station_ok[:-1] & station_ok[1:]
+        records = []
+        for robot in range(n):
+            bad = (clearance[:, robot] < self.clearance) & between[:, robot]
+            for first, last, who in _owner_runs(bad, owner[:, robot]):
+                worst = float(clearance[first:last + 1, robot].min())
+                what = self.world.owner_id(who)
+                records.append(_record("segment_clearance", (self.robots[robot],), what, None,
+                                       (first, last), self.clearance, worst,
+                                       f"robot {self.robots[robot]} passes {worst:.3f} m from "
+                                       f"{'the boundary' if what == 'boundary' else 'obstacle ' + what} "
+                                       f"between stations along segments {_span(first, last)} "
+                                       f"(the stations themselves are clear); it must keep "
+                                       f"{self.clearance:.3f} m"))
+        return records
+
+    def _progress_and_direction(self, x: np.ndarray) -> list[Violation]:
+        centroid = x.mean(axis=1)
+        s = self.path.project(centroid)
+        records = []
+        tol = self.params.progress_tolerance
+        behind = np.maximum.accumulate(s) - s
+        for _, first, last in _runs((behind > tol)[:, None]):
+            worst = float(behind[first:last + 1].max())
+            records.append(_record("progress", (), None, (first, last), None, tol, -worst,
+                                   f"the team centroid goes back along γ by {worst:.2f} m at "
+                                   f"stations {_span(first, last)} (at most {tol:.2f} m allowed)",
+                                   error=worst - tol))
+        motion = np.diff(centroid, axis=0)
+        length = np.linalg.norm(motion, axis=1)
+        tangent = self.path.tangent(s[:-1])
+        cos = np.einsum("ij,ij->i", motion, tangent) / np.maximum(length, 1e-12)
+        angle = np.arccos(np.clip(cos, -1.0, 1.0))
+        limit = self.params.direction_tolerance
+        bad = (angle > limit) & (length > 0.02)
+        for _, first, last in _runs(bad[:, None]):
+            worst = float(angle[first:last + 1].max())
+            records.append(_record("direction", (), None, None, (first, last), limit, -worst,
+                                   f"the team centroid moves {math.degrees(worst):.0f} degrees "
+                                   f"away from γ's direction along segments {_span(first, last)} "
+                                   f"(at most {math.degrees(limit):.0f} allowed)",
+                                   error=worst - limit))
+        return records
+
+    def _connectivity(self, plan: WaypointPlan, x: np.ndarray) -> list[Violation]:
+        records = []
+        team_index = {r: k for k, r in enumerate(self.robots)}
+        by_group: dict[tuple[str, ...], list[int]] = {}
+        for k, station in enumerate(plan.stations):
+            for group in station.groups:
+                if len(group) > 1:
+                    by_group.setdefault(tuple(sorted(group)), []).append(k)
+        for group, stations in by_group.items():
+            members = [team_index[r] for r in group]
+            adjacency = self.adjacency[np.ix_(members, members)]
+            lap = normalized_laplacian(x[np.ix_(stations, members)], adjacency)
+            lam2 = np.linalg.eigvalsh(lap)[:, 1]
+            bad = np.zeros(len(plan.stations), dtype=bool)
+            bad[stations] = lam2 <= 1e-9
+            for _, first, last in _runs(bad[:, None]):
+                records.append(_record("connectivity", group, None, (first, last), None, 0.0, 0.0,
+                                       f"subgroup {', '.join(group)} is not connected under the "
+                                       f"formation topology at stations {_span(first, last)} "
+                                       f"(λ2 = 0); add edges or regroup", error=1.0))
+        return records
+
+    # -- diagnostics
+
+    def _diagnostics(self, plan: WaypointPlan, x: np.ndarray, errors: np.ndarray) -> list[Violation]:
+        out = []
+        times = plan.times
+        if times is not None and len(times) > 1:
+            backwards = np.diff(times) <= 0
+            for _, first, last in _runs(backwards[:, None]):
+                out.append(_diagnostic("temporal_order", (), (first, last), None, None,
+                                       f"station times do not increase over segments "
+                                       f"{_span(first, last)}"))
+        limit = self.problem.params.strategy.max_distortion
+        for _, first, last in _runs((errors > limit)[:, None]):
+            worst = float(errors[first:last + 1].max())
+            out.append(_diagnostic("formation_shape", (), (first, last), limit, worst,
+                                   f"formation-shape error e_sim reaches {worst:.3f} at stations "
+                                   f"{_span(first, last)} (above {limit:.3f})"))
+        out += self._smoothness(x)
+        return out
+
+    def _smoothness(self, x: np.ndarray) -> list[Violation]:
+        if len(x) < 3:
+            return []
+        step = np.diff(x, axis=0)                               # (S-1, N, 2)
+        length = np.linalg.norm(step, axis=-1)
+        heading = np.arctan2(step[..., 1], step[..., 0])
+        turn = np.abs(np.angle(np.exp(1j * np.diff(heading, axis=0))))   # (S-2, N)
+        moving = (length[:-1] > 0.01) & (length[1:] > 0.01)
+        sharp = (turn > self.params.turn_limit) & moving
+        ratio = np.maximum(length[1:], 1e-9) / np.maximum(length[:-1], 1e-9)
+        jump = ((ratio > 4) | (ratio < 0.25)) & (np.maximum(length[1:], length[:-1]) > 0.1)
+        out = []
+        for robot in range(x.shape[1]):
+            rid = self.robots[robot]
+            for _, first, last in _runs(sharp[:, robot:robot + 1]):
+                worst = float(turn[first:last + 1, robot].max())
+                out.append(_diagnostic("smoothness", (rid,), (first + 1, last + 1),
+                                       self.params.turn_limit, worst,
+                                       f"robot {rid} turns by up to {math.degrees(worst):.0f} "
+                                       f"degrees at stations {_span(first + 1, last + 1)}"))
+            jumps = int(jump[:, robot].sum())
+            if jumps:
+                out.append(_diagnostic("smoothness", (rid,), None, None, float(jumps),
+                                       f"robot {rid}'s step length changes more than fourfold "
+                                       f"at {jumps} station(s)"))
+        return out
+
+
+# ---- helpers ---------------------------------------------------------------------------------
+
+
+def _finite_array(value, shape: tuple[int, ...], name: str) -> np.ndarray:
+    try:
+        a = np.asarray(value, dtype=float).reshape(shape)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{name} must be {'[x, y]' if shape == (2,) else 'a list of [x, y]'}") from exc
+    if not np.isfinite(a).all():
+        raise ValueError(f"{name} must hold finite numbers")
+    return a
+
+
+def _runs(mask: np.ndarray) -> list[tuple[int, int, int]]:
+    """(column, first, last) of every maximal run of True down each column of (S, C)."""
+    mask = np.asarray(mask, dtype=bool)
+    if mask.ndim == 1:
+        mask = mask[:, None]
+    out = []
+    for col in np.flatnonzero(mask.any(axis=0)):
+        padded = np.concatenate([[0], mask[:, col].astype(np.int8), [0]])
+        edges = np.diff(padded)
+        for first, end in zip(np.flatnonzero(edges == 1), np.flatnonzero(edges == -1)):
+            out.append((int(col), int(first), int(end - 1)))
+    return out
+
+
+def _owner_runs(mask: np.ndarray, owner: np.ndarray) -> list[tuple[int, int, int]]:
+    """Runs of True in mask (S,) during which the owner stays the same."""
+    out = []
+    for _, first, last in _runs(mask[:, None]):
+        k = first
+        for m in range(first + 1, last + 2):
+            if m > last or owner[m] != owner[k]:
+                out.append((k, m - 1, int(owner[k])))
+                k = m
+    return out
+
+
+def _swept_pairs(x: np.ndarray, i: np.ndarray, j: np.ndarray) -> np.ndarray:
+    """Closest approach (S-1, P) of robots i and j moving linearly between stations."""
+    d0 = x[:-1, i] - x[:-1, j]
+    d1 = x[1:, i] - x[1:, j]
+    dd = d1 - d0
+    denom = np.einsum("spk,spk->sp", dd, dd)
+    tau = np.clip(-np.einsum("spk,spk->sp", d0, dd) / np.maximum(denom, 1e-18), 0.0, 1.0)
+    closest = d0 + tau[..., None] * dd
+    return np.linalg.norm(closest, axis=-1)
+
+
+def _swept_min(x: np.ndarray) -> np.ndarray:
+    i, j = np.triu_indices(x.shape[1], 1)
+    return _swept_pairs(x, i, j).min(axis=1)
+
+
+def _rigid_residual(points: np.ndarray, nominal: np.ndarray) -> np.ndarray:
+    """Distance of each point from the nominal offsets after the best rotation and
+    translation (2-D Kabsch, no scaling)."""
+    p = points - points.mean(axis=0)
+    q = nominal - nominal.mean(axis=0)
+    h = q.T @ p
+    u, _, vt = np.linalg.svd(h)
+    rotation = (u @ vt).T
+    if np.linalg.det(rotation) < 0:
+        vt[-1] *= -1
+        rotation = (u @ vt).T
+    fitted = q @ rotation.T
+    return np.linalg.norm(p - fitted, axis=1)
+
+
+def _round(v: float) -> float:
+    return round(float(v), 5)
+
+
+def _span(first: int, last: int) -> str:
+    return str(first) if first == last else f"{first}-{last}"
+
+
+def _record(kind: str, robots, obstacle, stations, segments, required: float, actual: float,
+            message: str, error: float | None = None) -> Violation:
+    return Violation(kind=kind, blocking=True, robots=tuple(robots), obstacle=obstacle,
+                     stations=stations, segments=segments, required=_round(required),
+                     actual=_round(actual),
+                     error=_round(required - actual if error is None else error), message=message)
+
+
+def _diagnostic(kind: str, robots, stations, required, actual, message: str) -> Violation:
+    return Violation(kind=kind, blocking=False, robots=tuple(robots), obstacle=None,
+                     stations=stations, segments=None,
+                     required=None if required is None else _round(required),
+                     actual=None if actual is None else _round(actual), error=0.0, message=message)
+
+
+def _schema(message: str, *, stations=None, robots=()) -> Violation:
+    return Violation(kind="schema", blocking=True, robots=tuple(robots), obstacle=None,
+                     stations=stations, segments=None, required=None, actual=None, error=1.0,
+                     message=message)
+
+
+def _verdict(violations: list[Violation], min_clearance, min_separation, shape) -> Verdict:
+    blocking = [v for v in violations if v.blocking]
+    total = sum(max(v.error, 0.0) for v in blocking)
+    score = len(blocking) + total / (1.0 + total)
+    return Verdict(admissible=not blocking, blocking=len(blocking), score=_round(score),
+                   violations=violations,
+                   min_clearance=None if min_clearance is None else _round(min_clearance),
+                   min_separation=None if min_separation is None else _round(min_separation),
+                   shape_error=None if shape is None else _round(shape))

@@ -1,0 +1,232 @@
+"""Path planning plugin `ompl`: the centroid reference path γ with OMPL.
+
+A 2-D state is valid when its clearance to every obstacle and to the boundary is at
+least r + δ (the free region is precomputed with shapely, so a check is one prepared
+point-in-polygon test). Motions are checked at a resolution tied to r. The planner (BIT*,
+asymptotically optimal, by default) runs for Θ.path.iterations, stopping early once it is
+within Θ.path.cost_threshold of the straight line, then OMPL simplifies the path, and γ
+is resampled densely at turns and sparsely on straight runs.
+
+Reproducibility: OMPL's random generator can be seeded once per process, so the first
+planning call seeds it with Θ.path.seed and a budget in iterations (not seconds) keeps the
+result independent of the machine's speed; Θ.path.time_budget is only a safety cap.
+
+OMPL objects live only inside `_solve` and are dropped before it returns, so no nanobind
+leak warnings appear at exit; OMPL's own log stays quiet unless eflux runs with -vv.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+
+import numpy as np
+
+from eflux_core.errors import NoPathFound
+from eflux_core.hookspecs import hookimpl
+from eflux_core.path import CentroidPath
+from eflux_core.stages import PathQuery, StageContext
+
+log = logging.getLogger("eflux.ompl")
+
+#: Θ.path.planner -> OMPL geometric planner class name
+PLANNERS = {
+    "rrtstar": "RRTstar",
+    "informed_rrtstar": "InformedRRTstar",
+    "bitstar": "BITstar",
+    "prmstar": "PRMstar",
+    "rrtconnect": "RRTConnect",
+}
+
+# The buffer of a polygon is a polygon whose vertices lie on the true offset curve; its
+# chords cut inside the curve by at most c(1 - cos(π / 4q)). Inflating by 1/cos covers it.
+QUAD_SEGMENTS = 8
+INFLATION = 1.0 / math.cos(math.pi / (4 * QUAD_SEGMENTS))
+CHECK_MARGIN = 1e-3  # between motion checks a path can cut a corner by less than this
+FALLBACK_BUDGET = 0.5  # s, for RRTConnect when the chosen planner found nothing
+
+
+@hookimpl
+def eflux_register_path_planners(register) -> None:
+    register("ompl", plan_path, description="OMPL sampling-based planner on the r+δ free space")
+
+
+def plan_path(query: PathQuery, ctx: StageContext) -> CentroidPath:
+    params = ctx.params.path
+    free = free_region(query)
+    _check_endpoint("start", query.start, free, query)
+    _check_endpoint("goal", query.goal, free, query)
+    component = _same_component(free, query)
+    started = time.perf_counter()
+    raw = _solve(query, free, params, params.planner, params.time_budget)
+    if raw is None and params.planner != "rrtconnect":
+        log.info("%s found no exact path; retrying with RRTConnect", params.planner)
+        raw = _solve(query, free, params, "rrtconnect", max(params.time_budget, FALLBACK_BUDGET))
+    if raw is None:
+        raise NoPathFound(_no_path_message(
+            query, component, f"the planners found none in {time.perf_counter() - started:.2f} s"))
+    points = resample(raw, params.turn_spacing, params.straight_spacing)
+    return CentroidPath.from_points(points, raw=raw.tolist(), planner=f"ompl:{params.planner}",
+                                    solve_time=time.perf_counter() - started,
+                                    clearance=query.clearance)
+
+
+def free_region(query: PathQuery):
+    """Where a centre of clearance `query.clearance` may be, as a prepared shapely geometry."""
+    from shapely import prepare
+    from shapely.geometry import Polygon
+    from shapely.ops import unary_union
+
+    c = query.clearance * INFLATION + CHECK_MARGIN
+    region = Polygon(query.workspace.array).buffer(-c, quad_segs=QUAD_SEGMENTS, join_style="mitre")
+    if query.obstacles:
+        blocked = unary_union([Polygon(o.array) for o in query.obstacles]).buffer(
+            c, quad_segs=QUAD_SEGMENTS)
+        region = region.difference(blocked)
+    prepare(region)
+    return region
+
+
+def _check_endpoint(which: str, point, free, query: PathQuery) -> None:
+    from shapely import contains_xy
+
+    if contains_xy(free, *point):
+        return
+    from eflux_core.geometry import World
+
+    world = World(query.workspace, query.obstacles)
+    clearance, owner = world.clearance(np.array([point]))
+    what = world.owner_id(int(owner[0]))
+    near = "the boundary" if what == "boundary" else f"obstacle {what!r}"
+    raise NoPathFound(
+        f"no path: the {which} ({point[0]:g}, {point[1]:g}) of the team centroid is "
+        f"{clearance[0]:.3f} m from {near}, but a single robot there needs a clearance of "
+        f"r+δ = {query.clearance:.3f} m. Move the {which} into open space.")
+
+
+def _same_component(free, query: PathQuery):
+    """The connected piece of free space holding the start; NoPathFound if the goal is
+    in another one (then no planner could succeed)."""
+    from shapely.geometry import Point
+
+    pieces = list(getattr(free, "geoms", [free]))
+    start, goal = Point(query.start), Point(query.goal)
+    for piece in pieces:
+        if piece.covers(start):
+            if not piece.covers(goal):
+                raise NoPathFound(_no_path_message(
+                    query, piece, "the start and the goal lie in separate parts of the free "
+                    "space"))
+            return piece
+    return None
+
+
+def _no_path_message(query: PathQuery, component, why: str) -> str:
+    (sx, sy), (gx, gy) = query.start, query.goal
+    return (f"no path: a single robot of radius r with margin δ (clearance r+δ = "
+            f"{query.clearance:.3f} m) cannot get from the start ({sx:g}, {sy:g}) to the goal "
+            f"({gx:g}, {gy:g}): {why}. Every passage between them is narrower than "
+            f"2(r+δ) = {2 * query.clearance:.3f} m; widen one, or use smaller robots or margins.")
+
+
+def _solve(query: PathQuery, free, params, planner_name: str, budget: float) -> np.ndarray | None:
+    """Plan and simplify with OMPL; the simplified vertices, or None without an exact path."""
+    from ompl import base as ob
+    from ompl import geometric as og
+    from ompl import util as ou
+    from shapely import contains_xy
+
+    ou.setLogLevel(ou.LOG_DEBUG if log.isEnabledFor(logging.DEBUG) else ou.LOG_NONE)
+    _seed_once(ou, params.seed)
+    x0, y0, x1, y1 = query.workspace.bounds
+    space = ob.RealVectorStateSpace(2)
+    bounds = ob.RealVectorBounds(2)
+    bounds.setLow(0, x0)
+    bounds.setHigh(0, x1)
+    bounds.setLow(1, y0)
+    bounds.setHigh(1, y1)
+    space.setBounds(bounds)
+    setup = og.SimpleSetup(space)
+    setup.setStateValidityChecker(lambda s: bool(contains_xy(free, s[0], s[1])))
+    info = setup.getSpaceInformation()
+    extent = max(x1 - x0, y1 - y0)
+    info.setStateValidityCheckingResolution(max(query.clearance / 4, 0.01) / extent)
+    start, goal = space.allocState(), space.allocState()
+    start[0], start[1] = query.start
+    goal[0], goal[1] = query.goal
+    setup.setStartAndGoalStates(start, goal, 1e-6)
+    objective = ob.PathLengthOptimizationObjective(info)
+    straight = math.dist(query.start, query.goal)
+    objective.setCostThreshold(ob.Cost(straight * params.cost_threshold))
+    setup.setOptimizationObjective(objective)
+    planner = getattr(og, PLANNERS[planner_name])(info)
+    setup.setPlanner(planner)
+    deadline = ob.timedPlannerTerminationCondition(budget)
+    if hasattr(planner, "numIterations"):
+        limit = int(params.iterations)
+        enough = ob.PlannerTerminationCondition(lambda: planner.numIterations() >= limit)
+        setup.solve(ob.plannerOrTerminationCondition(enough, deadline))
+        if planner.numIterations() < limit and not setup.haveExactSolutionPath():
+            log.warning("the path planner hit its time cap (%.2f s) before %d iterations; "
+                        "γ now depends on this machine's speed", budget, limit)
+    else:
+        setup.solve(deadline)
+    points = None
+    if setup.haveExactSolutionPath():
+        if params.simplify_time > 0:
+            setup.simplifySolution(params.simplify_time)
+        path = setup.getSolutionPath()
+        points = np.array([(s[0], s[1]) for s in path.getStates()], dtype=float)
+        del path
+    del setup, planner, objective, info, space, bounds, start, goal
+    return points
+
+
+_SEEDED: list[int] = []
+
+
+def _seed_once(ou, seed: int) -> None:
+    """OMPL accepts one seed per process, before its first random draw (and not 0)."""
+    if not _SEEDED:
+        ou.RNG.setSeed(int(seed) + 1)
+        _SEEDED.append(seed)
+    elif _SEEDED[0] != seed:
+        log.info("OMPL was already seeded with %d in this process; seed %d takes effect in a "
+                 "new process", _SEEDED[0], seed)
+
+
+def resample(vertices: np.ndarray, turn_spacing: float, straight_spacing: float) -> np.ndarray:
+    """Samples along the polyline: spaced `turn_spacing` at sharp turns, growing to
+    `straight_spacing` away from them (the paper's adaptive densification at turns).
+    Every vertex is kept."""
+    v = _drop_duplicates(np.asarray(vertices, dtype=float))
+    if len(v) < 2:
+        return v
+    seg = np.diff(v, axis=0)
+    lengths = np.linalg.norm(seg, axis=1)
+    heading = np.arctan2(seg[:, 1], seg[:, 0])
+    turn = np.abs(np.angle(np.exp(1j * np.diff(heading))))          # at interior vertices
+    sharpness = np.concatenate([[0.0], np.clip(turn / (math.pi / 2), 0.0, 1.0), [0.0]])
+    window = 2.0 * straight_spacing
+
+    def spacing(dist_to_vertex: float, sharp: float) -> float:
+        fade = max(0.0, 1.0 - dist_to_vertex / window)
+        return straight_spacing - (straight_spacing - turn_spacing) * sharp * fade
+
+    out = [v[0]]
+    for k in range(len(seg)):
+        s, length = 0.0, lengths[k]
+        while True:
+            s += max(min(spacing(s, sharpness[k]), spacing(length - s, sharpness[k + 1])),
+                     turn_spacing)
+            if s >= length - 0.5 * turn_spacing:
+                break
+            out.append(v[k] + seg[k] * (s / length))
+        out.append(v[k + 1])
+    return np.array(out)
+
+
+def _drop_duplicates(v: np.ndarray) -> np.ndarray:
+    keep = np.concatenate([[True], np.linalg.norm(np.diff(v, axis=0), axis=1) > 1e-9])
+    return v[keep]
