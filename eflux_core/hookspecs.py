@@ -19,6 +19,10 @@ second registration of the same id is an error naming both plugins, and an unkno
 an error listing the known ones. The signature each implementation must have is given
 below and, as a typing Protocol, in `eflux_core.stages`.
 
+An implementation may carry a ``preflight(problem, options)`` attribute; the pipeline
+calls it for every selected stage before any stage runs, so a run that cannot succeed
+(a missing API key, an unreadable replay recording) fails at once with an input error.
+
 Stage implementations are pure: they receive values and return values. Events reach
 the outside world only through the observer hook `eflux_event`, which is where the MCAP
 recorder, the terminal reporter and the Zenoh publisher live.
@@ -26,7 +30,7 @@ recorder, the terminal reporter and the Zenoh publisher live.
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Any, Callable
+from typing import TYPE_CHECKING, Callable
 
 import pluggy
 

@@ -51,6 +51,7 @@ class PlanningResult:
     first_blocking: int | None = None  # V_1st
     stage_times: dict[str, float] = field(factory=dict)
     total_time: float = 0.0  # T_plan
+    tokens: int = 0  # N_tok, over every LLM exchange of the run
 
     @property
     def admissible(self) -> bool:
@@ -60,6 +61,8 @@ class PlanningResult:
         out = {"T_plan": round(self.total_time, 6), "N_att": float(self.attempts)}
         if self.first_blocking is not None:
             out["V_1st"] = float(self.first_blocking)
+        if self.tokens:
+            out["N_tok"] = float(self.tokens)
         return out
 
 
@@ -153,12 +156,24 @@ class Planner:
 
     # ---- Algorithm 1 --------------------------------------------------------------------
 
+    def preflight(self) -> None:
+        """Let every selected implementation reject the run before any work is done (a
+        missing API key, say): an implementation may carry a `preflight(problem, options)`
+        attribute that raises an EfluxError."""
+        for stage, impl in self.stages.items():
+            check = getattr(impl.function, "preflight", None) if impl is not None else None
+            if check is not None:
+                check(self.problem, self.options.get(impl.id, {}))
+
     def run(self) -> PlanningResult:
+        self.preflight()
         start = time.perf_counter()
         try:
             self._run()
         finally:
             self.result.total_time = time.perf_counter() - start
+            self.result.tokens = sum(e.payload.input_tokens + e.payload.output_tokens
+                                     for e in self.bus.events if e.kind == "llm_exchange")
         return self.result
 
     def _run(self) -> None:
