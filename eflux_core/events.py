@@ -60,6 +60,7 @@ class Event:
 
 def _builtin_kinds() -> dict[str, EventKind]:
     from .exchange import LlmExchange
+    from .execution import EpisodeResult, TeamCommand, TeamState
     from .path import CentroidPath
     from .plan import TimedPlan, WaypointPlan
     from .regions import EnvironmentRecords
@@ -83,6 +84,9 @@ def _builtin_kinds() -> dict[str, EventKind]:
         EventKind("llm_exchange", LlmExchange, "waypoints", title="LLM request and response"),
         EventKind("stage_failed", StageFailure, "run", title="Stage failure"),
         EventKind("run_finished", RunFinished, "run", title="Run finished"),
+        EventKind("team_state", TeamState, "simulation", title="Robot poses at a control step"),
+        EventKind("team_command", TeamCommand, "tracking", title="Tracker commands at a control step"),
+        EventKind("episode", EpisodeResult, "simulation", title="Episode result and metrics"),
     ]
     return {k.name: k for k in kinds}
 

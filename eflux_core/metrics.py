@@ -60,3 +60,62 @@ def min_pairwise_distance(positions: np.ndarray) -> np.ndarray:
     n = p.shape[-2]
     d = d + np.where(np.eye(n, dtype=bool), np.inf, 0.0)
     return d.min(axis=(-1, -2))
+
+
+# ---- execution metrics ----------------------------------------------------------------------
+
+
+def formation_similarity_error(positions: np.ndarray, nominal: np.ndarray,
+                               adjacency: np.ndarray) -> float:
+    """e_sim of an execution: the mean over samples (T, N, 2) of ||L^(t) - L^_nom||_F^2,
+    the whole team treated as one formation at every sample."""
+    return float(np.mean(shape_error(positions, nominal, adjacency)))
+
+
+def body_clearances(world, positions: np.ndarray, robot_radius: float) -> tuple[np.ndarray, np.ndarray]:
+    """Gap between each robot's body and the nearest obstacle or boundary (negative:
+    overlap), and the owner index of that nearest thing; positions (..., 2) -> (...)."""
+    p = np.asarray(positions, dtype=float)
+    clearance, owner = world.clearance(p.reshape(-1, 2))
+    return (clearance - robot_radius).reshape(p.shape[:-1]), owner.reshape(p.shape[:-1])
+
+
+def min_clearance(world, positions: np.ndarray, robot_radius: float) -> float:
+    """The smallest body-to-obstacle-or-boundary gap over all robots and samples."""
+    return float(body_clearances(world, positions, robot_radius)[0].min())
+
+
+def min_separation(positions: np.ndarray, robot_radius: float) -> float:
+    """The smallest body-to-body gap between two robots over all samples (T, N, 2)."""
+    p = np.asarray(positions, dtype=float)
+    if p.shape[-2] < 2:
+        return float("inf")
+    return float(min_pairwise_distance(p).min() - 2.0 * robot_radius)
+
+
+def solve_time_stats(solve_times: np.ndarray) -> dict[str, float]:
+    """Median, 95th percentile and largest MPC solve time, in milliseconds."""
+    t = np.asarray(solve_times, dtype=float).reshape(-1) * 1e3
+    if not len(t):
+        return {"solve_ms_median": 0.0, "solve_ms_p95": 0.0, "solve_ms_max": 0.0}
+    return {"solve_ms_median": float(np.median(t)), "solve_ms_p95": float(np.percentile(t, 95)),
+            "solve_ms_max": float(t.max())}
+
+
+def success_rate(successes) -> float:
+    """SR: the percentage of successful episodes."""
+    s = np.asarray(list(successes), dtype=bool)
+    return float(100.0 * s.mean()) if len(s) else 0.0
+
+
+def episode_metrics(times: np.ndarray, positions: np.ndarray, *, nominal: np.ndarray,
+                    adjacency: np.ndarray, success: bool, contacts: int) -> dict[str, float]:
+    """The paper's metrics of one episode from its samples: times (T,), positions (T, N, 2).
+    T_tr (the traversal time) is reported for a successful episode only."""
+    out = {"e_sim": formation_similarity_error(positions, nominal, adjacency),
+           "L_total": total_path_length(positions),
+           "T_end": float(times[-1]) if len(times) else 0.0,
+           "contacts": float(contacts)}
+    if success:
+        out["T_tr"] = out["T_end"]
+    return out

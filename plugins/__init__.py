@@ -10,4 +10,5 @@ BUILTIN_PLUGINS: tuple[str, ...] = (
     "eflux_plugins.ompl_path",
     "eflux_plugins.geometric_analysis",
     "eflux_plugins.geometric_validator",
+    "eflux_plugins.mpc_tracker",
 )

@@ -1,0 +1,342 @@
+"""The built-in tracker `mpc`: one nonlinear MPC per robot on unicycle kinematics.
+
+Each robot solves, at the control rate (10 Hz), a 12-step problem over its own states
+x_k = (p_k, θ_k) and controls u_k = (v_k, ω_k):
+
+    min  Σ_k  w_p ||p_k - r_k||² + w_θ (1 - cos(θ_k - θ^r_k))
+            + w_u ((v_k - v^r_k)² + ω_k²) + w_s ||u_k - u_{k-1}||²
+            + w_a Σ_e max(0, d_o - dist(p_k, e))² + w_a Σ_j max(0, d_n - ||p_k - q_j,k||)²
+    s.t. x_{k+1} = RK4(x_k, u_k),  |v| <= v_max,  |ω| <= ω_max,  |v_k - v_{k-1}| <= a_max Δt
+
+with multiple shooting. r_k, θ^r_k, v^r_k come from the robot's own reference; e are
+the nearest obstacle and boundary edges (exact point-segment distance, active within
+d_o = r + avoidance_range of the centre, i.e. avoidance_range of the body); q_j,k are
+the neighbours' latest broadcast positions, predicted to move with the team (shifted by
+the robot's own reference motion r_k - r(t)), active within d_n = 2r + avoidance_range.
+Treating neighbours as standing still instead would make every robot brake for the one
+ahead of it in a column. The avoidance is short range on purpose: the plan is already
+collision free, the term is redundancy against tracking errors.
+
+The cost is a sum of squares, so the NLP (a CasADi `nlpsol`, sqpmethod with qrqp) gets
+the Gauss-Newton Hessian 2JᵀJ: positive semi-definite by construction and as sparse as
+the stages, so no convexification is needed (3.8.2's eigen-clip convexification fails
+on this problem and regularization densifies the QP). It is built once per shape and
+shared by every tracker of that shape in the process; each tracker keeps its own warm
+start, the previous solution shifted by one step. A solve that fails, takes longer than
+Θ.tracking.late_after, or is given a non-finite state falls back to braking; the
+command says which.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from functools import lru_cache
+from typing import Any
+
+import numpy as np
+from attrs import frozen
+
+from eflux_core.execution import TrackerCommand
+from eflux_core.hookspecs import hookimpl
+
+#: Obstacle and boundary edges each MPC considers (the nearest ones).
+EDGE_SLOTS = 6
+#: Neighbours each MPC considers (the nearest ones).
+NEIGHBOUR_SLOTS = 7
+#: Where unused slots are put: far beyond any activation distance.
+FAR = 1.0e4
+#: Per-step reference values: x, y, cos θ, sin θ, v.
+REF_WIDTH = 5
+
+
+@hookimpl
+def eflux_register_trackers(register) -> None:
+    register("mpc", make_tracker,
+             "one nonlinear MPC per robot on unicycle kinematics (CasADi sqpmethod + qrqp), "
+             "soft short-range avoidance of obstacles and neighbours, braking fallback")
+
+
+def make_tracker(robot_id: str, problem, ctx=None) -> "MpcTracker":
+    return MpcTracker(robot_id, problem)
+
+
+# ---- the NLP, built once per shape ----------------------------------------------------------
+
+
+@frozen
+class MpcShape:
+    """What fixes the structure of the NLP; everything else is a parameter of the solve."""
+
+    horizon: int
+    dt: float
+    edge_slots: int
+    neighbour_slots: int
+    solver: str
+    max_iterations: int
+
+    @property
+    def n_w(self) -> int:
+        return 5 * self.horizon
+
+    @property
+    def n_p(self) -> int:
+        return 3 + 2 + 7 + 2 + REF_WIDTH * self.horizon + 4 * self.edge_slots + 2 * self.neighbour_slots
+
+
+def _unicycle_rk4(ca, x, u, dt):
+    def f(s):
+        return ca.vertcat(u[0] * ca.cos(s[2]), u[0] * ca.sin(s[2]), u[1])
+
+    k1 = f(x)
+    k2 = f(x + dt / 2 * k1)
+    k3 = f(x + dt / 2 * k2)
+    k4 = f(x + dt * k3)
+    return x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+
+
+def _segment_distance(ca, p, a, b):
+    ab = b - a
+    f = ca.fmin(ca.fmax(ca.dot(p - a, ab) / (ca.dot(ab, ab) + 1e-12), 0), 1)
+    d = p - a - f * ab
+    return ca.sqrt(ca.dot(d, d) + 1e-8)
+
+
+@lru_cache(maxsize=8)
+def build_solver(shape: MpcShape):
+    """The NLP solver for one shape. Variables stage by stage, w = [u_0, x_1, u_1, x_2,
+    ...] (5 per stage); x_0 is the measured state, a parameter. The cost is a sum of
+    squared residuals, so sqpmethod gets its Gauss-Newton Hessian 2 JᵀJ: positive
+    semi-definite by construction, sparse, and no convexification needed."""
+    import casadi as ca
+
+    n = shape.horizon
+    w = ca.SX.sym("w", shape.n_w)
+    p = ca.SX.sym("p", shape.n_p)
+    stages = ca.reshape(w, 5, n)
+    x0, u_prev = p[0:3], p[3:5]
+    wp, wh, wu, ws, wa, d_o, d_n = (ca.sqrt(p[5 + k]) if k < 5 else p[5 + k] for k in range(7))
+    ref_now = p[12:14]
+    offset = 14
+    ref = ca.reshape(p[offset:offset + REF_WIDTH * n], REF_WIDTH, n)
+    offset += REF_WIDTH * n
+    edges = ca.reshape(p[offset:offset + 4 * shape.edge_slots], 4, shape.edge_slots)
+    offset += 4 * shape.edge_slots
+    neighbours = ca.reshape(p[offset:offset + 2 * shape.neighbour_slots], 2, shape.neighbour_slots)
+
+    residuals, constraints = [], []
+    state, previous = x0, u_prev
+    for k in range(n):
+        uk, xk = stages[0:2, k], stages[2:5, k]
+        constraints += [xk - _unicycle_rk4(ca, state, uk, shape.dt), uk[0] - previous[0]]
+        pos = xk[0:2]
+        residuals += [wp * (pos - ref[0:2, k]),
+                      wh / math.sqrt(2) * ca.vertcat(ca.cos(xk[2]) - ref[2, k],
+                                                     ca.sin(xk[2]) - ref[3, k]),
+                      wu * ca.vertcat(uk[0] - ref[4, k], uk[1]),
+                      ws * (uk - previous)]
+        for e in range(shape.edge_slots):
+            gap = d_o - _segment_distance(ca, pos, edges[0:2, e], edges[2:4, e])
+            residuals.append(wa * ca.fmax(gap, 0))
+        drift = ref[0:2, k] - ref_now  # neighbours are predicted to move with the team
+        for j in range(shape.neighbour_slots):
+            diff = pos - neighbours[:, j] - drift
+            residuals.append(wa * ca.fmax(d_n - ca.sqrt(ca.dot(diff, diff) + 1e-8), 0))
+        state, previous = xk, uk
+    r = ca.vertcat(*residuals)
+    g = ca.vertcat(*constraints)
+    nlp = {"x": w, "p": p, "f": ca.dot(r, r), "g": g}
+    options = _solver_options(shape)
+    if shape.solver == "sqp":
+        jac = ca.jacobian(r, w)
+        lam_f, lam_g = ca.SX.sym("lam_f"), ca.SX.sym("lam_g", g.numel())
+        options["hess_lag"] = ca.Function(
+            "nlp_hess_l", [w, p, lam_f, lam_g], [2 * lam_f * ca.mtimes(jac.T, jac)],
+            ["x", "p", "lam_f", "lam_g"], ["hess_gamma_x_x"])
+    return ca.nlpsol("mpc", _PLUGIN[shape.solver], nlp, options)
+
+
+_PLUGIN = {"sqp": "sqpmethod", "ipopt": "ipopt", "fatrop": "fatrop"}
+
+
+def _solver_options(shape: MpcShape) -> dict[str, Any]:
+    quiet: dict[str, Any] = {"print_time": False, "error_on_fail": False}
+    if shape.solver == "sqp":
+        return {**quiet, "qpsol": "qrqp",
+                "qpsol_options": {"print_iter": False, "print_header": False,
+                                  "print_info": False, "error_on_fail": False},
+                "tol_du": 1e-4, "tol_pr": 1e-6,
+                "max_iter": shape.max_iterations, "print_header": False,
+                "print_iteration": False, "print_status": False}
+    if shape.solver == "ipopt":
+        return {**quiet, "ipopt": {"print_level": 0, "sb": "yes",
+                                   "max_iter": shape.max_iterations, "tol": 1e-6,
+                                   "warm_start_init_point": "yes"}}
+    return {**quiet, "fatrop": {"print_level": 0, "max_iter": shape.max_iterations}}
+
+
+# ---- one robot's tracker --------------------------------------------------------------------
+
+
+class MpcTracker:
+    """The MPC of one robot. It knows its reference, its own state and its neighbours'
+    broadcast positions, nothing else: the same object runs in the simulator and in a
+    tracker process on a robot."""
+
+    def __init__(self, robot_id: str, problem) -> None:
+        params = problem.params
+        self.robot_id = robot_id
+        self.tracking = params.tracking
+        self.limits = params.limits
+        self.radius = problem.team.robot_radius
+        self.dt = 1.0 / self.tracking.rate
+        team_size = len(problem.team.robot_ids)
+        self.shape = MpcShape(horizon=self.tracking.horizon, dt=self.dt,
+                              edge_slots=EDGE_SLOTS,
+                              neighbour_slots=max(1, min(NEIGHBOUR_SLOTS, team_size - 1)),
+                              solver=self.tracking.solver,
+                              max_iterations=self.tracking.max_iterations)
+        self.solver = build_solver(self.shape)
+        self.edges_a, self.edges_b = _edges(problem)
+        self.reference = None
+        self.u_prev = np.zeros(2)
+        self._warm: dict[str, np.ndarray] | None = None
+        self._weights = np.array([
+            self.tracking.position_weight, self.tracking.heading_weight,
+            self.tracking.control_weight, self.tracking.smoothness_weight,
+            self.tracking.avoidance_weight,
+            self.radius + self.tracking.avoidance_range,
+            2 * self.radius + self.tracking.avoidance_range])
+        n = self.shape.horizon
+        v, w, dv = self.limits.v_max, self.limits.omega_max, self.limits.a_max * self.dt
+        self._lbx = np.tile([-v, -w, -np.inf, -np.inf, -np.inf], n)
+        self._ubx = np.tile([v, w, np.inf, np.inf, np.inf], n)
+        self._lbg = np.tile([0.0, 0.0, 0.0, -dv], n)
+        self._ubg = np.tile([0.0, 0.0, 0.0, dv], n)
+        self.solves = 0
+        self.fallbacks = 0
+
+    # ---- Tracker protocol ---------------------------------------------------------------
+
+    def set_reference(self, times: np.ndarray, positions: np.ndarray) -> None:
+        from eflux_core.reference import Reference
+
+        self.reference = Reference.from_stations(times, positions)
+        self._warm = None
+
+    def step(self, t: float, state: np.ndarray, neighbours: np.ndarray) -> TrackerCommand:
+        if self.reference is None:
+            raise RuntimeError(f"tracker {self.robot_id}: step() before set_reference()")
+        state = np.asarray(state, dtype=float).reshape(3)
+        if not np.isfinite(state).all():
+            self._warm = None
+            return self._brake("failed", 0.0, 0, "non-finite state")
+        p = self._parameters(t, state, np.asarray(neighbours, dtype=float).reshape(-1, 2))
+        x0, lam_x0, lam_g0 = self._initial_guess(t, state)
+        start = time.perf_counter()
+        try:
+            sol = self.solver(x0=x0, p=p, lbx=self._lbx, ubx=self._ubx, lbg=self._lbg,
+                              ubg=self._ubg, lam_x0=lam_x0, lam_g0=lam_g0)
+            stats = self.solver.stats()
+        except RuntimeError as exc:  # CasADi raises on NaN in its evaluations
+            self._warm = None
+            return self._brake("failed", time.perf_counter() - start, 0, str(exc).splitlines()[0])
+        elapsed = time.perf_counter() - start
+        self.solves += 1
+        iterations = int(stats.get("iter_count", 0))
+        w = np.asarray(sol["x"]).reshape(-1)
+        if not stats.get("success", False) or not np.isfinite(w).all():
+            self._warm = None
+            return self._brake("failed", elapsed, iterations, str(stats.get("return_status", "")))
+        self._warm = {"w": w, "lam_x": np.asarray(sol["lam_x"]).reshape(-1),
+                      "lam_g": np.asarray(sol["lam_g"]).reshape(-1)}
+        if elapsed > self.tracking.late_after:
+            return self._brake("late", elapsed, iterations, f"solve took {elapsed * 1e3:.1f} ms")
+        v, omega = float(w[0]), float(w[1])
+        self.u_prev = np.array([v, omega])
+        return TrackerCommand(v=v, omega=omega, status="ok", solve_time=elapsed,
+                              iterations=iterations)
+
+    # ---- pieces -------------------------------------------------------------------------
+
+    def _brake(self, status: str, elapsed: float, iterations: int, note: str) -> TrackerCommand:
+        """Decelerate at a_max along the current heading, no turning."""
+        self.fallbacks += 1
+        v = float(self.u_prev[0])
+        v = math.copysign(max(abs(v) - self.limits.a_max * self.dt, 0.0), v)
+        self.u_prev = np.array([v, 0.0])
+        return TrackerCommand(v=v, omega=0.0, status=status, solve_time=elapsed,
+                              iterations=iterations, note=note)
+
+    def horizon_times(self, t: float) -> np.ndarray:
+        return t + self.dt * np.arange(1, self.shape.horizon + 1)
+
+    def _reference_rows(self, t: float) -> np.ndarray:
+        positions, headings, speeds = self.reference.sample(self.horizon_times(t))
+        return np.column_stack([positions, np.cos(headings), np.sin(headings), speeds])
+
+    def _parameters(self, t: float, state: np.ndarray, neighbours: np.ndarray) -> np.ndarray:
+        return np.concatenate([state, self.u_prev, self._weights, self.reference.position(t),
+                               self._reference_rows(t).reshape(-1),
+                               self._nearest_edges(state[:2]).reshape(-1),
+                               self._nearest_neighbours(state[:2], neighbours).reshape(-1)])
+
+    def _nearest_edges(self, position: np.ndarray) -> np.ndarray:
+        from eflux_core.geometry import point_segment_distance
+
+        slots = np.full((self.shape.edge_slots, 4), FAR)
+        a, b = self.edges_a, self.edges_b
+        d = point_segment_distance(position[None, :], a, b)[0]
+        k = np.argsort(d)[: self.shape.edge_slots]
+        slots[: len(k), 0:2] = a[k]
+        slots[: len(k), 2:4] = b[k]
+        return slots
+
+    def _nearest_neighbours(self, position: np.ndarray, neighbours: np.ndarray) -> np.ndarray:
+        slots = np.full((self.shape.neighbour_slots, 2), FAR)
+        finite = neighbours[np.isfinite(neighbours).all(axis=1)]
+        if len(finite):
+            d = np.linalg.norm(finite - position, axis=1)
+            k = np.argsort(d)[: self.shape.neighbour_slots]
+            slots[: len(k)] = finite[k]
+        return slots
+
+    def _initial_guess(self, t: float, state: np.ndarray):
+        """The previous solution shifted by one step, or a guess from the reference."""
+        n = self.shape.horizon
+        if self._warm is not None:
+            w = _shift(self._warm["w"], 5).reshape(n, 5)
+            w[-1, 2:] = _unicycle_step(w[-2, 2:], w[-1, :2], self.dt)
+            return (w.reshape(-1), _shift(self._warm["lam_x"], 5),
+                    _shift(self._warm["lam_g"], 4))
+        rows = self._reference_rows(t)
+        heading = state[2] + np.unwrap(_wrap(np.arctan2(rows[:, 3], rows[:, 2]) - state[2]))
+        guess = np.column_stack([rows[:, 4], np.zeros(n), rows[:, 0:2], heading])
+        return guess.reshape(-1), np.zeros(self.shape.n_w), np.zeros(4 * n)
+
+
+def _unicycle_step(x: np.ndarray, u: np.ndarray, dt: float) -> np.ndarray:
+    """Exact unicycle motion over dt, to extend a shifted warm start by one step."""
+    theta = x[2] + u[1] * dt
+    if abs(u[1]) < 1e-9:
+        return np.array([x[0] + u[0] * dt * math.cos(x[2]), x[1] + u[0] * dt * math.sin(x[2]), theta])
+    r = u[0] / u[1]
+    return np.array([x[0] + r * (math.sin(theta) - math.sin(x[2])),
+                     x[1] - r * (math.cos(theta) - math.cos(x[2])), theta])
+
+
+def _edges(problem) -> tuple[np.ndarray, np.ndarray]:
+    """Start and end points (E, 2) of every obstacle edge and boundary edge."""
+    polygons = [o.array for o in problem.obstacles] + [problem.workspace.array]
+    a = np.concatenate(polygons)
+    b = np.concatenate([np.roll(v, -1, axis=0) for v in polygons])
+    return a, b
+
+
+def _shift(values: np.ndarray, width: int) -> np.ndarray:
+    v = values.reshape(-1, width)
+    return np.vstack([v[1:], v[-1:]]).reshape(-1)
+
+
+def _wrap(angle: np.ndarray) -> np.ndarray:
+    return (angle + np.pi) % (2 * np.pi) - np.pi
