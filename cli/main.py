@@ -45,16 +45,30 @@ def build_parser(registry=None) -> argparse.ArgumentParser:
         prog="eflux", description=DESCRIPTION, epilog=EPILOG,
         formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--version", action="version", version=f"eflux {__version__}")
-    parser.add_argument("-v", "--verbose", action="count", default=0,
-                        help="more detail: stage progress (-v), dependency logs such as OMPL's (-vv)")
-    parser.add_argument("-q", "--quiet", action="store_true",
-                        help="only errors and the final result")
+    _add_output_options(parser, argparse.SUPPRESS)
+    parser.set_defaults(verbose=0, quiet=False)
     subparsers = parser.add_subparsers(dest="command", metavar="COMMAND")
     for module in BUILTIN_COMMANDS:
         module.add_to(subparsers)
     if registry is not None:
         _add_plugin_commands(registry, subparsers)
+    _add_to_subcommands(subparsers)
     return parser
+
+
+def _add_output_options(parser: argparse.ArgumentParser, default) -> None:
+    parser.add_argument("-v", "--verbose", action="count", default=default,
+                        help="more detail: stage progress (-v), dependency logs such as OMPL's (-vv)")
+    parser.add_argument("-q", "--quiet", action="store_true", default=default,
+                        help="only errors and the final result")
+
+
+def _add_to_subcommands(subparsers) -> None:
+    """-v and -q work after the command too (`eflux plan X -q`)."""
+    for sub in subparsers.choices.values():
+        _add_output_options(sub, argparse.SUPPRESS)
+        for action in sub._subparsers._group_actions if sub._subparsers else ():
+            _add_to_subcommands(action)
 
 
 def _add_plugin_commands(registry, subparsers) -> None:

@@ -293,6 +293,31 @@ class World:
             hit_b[rows] = np.where(closer_b, owner, hit_b[rows])
         return forward, backward, hit_f, hit_b
 
+    def ray_pairs(self, points: np.ndarray, directions: np.ndarray, max_range: float
+                  ) -> tuple[np.ndarray, np.ndarray]:
+        """Like `line_hits`, but each point (P, 2) has its own line direction (P, 2):
+        first-hit distance forward and backward (P,), capped at max_range."""
+        p = np.asarray(points, dtype=float).reshape(-1, 2)
+        u = np.asarray(directions, dtype=float).reshape(-1, 2)
+        forward, backward = np.full(len(p), float(max_range)), np.full(len(p), float(max_range))
+        sources = [poly for poly in self.polygons] + [None]
+        near = self._center_bound(p) < max_range if self.polygons else None
+        for k, poly in enumerate(sources):
+            ea, eb = (self.boundary_a, self.boundary_b) if poly is None else (poly.a, poly.b)
+            rows = np.arange(len(p)) if poly is None else np.flatnonzero(near[:, k])
+            if not rows.size:
+                continue
+            e = eb - ea                                               # (E, 2)
+            rel = ea[None] - p[rows, None]                            # (R, E, 2)
+            denom = _cross2(u[rows, None], e[None])                   # (R, E)
+            with np.errstate(divide="ignore", invalid="ignore"):
+                t = _cross2(rel, e[None]) / denom
+                f = _cross2(rel, u[rows, None]) / denom
+            valid = (np.abs(denom) > 1e-12) & (f >= 0) & (f <= 1)
+            forward[rows] = np.minimum(forward[rows], np.where(valid & (t >= 0), t, np.inf).min(axis=1))
+            backward[rows] = np.minimum(backward[rows], np.where(valid & (t <= 0), -t, np.inf).min(axis=1))
+        return forward, backward
+
     # ---- shapely views ------------------------------------------------------------------
 
     @cached_property

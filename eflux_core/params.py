@@ -63,7 +63,7 @@ class AnalysisParams:
                            minimum=2)
     ray_range: float = param(5.0, "rays see this far each way; wider corridors count as this wide",
                              unit="m", exclusive_minimum=0)
-    cross_section_range: float = param(4.0, "how far each side of γ the lateral free-space profile "
+    cross_section_range: float = param(5.0, "how far each side of γ the lateral free-space profile "
                                        "of a narrow region reaches", unit="m", exclusive_minimum=0)
     context_radius: float = param(1.5, "obstacles this close to a narrow region, but not bounding "
                                   "it, are listed as its context", unit="m", minimum=0)
@@ -77,7 +77,7 @@ class AnalysisParams:
 class StrategyParams:
     """Stage II: choosing and scheduling adaptations."""
 
-    max_distortion: float = param(1.0, "largest formation-shape error e_sim a connected deformation "
+    max_distortion: float = param(0.3, "largest formation-shape error e_sim a connected deformation "
                                   "may cause before reconfiguration is preferred where channels "
                                   "exist", minimum=0)
     lead_in: float = param(1.5, "distance before a narrow region over which the team adapts",

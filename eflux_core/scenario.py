@@ -45,7 +45,7 @@ def resolve(ref: str | Path) -> Path:
             raise ScenarioError(f"{path} is a directory; give a scenario .toml file")
         return path
     candidate = builtin_dir() / (str(ref) + BUILTIN_SUFFIX)
-    if path.suffix == "" and candidate.exists():
+    if candidate.exists():
         return candidate
     names = builtin_names()
     near = difflib.get_close_matches(str(ref), names, n=1)

@@ -10,5 +10,10 @@ BUILTIN_PLUGINS: tuple[str, ...] = (
     "eflux_plugins.ompl_path",
     "eflux_plugins.geometric_analysis",
     "eflux_plugins.geometric_validator",
+    "eflux_plugins.geometric_scene",
+    "eflux_plugins.geometric_strategy",
+    "eflux_plugins.geometric_waypoints",
+    "eflux_plugins.casadi_refiner",
+    "eflux_plugins.synchronized_timing",
     "eflux_plugins.mpc_tracker",
 )

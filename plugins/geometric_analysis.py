@@ -24,7 +24,8 @@ from eflux_core.path import CentroidPath
 from eflux_core.regions import Channel, CrossSection, EnvironmentRecords, NarrowRegion
 from eflux_core.stages import StageContext
 
-TREND_WINDOW = 1.0  # m of γ before a region included when fitting its width trend
+MIN_TREND_RUN = 0.3  # m from a region's start to its narrowest point before a trend is fitted
+WIDTH_TIE = 1e-3     # m: widths this close to the minimum count as the minimum
 
 
 @hookimpl
@@ -120,7 +121,7 @@ def _region(k: int, run: tuple[int, int], problem: Problem, path: CentroidPath, 
     s, q, widths, margins = m.s, m.q, m.widths, m.margins
     first, last = run
     rows = np.arange(first, last + 1)
-    at_min = rows[np.argmin(widths[rows])]
+    at_min = narrowest(rows, widths)
     left, right = bounding_obstacles(world, path, s[rows], q[rows], m.clearance[rows],
                                      m.owner[rows], m.positions[rows], team.clearance)
     w = float(widths[at_min])
@@ -143,6 +144,14 @@ def _region(k: int, run: tuple[int, int], problem: Problem, path: CentroidPath, 
         gap_to_next=None, relation_to_next=None,
         cross_section=cross_section(world, path, float(s[at_min]), params.cross_section_range,
                                     team.separation))
+
+
+def narrowest(rows: np.ndarray, widths: np.ndarray) -> int:
+    """The middle of the stretch where the width is at its minimum (a corridor is as
+    narrow all along; its middle, not its mouth, is where to take the cross-section)."""
+    w = widths[rows]
+    at = rows[w <= w.min() + WIDTH_TIE]
+    return int(at[len(at) // 2])
 
 
 def bounding_obstacles(world: World, path: CentroidPath, s: np.ndarray, q: np.ndarray,
@@ -180,12 +189,12 @@ def context_obstacles(world: World, q: np.ndarray, bounding: tuple[str, ...],
 
 
 def width_trend(s: np.ndarray, widths: np.ndarray, first: int, at_min: int) -> float:
-    """Slope of the corridor width from TREND_WINDOW before the region to its narrowest
-    point: negative when the passage narrows on the way in (a funnel)."""
-    lo = int(np.searchsorted(s, s[first] - TREND_WINDOW))
-    if at_min - lo < 2:
+    """Slope of the corridor width from the region's start to its narrowest point:
+    negative when the passage narrows on the way in (gently for a funnel, steeply at
+    the mouth of a corridor)."""
+    if s[at_min] - s[first] < MIN_TREND_RUN:
         return 0.0
-    return float(np.polyfit(s[lo:at_min + 1], widths[lo:at_min + 1], 1)[0])
+    return float(np.polyfit(s[first:at_min + 1], widths[first:at_min + 1], 1)[0])
 
 
 def cross_section(world: World, path: CentroidPath, s: float, half_range: float,

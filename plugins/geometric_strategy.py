@@ -1,0 +1,307 @@
+"""Adaptation strategy plugin `geometric` (Stage II, deterministic): C -> A.
+
+The paper's decision rule, made exact. Neighbouring regions that are `continuous` form
+one adaptation, so the team does not adapt and recover back and forth; `progressive`
+neighbours are chained (the shape changes from one to the next without recovering).
+For each adaptation, with w^safe the safe width of its narrowest region:
+
+1. deformation is the default. The candidates, least distorting first: shift the nominal
+   formation sideways inside γ's channel (scale 1); scale it uniformly; compress it
+   laterally (stretching it along γ just enough to keep 2(r+δ) between robots; sheared
+   in a chicane); a single-file line. Connected deformation is width-admissible when
+   w^safe >= 2r; a candidate fits when its footprint is at most w^safe minus the slack.
+2. the first candidate that fits is kept if its shape error e_sim is at most
+   Θ.strategy.max_distortion.
+3. otherwise, where the region is a dual bypass (traversable channels on both sides of
+   one obstacle), the team reconfigures: a parallel split, robots grouped by the channel
+   nearest their lateral slot, each subgroup deformed to fit its channel (a hybrid split
+   when a subgroup must go single file), merging behind the obstacle.
+4. otherwise the fitting deformation is kept anyway (a line always fits along γ, whose
+   clearance is r + δ).
+
+Funnels get progressive scaling: the hold starts at the narrowest point, so the shape
+shrinks along with the passage. Each adaptation is scheduled with Θ.strategy.lead_in
+before and Θ.strategy.recovery after the region, plus the extra length of the adapted
+shape, so it is held whenever any robot is in the region.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from attrs import frozen
+
+from eflux_core.errors import PlanningFailed
+from eflux_core.hookspecs import hookimpl
+from eflux_core.regions import Channel, NarrowRegion
+from eflux_core.scene import RegionContext
+from eflux_core.shapes import deformed, distortion, footprint_width
+from eflux_core.stages import StageContext, StrategyRequest
+from eflux_core.strategy import (Adaptation, AdaptationStrategy, Deformation, Reconfiguration,
+                                 Subgroup)
+
+from .geometric_scene import bypass_channels, path_channel
+
+CHICANE_SHEAR = 0.4  # shear factor tried in chicanes
+
+
+@hookimpl
+def eflux_register_adaptation_strategies(register) -> None:
+    register("geometric", adapt, description="deterministic Stage II: the paper's decision rule")
+
+
+@frozen
+class Cluster:
+    """Neighbouring regions handled by one adaptation."""
+
+    regions: tuple[NarrowRegion, ...]
+    contexts: tuple[RegionContext, ...]
+
+    @property
+    def start(self) -> float:
+        return self.regions[0].arc_range[0]
+
+    @property
+    def end(self) -> float:
+        return self.regions[-1].arc_range[1]
+
+    @property
+    def binding(self) -> NarrowRegion:
+        return min(self.regions, key=lambda r: r.safe_width)
+
+    @property
+    def ids(self) -> tuple[str, ...]:
+        return tuple(r.id for r in self.regions)
+
+    def context(self, region: NarrowRegion) -> RegionContext:
+        return self.contexts[self.regions.index(region)]
+
+
+def adapt(request: StrategyRequest, ctx: StageContext) -> AdaptationStrategy:
+    problem, records, scene = request.problem, request.records, request.scene
+    params = ctx.params.strategy
+    trace = [f"path: γ {request.path.length:.2f} m, {len(records.regions)} narrow region(s); "
+             f"W_nom {problem.team.nominal_width():.2f} m, 2r {2 * problem.team.robot_radius:.2f} m"]
+    clusters = cluster_regions(records.regions, scene.regions)
+    if any(len(c.regions) > 1 for c in clusters):
+        trace.append("grouping: " + "; ".join("+".join(c.ids) for c in clusters if len(c.regions) > 1)
+                     + " are continuous and adapt once")
+    adaptations = [plan_cluster(k, cluster, problem, params, request.path.length, trace)
+                   for k, cluster in enumerate(clusters)]
+    adaptations = chain_progressive(adaptations, clusters)
+    checks = consistency_checks(adaptations, records.regions, problem.team.robot_ids)
+    return AdaptationStrategy(adaptations=adaptations, trace=trace, checks=checks)
+
+
+def cluster_regions(regions, contexts) -> list[Cluster]:
+    clusters: list[list[int]] = []
+    for k, region in enumerate(regions):
+        if clusters and regions[k - 1].relation_to_next == "continuous":
+            clusters[-1].append(k)
+        else:
+            clusters.append([k])
+    return [Cluster(tuple(regions[i] for i in c), tuple(contexts[i] for i in c)) for c in clusters]
+
+
+# ---- one adaptation ---------------------------------------------------------------------------
+
+
+def plan_cluster(k: int, cluster: Cluster, problem, params, length: float,
+                 trace: list[str]) -> Adaptation:
+    team = problem.team
+    offsets = team.formation.array
+    binding = cluster.binding
+    pattern = cluster.context(binding).pattern
+    limit = binding.safe_width - params.width_slack
+    options = deformation_candidates(offsets, binding, pattern, team, params)
+    fitting = [(d, shape, e) for d, shape, e in options if footprint_width(shape, team.robot_radius) <= limit + 1e-9]
+    note = (f"{'+'.join(cluster.ids)}: {pattern.replace('_', ' ')}, w^safe {binding.safe_width:.2f} m "
+            f"(ρ {binding.width_ratio:.2f})")
+    tried = ", ".join(f"{d.mode} e_sim {e:.3f}" for d, _, e in fitting) or "none fits"
+    if fitting and fitting[0][2] <= params.max_distortion:
+        chosen = fitting[0]
+        trace.append(f"{note}; candidates {tried}; keep the connected {chosen[0].mode} "
+                     f"(e_sim {chosen[2]:.3f} <= {params.max_distortion:.2f})")
+        return deformation_adaptation(k, cluster, chosen, offsets, pattern, params, length)
+    lanes = bypass_channels(binding, team.separation)
+    if lanes:
+        trace.append(f"{note}; candidates {tried}; the connected shape would distort too much "
+                     f"and {len(lanes)} channels pass the obstacle: split")
+        return reconfiguration_adaptation(k, cluster, lanes, problem, params, length, trace)
+    if not fitting:
+        raise PlanningFailed(f"no connected deformation fits {'+'.join(cluster.ids)} (w^safe "
+                             f"{binding.safe_width:.2f} m) and it offers no bypass channels")
+    chosen = fitting[-1]
+    trace.append(f"{note}; candidates {tried}; no bypass channels, so keep the {chosen[0].mode} "
+                 f"despite e_sim {chosen[2]:.3f}")
+    return deformation_adaptation(k, cluster, chosen, offsets, pattern, params, length)
+
+
+def deformation_candidates(offsets: np.ndarray, region: NarrowRegion, pattern: str, team,
+                           params) -> list[tuple[Deformation, np.ndarray, float]]:
+    """(deformation, held offsets, e_sim) for each mode that keeps the separation, least
+    distorting first; the lateral bias centres the shape in γ's channel where needed."""
+    r = team.robot_radius
+    target = min(team.nominal_width(), region.safe_width - params.width_slack)
+    modes = [("scale", "both", team.nominal_width(), 0.0), ("scale", "both", target, 0.0),
+             ("compress", "lateral", target, 0.0)]
+    if pattern == "chicane":
+        turn = np.sign(region.heading_change) or 1.0
+        modes.append(("shear", "lateral", target, -turn * CHICANE_SHEAR))
+    modes.append(("line", "lateral", 2 * r, 0.0))
+    out = []
+    adjacency = team.formation.adjacency
+    for mode, axis, width, shear in modes:
+        trial = Deformation(mode=mode, axis=axis, target_width=round(width, 6), shear=shear)
+        shape = deformed(offsets, trial, r, team.separation)
+        if shape is None:
+            continue
+        bias = lateral_bias(path_channel(region), footprint_width(shape, r), team.safety_margin,
+                            params.width_slack)
+        trial = Deformation(mode=mode, axis=axis, target_width=round(footprint_width(shape, r), 6),
+                            lateral_bias=round(bias, 6), shear=shear)
+        out.append((trial, shape, distortion(offsets, shape, adjacency)))
+    return out
+
+
+def lateral_bias(channel: Channel | None, width: float, margin: float, slack: float) -> float:
+    """The smallest sideways shift that puts a footprint of `width` inside the channel with
+    the safety margin on both sides (0 if it already fits)."""
+    if channel is None:
+        return 0.0
+    lo = channel.offset_min + margin + slack + width / 2
+    hi = channel.offset_max - margin - slack - width / 2
+    if lo > hi:  # too wide for the channel: centring it is the best it can do
+        return float(channel.center_offset)
+    return float(np.clip(0.0, lo, hi))
+
+
+def _extent(shape: np.ndarray) -> tuple[float, float]:
+    """How far the shape reaches ahead of and behind its centre along γ."""
+    return float(shape[:, 0].max()), float(-shape[:, 0].min())
+
+
+def deformation_adaptation(k: int, cluster: Cluster, chosen, offsets: np.ndarray, pattern: str,
+                           params, length: float) -> Adaptation:
+    deformation, shape, e = chosen
+    front_nom, back_nom = _extent(offsets)
+    front, back = _extent(shape)
+    s_hold = cluster.start + front_nom - front
+    if pattern == "funnel":
+        s_hold = max(s_hold, cluster.binding.min_width_s - front)
+    s_release = cluster.end - back_nom + back
+    s_hold, s_release = min(s_hold, s_release), max(s_hold, s_release)
+    s_begin = max(0.0, s_hold - params.lead_in - (front - front_nom if front > front_nom else 0.0))
+    s_end = min(length, s_release + params.recovery + max(back - back_nom, 0.0))
+    return Adaptation(id=f"A{k + 1}", regions=cluster.ids, kind="deformation",
+                      s_begin=round(s_begin, 6), s_hold=round(max(s_hold, s_begin), 6),
+                      s_release=round(min(s_release, s_end), 6), s_end=round(s_end, 6),
+                      deformation=deformation,
+                      rationale=f"{deformation.mode} to a {deformation.target_width:.2f} m footprint "
+                                f"(bias {deformation.lateral_bias:+.2f} m), e_sim {e:.3f}")
+
+
+def reconfiguration_adaptation(k: int, cluster: Cluster, lanes: list[Channel], problem, params,
+                               length: float, trace: list[str]) -> Adaptation:
+    team = problem.team
+    offsets = team.formation.array
+    if len(lanes) > 2:  # keep γ's lane and its wider neighbour
+        own = path_channel(cluster.binding)
+        others = sorted((c for c in lanes if c is not own), key=lambda c: -c.width)
+        lanes = sorted([own, others[0]], key=lambda c: c.offset_min)
+    groups = split_by_lane(offsets, lanes)
+    subgroups, hybrid = [], False
+    for g, (lane, members) in enumerate(zip(lanes, groups)):
+        ids = tuple(team.robot_ids[i] for i in members)
+        local = subgroup_deformation(offsets[members], lane, team, params)
+        hybrid = hybrid or (local is not None and local.mode == "line")
+        subgroups.append(Subgroup(id=f"G{g + 1}", robots=ids, channel_offset=round(lane.center_offset, 6),
+                                  channel_width=round(lane.width, 6), order=0, deformation=local))
+    split = "hybrid" if hybrid else "parallel"
+    trace.append(f"{'+'.join(cluster.ids)}: {split} split " + "; ".join(
+        f"{s.id} {','.join(s.robots)} through the {s.channel_width:.2f} m channel at "
+        f"{s.channel_offset:+.2f} m" + (f" as a {s.deformation.mode}" if s.deformation else "")
+        for s in subgroups))
+    s_begin = max(0.0, cluster.start - params.lead_in)
+    s_end = min(length, cluster.end + params.recovery)
+    return Adaptation(id=f"A{k + 1}", regions=cluster.ids, kind="reconfiguration",
+                      s_begin=round(s_begin, 6), s_hold=round(max(cluster.start, s_begin), 6),
+                      s_release=round(min(cluster.end, s_end), 6), s_end=round(s_end, 6),
+                      reconfiguration=Reconfiguration(split=split, subgroups=subgroups),
+                      rationale=f"{split} split into {len(subgroups)} subgroups around "
+                                f"{_splitting_obstacle(lanes)}, merging at s {s_end:.2f} m")
+
+
+def split_by_lane(offsets: np.ndarray, lanes: list[Channel]) -> list[np.ndarray]:
+    """Robot indices per lane (lanes right to left): robots ordered by their lateral slot,
+    shared in proportion to the lanes' widths, at least one each."""
+    order = np.argsort(offsets[:, 1], kind="stable")  # right to left
+    widths = np.array([lane.width for lane in lanes])
+    counts = np.maximum(1, np.round(len(order) * widths / widths.sum()).astype(int))
+    while counts.sum() > len(order):
+        counts[np.argmax(counts)] -= 1
+    while counts.sum() < len(order):
+        counts[np.argmax(widths - counts)] += 1
+    return np.split(order, np.cumsum(counts)[:-1])
+
+
+def subgroup_deformation(offsets: np.ndarray, lane: Channel, team, params) -> Deformation | None:
+    """None if the subgroup fits its lane as it is, else the least distorting fitting shape."""
+    local = offsets - offsets.mean(axis=0)
+    limit = lane.width - 2 * team.safety_margin - params.width_slack
+    if footprint_width(local, team.robot_radius) <= limit:
+        return None
+    for mode in ("compress", "line"):
+        width = limit if mode == "compress" else 2 * team.robot_radius
+        trial = Deformation(mode=mode, axis="lateral", target_width=round(width, 6))
+        shape = deformed(local, trial, team.robot_radius, team.separation)
+        if shape is not None and footprint_width(shape, team.robot_radius) <= limit + 1e-9:
+            return trial
+    return Deformation(mode="line", axis="lateral", target_width=round(2 * team.robot_radius, 6))
+
+
+def _splitting_obstacle(lanes: list[Channel]) -> str:
+    return lanes[0].left_obstacle if len(lanes) > 1 else "the obstacle"
+
+
+# ---- schedule and checks ---------------------------------------------------------------------
+
+
+def chain_progressive(adaptations: list[Adaptation], clusters: list[Cluster]) -> list[Adaptation]:
+    """Progressive neighbours change shape from one to the next without recovering: the
+    first's release window becomes the second's lead-in."""
+    import attrs
+
+    out = list(adaptations)
+    for k in range(len(out) - 1):
+        if clusters[k].regions[-1].relation_to_next != "progressive":
+            continue
+        if "reconfiguration" in (out[k].kind, out[k + 1].kind):
+            continue
+        a, b = out[k], out[k + 1]
+        if b.s_hold <= a.s_release:
+            continue
+        out[k] = attrs.evolve(a, s_end=b.s_hold)
+        out[k + 1] = attrs.evolve(b, s_begin=a.s_release)
+    return out
+
+
+def consistency_checks(adaptations: list[Adaptation], regions, robot_ids) -> list[str]:
+    covered = [r for a in adaptations for r in a.regions]
+    missing = sorted({r.id for r in regions} - set(covered))
+    if missing or len(covered) != len(set(covered)):
+        raise PlanningFailed(f"the strategy does not cover every narrow region exactly once "
+                             f"(missing {missing})")
+    for a in adaptations:
+        if not a.s_begin <= a.s_hold <= a.s_release <= a.s_end:
+            raise PlanningFailed(f"adaptation {a.id} is scheduled out of order")
+        if a.reconfiguration is not None:
+            members = sorted(r for g in a.reconfiguration.subgroups for r in g.robots)
+            if members != sorted(robot_ids):
+                raise PlanningFailed(f"the subgroups of {a.id} do not partition the team")
+    checks = [f"all {len(regions)} narrow region(s) covered exactly once",
+              "every adaptation begins, holds, releases and ends in order"]
+    splits = [a for a in adaptations if a.reconfiguration is not None]
+    if splits:
+        checks.append(f"{len(splits)} split(s): subgroups partition the team and merge by "
+                      + ", ".join(f"s {a.s_end:.2f} m" for a in splits))
+    return checks

@@ -1,0 +1,435 @@
+"""Waypoint generation plugin `geometric` (Stage III, deterministic): A -> Π.
+
+Synchronized stations every Θ.waypoints.station_spacing along γ. At each station every
+robot's position is the nominal formation, placed on γ and turned with γ's smoothed
+heading, blended with the shape each active adaptation holds there (smoothstep ramps
+over its lead-in and recovery):
+
+- a deformation places its held offsets rigidly (scale, compress, shear, with the lateral
+  bias) or, for a line, in single file along γ itself so the file bends with the path;
+- a reconfiguration moves each subgroup along its own channel path, planned with the
+  selected path planner from the split point to the merge point with the other channels
+  gated off, all subgroups kept in step by arc-length fraction, each deformed inside its
+  channel as A says; a sequential split makes later subgroups trail along γ.
+
+Robots keep their slots: the line orders them front to back and left to right, subgroups
+take robots by lateral slot, so paths do not cross when the shape changes.
+
+Retries (Algorithm 1): the feedback buffer H says where earlier attempts had blocking
+violations. Each adaptation covering one is escalated (longer lead-in and recovery, a
+narrower target, the next mode on the ladder scale -> compress -> line, a wider line);
+violations outside every adaptation get a local patch. In full-replan mode every
+adaptation is escalated; in local-fix mode only the ones that failed.
+"""
+
+from __future__ import annotations
+
+import math
+from functools import cached_property
+
+import attrs
+import numpy as np
+from attrs import frozen
+
+from eflux_core.errors import NoPathFound
+from eflux_core.hookspecs import hookimpl
+from eflux_core.model import Obstacle, Problem
+from eflux_core.path import CentroidPath
+from eflux_core.plan import WaypointPlan
+from eflux_core.shapes import LINE_SLACK, deformed, line_offsets
+from eflux_core.stages import PathQuery, StageContext, WaypointRequest
+from eflux_core.strategy import Adaptation, Deformation, Subgroup
+
+HEADING_WINDOW = 1.0   # m of γ averaged for the formation's heading
+TURN_IN = 1.0          # m over which the team turns from its start heading onto γ
+LADDER = ("scale", "compress", "line")
+GATE_THICKNESS = 0.1   # m, the bar that closes a channel to a subgroup's path planner
+FIT_SLACK = 0.03       # m beyond r + δ kept when shifting a shape sideways
+FIT_RANGE = 4.0        # m looked across γ for room to shift into
+FIT_SMOOTHING = 1.2    # m of γ over which the sideways shift is averaged
+SUBGROUP_RAMP = 0.5    # fraction of the lead-in a subgroup uses to deform in its channel
+
+
+@hookimpl
+def eflux_register_waypoint_generators(register) -> None:
+    register("geometric", generate, description="deterministic Stage III: blended adapted shapes along γ")
+
+
+def generate(request: WaypointRequest, ctx: StageContext) -> WaypointPlan:
+    problem, path = request.problem, request.path
+    s = station_arc_lengths(path.length, ctx.params.waypoints.station_spacing)
+    adaptations, note = tuned_adaptations(request, s)
+    frame = Frame(path, problem)
+    ids = problem.team.robot_ids
+    placed = [(a, _place(a, frame, s, problem, ctx)) for a in adaptations]
+    x = _blend(frame.rigid(s, problem.team.formation.array), [p for _, p in placed])
+    x = _from_actual_start(x, s, problem)
+    groups = [_partition(sk, placed, ids) for sk in s]
+    return WaypointPlan.from_array(ids, x, groups, attempt=request.attempt, note=note)
+
+
+def _blend(nominal: np.ndarray, placed) -> np.ndarray:
+    """Σ α_j P_j + (1 - Σ α_j) P_nom, the weights scaled down where they overlap beyond 1."""
+    total = sum((weight for weight, _, _ in placed), np.zeros(len(nominal)))
+    scale = np.where(total > 1.0, 1.0 / np.maximum(total, 1e-12), 1.0)
+    x = (1.0 - np.minimum(total, 1.0))[:, None, None] * nominal
+    for weight, shape, _ in placed:
+        x = x + (weight * scale)[:, None, None] * shape
+    return x
+
+
+def station_arc_lengths(length: float, spacing: float) -> np.ndarray:
+    count = max(int(math.ceil(length / spacing)), 2)
+    return np.linspace(0.0, length, count + 1)
+
+
+def smoothstep(u: np.ndarray) -> np.ndarray:
+    u = np.clip(u, 0.0, 1.0)
+    return u * u * (3.0 - 2.0 * u)
+
+
+def window(s: np.ndarray, a: Adaptation) -> np.ndarray:
+    """Weight of an adaptation at each arc length: 0 outside, 1 while held, smooth ramps."""
+    up = smoothstep((s - a.s_begin) / max(a.s_hold - a.s_begin, 1e-9))
+    down = 1.0 - smoothstep((s - a.s_release) / max(a.s_end - a.s_release, 1e-9))
+    return np.where(s < a.s_hold, up, np.where(s > a.s_release, down, 1.0)) * \
+        ((s >= a.s_begin) & (s <= a.s_end))
+
+
+# ---- the path frame -----------------------------------------------------------------------------
+
+
+class Frame:
+    """γ with a smoothed heading, extended straight beyond its ends."""
+
+    def __init__(self, path: CentroidPath, problem: Problem) -> None:
+        from eflux_core.geometry import World
+
+        self.world = World(problem.workspace, problem.obstacles)
+        self.path = path
+        self.length = path.length
+        self.start_heading = problem.task.initial_heading()
+        fine = np.linspace(0.0, self.length, max(int(self.length / 0.05), 2) + 1)
+        tangent = path.tangent(fine)
+        width = max(int(HEADING_WINDOW / max(fine[1] - fine[0], 1e-9)), 1)
+        kernel = np.ones(width) / width
+        smooth = np.column_stack([np.convolve(np.pad(tangent[:, i], width, mode="edge"), kernel,
+                                              mode="same")[width:-width] for i in range(2)])
+        self._fine = fine
+        self._heading = np.unwrap(np.arctan2(smooth[:, 1], smooth[:, 0]))
+
+    def heading(self, s: np.ndarray) -> np.ndarray:
+        s = np.asarray(s, dtype=float)
+        h = np.interp(np.clip(s, 0.0, self.length), self._fine, self._heading)
+        turn_in = smoothstep(s / TURN_IN)
+        delta = np.angle(np.exp(1j * (h - self.start_heading)))
+        return self.start_heading + turn_in * delta
+
+    def normal(self, s: np.ndarray) -> np.ndarray:
+        h = self.heading(s)
+        return np.stack([-np.sin(h), np.cos(h)], -1)
+
+    def point(self, s: np.ndarray) -> np.ndarray:
+        """γ(s), continued along the end tangents for s < 0 or s > length."""
+        s = np.asarray(s, dtype=float)
+        inside = self.path.at(s)
+        before = self.path.at(0.0) + np.minimum(s, 0.0)[..., None] * self.path.tangent(0.0)
+        after = self.path.at(self.length) + np.maximum(s - self.length, 0.0)[..., None] * \
+            self.path.tangent(self.length)
+        return np.where((s < 0)[..., None], before, np.where((s > self.length)[..., None], after, inside))
+
+    def rigid(self, s: np.ndarray, offsets: np.ndarray, centre: np.ndarray | None = None,
+              heading: np.ndarray | None = None) -> np.ndarray:
+        """Offsets (N, 2) placed at each γ(s) (or at `centre`), turned by the heading: (S, N, 2)."""
+        h = self.heading(s) if heading is None else heading
+        c, sn = np.cos(h), np.sin(h)
+        rotation = np.stack([np.stack([c, sn], -1), np.stack([-sn, c], -1)], -2)  # row form
+        base = self.point(s) if centre is None else centre
+        return np.einsum("nj,sjk->snk", offsets, rotation) + base[:, None, :]
+
+    def along(self, s: np.ndarray, offsets: np.ndarray) -> np.ndarray:
+        """Single file: robot i at γ(s + x_i), shifted left by y_i: (S, N, 2)."""
+        u = s[:, None] + offsets[None, :, 0]
+        return self.point(u) + offsets[None, :, 1, None] * self.normal(u)
+
+
+# ---- placing one adaptation -----------------------------------------------------------------
+
+
+def _place(a: Adaptation, frame: Frame, s: np.ndarray, problem: Problem, ctx: StageContext):
+    """(weight (S,), positions (S, N, 2), subgroups or None) of an adaptation's held shape."""
+    if a.reconfiguration is None:
+        return window(s, a), _deformation_positions(a.deformation, frame, s, problem), None
+    split = a.reconfiguration
+    if split.split == "sequential":
+        return window(s, a), _sequential_positions(a, frame, s, problem), split.subgroups
+    positions = _parallel_positions(a, frame, s, problem, ctx)
+    if positions is None:  # a channel path could not be planned: pass connected, in a line
+        line = Deformation(mode="line", axis="lateral", target_width=2 * problem.team.robot_radius)
+        return window(s, a), _deformation_positions(line, frame, s, problem), None
+    inside = ((s >= a.s_begin) & (s <= a.s_end)).astype(float)
+    return inside, positions, split.subgroups
+
+
+def _deformation_positions(d: Deformation, frame: Frame, s: np.ndarray, problem: Problem) -> np.ndarray:
+    team = problem.team
+    offsets = team.formation.array
+    shape = deformed(offsets, attrs.evolve(d, lateral_bias=0.0), team.robot_radius, team.separation)
+    if shape is None or d.mode == "line":  # a line follows γ, whose clearance is r + δ
+        if shape is None:  # A asked for more than the separation allows: the nearest safe shape
+            shape = line_offsets(offsets, team.separation + LINE_SLACK)
+        return frame.along(s, shape)
+    bias = fitted_bias(frame, s, shape, d.lateral_bias, team.clearance + FIT_SLACK)
+    return frame.rigid(s, shape) + bias[:, None, None] * frame.normal(s)[:, None, :]
+
+
+def fitted_bias(frame: Frame, s: np.ndarray, shape: np.ndarray, preferred: float,
+                clearance: float) -> np.ndarray:
+    """The sideways shift at each station that keeps every robot of the shape `clearance`
+    from what bounds γ on either side there (measured across γ at each robot's place
+    along it), as close to `preferred` as the room allows, smoothed along γ."""
+    u = s[:, None] + shape[None, :, 0]
+    normal = frame.normal(u)
+    left, right = frame.world.ray_pairs(frame.point(u).reshape(-1, 2), normal.reshape(-1, 2),
+                                        FIT_RANGE)
+    left, right = left.reshape(u.shape), right.reshape(u.shape)
+    lo = (clearance - right - shape[None, :, 1]).max(axis=1)
+    hi = (left - clearance - shape[None, :, 1]).min(axis=1)
+    bias = np.where(lo <= hi, np.clip(preferred, lo, hi), 0.5 * (lo + hi))
+    width = max(int(round(FIT_SMOOTHING / max(s[1] - s[0], 1e-9))), 1) | 1
+    padded = np.pad(bias, width // 2, mode="edge")
+    return np.convolve(padded, np.ones(width) / width, mode="valid")
+
+
+def _sequential_positions(a: Adaptation, frame: Frame, s: np.ndarray, problem: Problem) -> np.ndarray:
+    """Subgroups in `order` trail each other along γ, each in its own shape."""
+    team = problem.team
+    offsets = team.formation.array
+    out = frame.rigid(s, offsets)
+    weight = window(s, a)
+    lag = 0.0
+    for group in sorted(a.reconfiguration.subgroups, key=lambda g: g.order):
+        members = [team.robot_ids.index(r) for r in group.robots]
+        local = offsets[members] - offsets[members].mean(axis=0)
+        shape = _subgroup_shape(local, group, team)
+        centre = offsets[members].mean(axis=0)
+        reference = s - weight * lag
+        placed = frame.along(reference, shape + [0.0, 0.0]) if _is_line(group) else \
+            frame.rigid(reference, shape + centre * [0.0, 1.0])
+        out[:, members] = placed
+        lag += float(np.ptp(shape[:, 0])) + team.separation + LINE_SLACK
+    return out
+
+
+def _parallel_positions(a: Adaptation, frame: Frame, s: np.ndarray, problem: Problem,
+                        ctx: StageContext) -> np.ndarray | None:
+    team = problem.team
+    offsets = team.formation.array
+    out = frame.rigid(s, offsets)
+    inside = (s >= a.s_begin) & (s <= a.s_end)
+    span = max(a.s_end - a.s_begin, 1e-9)
+    fraction = np.clip((s - a.s_begin) / span, 0.0, 1.0)
+    f_hold = (a.s_hold - a.s_begin) / span
+    f_release = (a.s_release - a.s_begin) / span
+    lanes = a.reconfiguration.subgroups
+    for group in lanes:
+        members = [team.robot_ids.index(r) for r in group.robots]
+        centre = offsets[members].mean(axis=0)
+        try:
+            route = _channel_path(a, group, lanes, frame, problem, centre, ctx)
+        except NoPathFound:
+            return None
+        local = offsets[members] - centre
+        shape = _subgroup_shape(local, group, team)
+        u = fraction * route.length
+        heading = _blend_heading(frame.heading(a.s_begin), frame.heading(a.s_end),
+                                 route.heading(u), fraction)
+        ramp = _local_ramp(fraction, f_hold, f_release)
+        nominal_part = _along_route(route, u, heading, local, line=False)
+        adapted_part = _along_route(route, u, heading, shape, line=_is_line(group))
+        placed = (1 - ramp)[:, None, None] * nominal_part + ramp[:, None, None] * adapted_part
+        rows = np.flatnonzero(inside)
+        out[np.ix_(rows, members)] = placed[rows]
+    return out
+
+
+def _channel_path(a: Adaptation, group: Subgroup, lanes, frame: Frame, problem: Problem,
+                  centre: np.ndarray, ctx: StageContext) -> CentroidPath:
+    """The subgroup centroid's path from the split to the merge point through its own
+    channel: the other channels are closed by thin gates across the cross-section."""
+    team = problem.team
+    start = frame.rigid(np.array([a.s_begin]), centre[None])[0, 0]
+    goal = frame.rigid(np.array([a.s_end]), centre[None])[0, 0]
+    section_s = 0.5 * (a.s_hold + a.s_release)
+    gates = [_gate(frame, section_s, other, k) for k, other in enumerate(lanes)
+             if other.id != group.id]
+    query = PathQuery(start=tuple(start), goal=tuple(goal), clearance=team.clearance,
+                      workspace=problem.workspace, obstacles=problem.obstacles + tuple(gates),
+                      purpose=f"subgroup {group.id} of {a.id}")
+    return ctx.plan_path(query)
+
+
+def _gate(frame: Frame, s: float, lane: Subgroup, k: int) -> Obstacle:
+    centre = frame.point(np.array(s)) + lane.channel_offset * _normal(frame, s)
+    return Obstacle.from_rectangle(f"gate-{lane.id}", centre,
+                                   (GATE_THICKNESS, lane.channel_width + 0.2),
+                                   float(frame.heading(np.array(s))))
+
+
+def _normal(frame: Frame, s: float) -> np.ndarray:
+    h = float(frame.heading(np.array(s)))
+    return np.array([-math.sin(h), math.cos(h)])
+
+
+def _subgroup_shape(local: np.ndarray, group: Subgroup, team) -> np.ndarray:
+    if group.deformation is None:
+        return local
+    shape = deformed(local, group.deformation, team.robot_radius, team.separation)
+    return shape if shape is not None else line_offsets(local, team.separation + LINE_SLACK)
+
+
+def _is_line(group: Subgroup) -> bool:
+    return group.deformation is not None and group.deformation.mode == "line"
+
+
+def _local_ramp(fraction: np.ndarray, f_hold: float, f_release: float) -> np.ndarray:
+    up = smoothstep((fraction - SUBGROUP_RAMP * f_hold) / max((1 - SUBGROUP_RAMP) * f_hold, 1e-9))
+    tail = 1.0 - f_release
+    down = 1.0 - smoothstep((fraction - f_release) / max((1 - SUBGROUP_RAMP) * tail, 1e-9))
+    return np.where(fraction < f_hold, up, np.where(fraction > f_release, down, 1.0))
+
+
+def _blend_heading(h_start: float, h_end: float, route_heading: np.ndarray,
+                   fraction: np.ndarray) -> np.ndarray:
+    """The route's heading, eased in from the team's heading at the split and out to it
+    at the merge, so the subgroups leave and rejoin the formation smoothly."""
+    ease_in = smoothstep(fraction / 0.2)
+    ease_out = smoothstep((1.0 - fraction) / 0.2)
+    h = h_start + ease_in * np.angle(np.exp(1j * (route_heading - h_start)))
+    return h_end + ease_out * np.angle(np.exp(1j * (h - h_end)))
+
+
+def _along_route(route: CentroidPath, u: np.ndarray, heading: np.ndarray, shape: np.ndarray,
+                 *, line: bool) -> np.ndarray:
+    if line:
+        v = np.clip(u[:, None] + shape[None, :, 0], 0.0, route.length)
+        h = route.heading(v)
+        normal = np.stack([-np.sin(h), np.cos(h)], -1)
+        return route.at(v) + shape[None, :, 1, None] * normal
+    c, sn = np.cos(heading), np.sin(heading)
+    rotation = np.stack([np.stack([c, sn], -1), np.stack([-sn, c], -1)], -2)
+    return np.einsum("nj,sjk->snk", shape, rotation) + route.at(u)[:, None, :]
+
+
+def _partition(s: float, placed_groups, ids) -> list[list[str]]:
+    for adaptation, (_, _, subgroups) in placed_groups:
+        if subgroups is not None and adaptation.s_begin < s < adaptation.s_end:
+            return [list(g.robots) for g in subgroups]
+    return [list(ids)]
+
+
+def _from_actual_start(x: np.ndarray, s: np.ndarray, problem: Problem) -> np.ndarray:
+    """When the robots stand somewhere else than the nominal start (replanning), ease
+    from where they are into the plan over the first TURN_IN metres."""
+    if problem.task.positions is None:
+        return x
+    start = problem.start_positions()
+    ease = smoothstep(s / TURN_IN)[:, None, None]
+    return (1 - ease) * start[None] + ease * x
+
+
+# ---- feedback-driven escalation -------------------------------------------------------------
+
+
+def tuned_adaptations(request: WaypointRequest, s: np.ndarray) -> tuple[list[Adaptation], str]:
+    """A's adaptations escalated where H reports blocking violations, plus patches."""
+    adaptations = list(request.strategy.adaptations)
+    if not request.feedback:
+        return adaptations, "attempt 1: A as given"
+    levels = {a.id: 0 for a in adaptations}
+    patches: dict[float, int] = {}
+    spacing = s[1] - s[0]
+    for entry in request.feedback:
+        hit: set[str] = set()
+        for v in entry.violations:
+            if not v.blocking:
+                continue
+            where = _arc_range(v, s)
+            if where is None:
+                continue
+            owners = [a.id for a in adaptations if a.s_begin - spacing <= where[1] and
+                      where[0] <= a.s_end + spacing]
+            if owners:
+                hit.update(owners)
+            else:
+                key = round(0.5 * (where[0] + where[1]), 1)
+                patches[key] = patches.get(key, 0) + 1
+        for aid in hit:
+            levels[aid] += 1
+    if request.feedback[-1].mode == "full-replan":
+        for aid in levels:
+            levels[aid] += 1
+    length = float(s[-1])
+    tuned = [escalate(a, levels[a.id], request.problem, length) for a in adaptations]
+    tuned += [_patch(k, at, level, request.problem, s[-1]) for k, (at, level)
+              in enumerate(sorted(patches.items()))]
+    changed = [f"{a.id}+{levels[a.id]}" for a in adaptations if levels[a.id]]
+    note = (f"attempt {request.attempt}: {request.feedback[-1].mode}; escalated "
+            f"{', '.join(changed) or 'nothing'}" + (f"; {len(patches)} patch(es)" if patches else ""))
+    return tuned, note
+
+
+def _arc_range(v, s: np.ndarray) -> tuple[float, float] | None:
+    last = len(s) - 1
+    if v.stations is not None:
+        a, b = v.stations
+        return float(s[min(a, last)]), float(s[min(b, last)])
+    if v.segments is not None:
+        a, b = v.segments
+        return float(s[min(a, last)]), float(s[min(b + 1, last)])
+    return None
+
+
+def escalate(a: Adaptation, level: int, problem: Problem, length: float) -> Adaptation:
+    if level <= 0:
+        return a
+    stretch = 1.0 + 0.5 * level
+    margin = 0.3 * level
+    s_hold = max(a.s_begin, a.s_hold - margin)
+    s_release = min(a.s_end, a.s_release + margin)
+    s_begin = max(0.0, s_hold - (a.s_hold - a.s_begin) * stretch)
+    s_end = min(length, a.s_release + (a.s_end - a.s_release) * stretch)
+    changes = dict(s_begin=round(s_begin, 6), s_hold=round(s_hold, 6),
+                   s_release=round(s_release, 6), s_end=round(s_end, 6))
+    if a.deformation is not None:
+        changes["deformation"] = _escalated_deformation(a.deformation, level, problem)
+    elif a.reconfiguration is not None:
+        line = Deformation(mode="line", axis="lateral", target_width=2 * problem.team.robot_radius)
+        groups = [attrs.evolve(g, deformation=line) if len(g.robots) > 1 else g
+                  for g in a.reconfiguration.subgroups]
+        changes["reconfiguration"] = attrs.evolve(a.reconfiguration, subgroups=groups)
+    return attrs.evolve(a, **changes, rationale=a.rationale + f" (escalated {level})")
+
+
+def _escalated_deformation(d: Deformation, level: int, problem: Problem) -> Deformation:
+    team = problem.team
+    width = max(d.target_width * 0.9 ** level, 2 * team.robot_radius)
+    start = LADDER.index(d.mode) if d.mode in LADDER else 1
+    for mode in LADDER[start + (1 if level >= 2 else 0):] if level < 3 else ("line",):
+        trial = attrs.evolve(d, mode=mode, target_width=round(width, 6))
+        if mode == "line" or deformed(team.formation.array, trial, team.robot_radius,
+                                      team.separation) is not None:
+            return trial
+    return attrs.evolve(d, mode="line", target_width=round(2 * team.robot_radius, 6))
+
+
+def _patch(k: int, at: float, level: int, problem: Problem, length: float) -> Adaptation:
+    """A local adaptation where an earlier attempt hit something outside every adaptation."""
+    team = problem.team
+    reach = 1.0 + 0.5 * level
+    d = _escalated_deformation(Deformation(mode="scale", axis="both",
+                                           target_width=team.nominal_width()), level, problem)
+    return Adaptation(id=f"P{k + 1}", regions=(), kind="deformation",
+                      s_begin=round(max(0.0, at - 2 * reach), 6), s_hold=round(max(0.0, at - reach / 2), 6),
+                      s_release=round(min(length, at + reach / 2), 6), s_end=round(min(length, at + 2 * reach), 6),
+                      deformation=d, rationale=f"patch for violations near s {at:.1f} m")
