@@ -16,7 +16,7 @@ class LlmExchange:
     attempt: int = field(metadata={"doc": "Stage III attempt k (0 for Stages I and II)"})
     round: int = field(metadata={"doc": "request number within the attempt (tool-calling rounds)"})
     model: str
-    temperature: float
+    temperature: float | None = field(metadata={"doc": "sampling temperature sent; null when none was (the API version of the SDK 2.x takes no sampling parameters)"})
     max_tokens: int
     system: str = field(metadata={"doc": "the system prompt"})
     messages: tuple[Any, ...] = field(converter=tuple, metadata={"doc": "the messages sent, in Messages API form"})
@@ -27,13 +27,25 @@ class LlmExchange:
     output_tokens: int
     latency: float = field(metadata={"doc": "time from request to reply, SDK retries included", "unit": "s"})
     error: str | None = field(metadata={"doc": "why there is no reply (rate limit, server error, time-out)"})
-    parsed: Any = field(metadata={"doc": "the structured result parsed from the reply, if any"})
+    parsed: Any = field(metadata={"doc": "what was parsed from the reply: for a final reply the stage's result (RegionContext, AdaptationStrategy or WaypointPlan; for an unusable Stage III reply the empty stand-in candidate), otherwise the raw answer, if any"})
     parse_error: str | None = field(metadata={"doc": "why the reply could not be used"})
+    tool_results: tuple[Any, ...] = field(default=(), converter=tuple, metadata={"doc": "tool_result blocks answering the reply's tool calls, as computed by EFLUX"})
+    final: bool = field(default=False, metadata={"doc": "the stage took its result from this reply (Stage I: for one region; Stage III: for one attempt); `parsed` is that result"})
+    prompt: str = field(default="", metadata={"doc": "prompt template and version, e.g. waypoints@1"})
+    timeout: float | None = field(default=None, metadata={"doc": "time allowed per request", "unit": "s"})
+    retries: int | None = field(default=None, metadata={"doc": "retries the SDK was allowed"})
 
     def summary(self) -> str:
         if self.error:
             return f"{self.stage} attempt {self.attempt} round {self.round}: error {self.error}"
-        result = "parsed" if self.parse_error is None else f"unusable: {self.parse_error}"
+        if self.parse_error is not None:
+            result = f"unusable: {self.parse_error}"
+        elif self.final:
+            result = "answer taken"
+        elif self.tool_results:
+            result = f"{len(self.tool_results)} tool call(s) answered"
+        else:
+            result = "no answer"
         return (f"{self.stage} attempt {self.attempt} round {self.round}: {self.stop_reason}, "
                 f"{self.input_tokens}+{self.output_tokens} tokens, {self.latency:.2f} s, {result}")
 

@@ -16,4 +16,6 @@ BUILTIN_PLUGINS: tuple[str, ...] = (
     "eflux_plugins.casadi_refiner",
     "eflux_plugins.synchronized_timing",
     "eflux_plugins.mpc_tracker",
+    "eflux_plugins.anthropic_llm",
+    "eflux_plugins.recorded",
 )

@@ -1,0 +1,155 @@
+"""Stage plugins `recorded`: Stages I-III answered from a recording's LLM exchanges.
+
+An LLM run recorded to MCAP can be planned again offline and deterministically, for
+instance after a change to the validator or the refiner: Stage I takes each region's
+RegionContext, Stage II the strategy, and Stage III attempt k the candidate that the
+recorded run's stage took from its final reply of attempt k (`LlmExchange.final`). The
+stages stay pure: the command line reads the file (`eflux plan --replay RUN.mcap`) and
+passes the Recording as the plugin's option `recording`. A replay that needs an answer
+the recording does not hold (an attempt the recorded run never made, a region it never
+saw) fails cleanly; nothing is asked of any model.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Mapping
+
+from eflux_core.codec import describe_error, from_data
+from eflux_core.errors import InputError, PlanningFailed
+from eflux_core.hookspecs import hookimpl
+from eflux_core.plan import WaypointPlan
+from eflux_core.scene import RegionContext, SceneContext
+from eflux_core.stages import SceneRequest, StageContext, StrategyRequest, WaypointRequest
+from eflux_core.strategy import AdaptationStrategy
+
+PLUGIN_ID = "recorded"
+
+
+@hookimpl
+def eflux_register_scene_interpreters(register) -> None:
+    register(PLUGIN_ID, replay_scene, description="Stage I answers replayed from a recording (--replay)")
+
+
+@hookimpl
+def eflux_register_adaptation_strategies(register) -> None:
+    register(PLUGIN_ID, replay_strategy, description="Stage II answer replayed from a recording (--replay)")
+
+
+@hookimpl
+def eflux_register_waypoint_generators(register) -> None:
+    register(PLUGIN_ID, replay_waypoints,
+             description="Stage III answers replayed from a recording, attempt by attempt (--replay)")
+
+
+# ---- the recording -------------------------------------------------------------------------
+
+
+def recording_of(options: Mapping[str, Any]):
+    recording = options.get("recording")
+    if recording is None:
+        raise InputError("the `recorded` stage plugins replay a recorded LLM run: give it with "
+                         "--replay RUN.mcap (a recording of `eflux plan --llm anthropic`).")
+    return recording
+
+
+def final_exchanges(recording, stage: str) -> list:
+    return [e.payload for e in recording.of_kind("llm_exchange")
+            if e.payload.stage == stage and e.payload.final]
+
+
+def _recorded_regions(recording) -> int | None:
+    event = recording.last("regions")
+    return None if event is None else len(event.payload.regions)
+
+
+def _preflight_for(stage: str, may_be_silent: bool):
+    def check(problem, options: Mapping[str, Any]) -> None:
+        recording = recording_of(options)
+        if final_exchanges(recording, stage):
+            return
+        regions = _recorded_regions(recording)
+        if may_be_silent and regions == 0:
+            return  # no narrow regions: the stage answered without asking anything
+        raise InputError(
+            f"{recording.path} holds no recorded LLM answers for the {stage} stage, so "
+            f"`recorded` cannot replay it: that run did not use an LLM there. Replay only the "
+            f"stages it did (--use {stage}=geometric for this one), or record a run with "
+            f"--llm anthropic.")
+    return check
+
+
+def _unreadable(recording, what: str, exc: Exception) -> PlanningFailed:
+    return PlanningFailed(f"{recording.path}: the recorded {what} cannot be read back: "
+                          f"{describe_error(exc)}. It was written by another version of eflux; "
+                          f"re-record the run.")
+
+
+# ---- the stages -----------------------------------------------------------------------------
+
+
+def replay_scene(request: SceneRequest, ctx: StageContext) -> SceneContext:
+    from .anthropic_llm import scene_overview
+
+    recording = recording_of(ctx.options)
+    answers: dict[str, Any] = {}
+    for exchange in final_exchanges(recording, "scene"):
+        answers[exchange.parsed.get("region_id")] = exchange.parsed
+    contexts = []
+    for region in request.records.regions:
+        if region.id not in answers:
+            known = ", ".join(sorted(k for k in answers if k)) or "none"
+            raise PlanningFailed(
+                f"the replay of {recording.path} has no recorded Stage I answer for {region.id} "
+                f"(it has answers for: {known}); the scenario's narrow regions differ from the "
+                f"recorded run's. Replay with the scenario it was recorded with, or plan anew.")
+        try:
+            contexts.append(from_data(RegionContext, answers[region.id]))
+        except Exception as exc:
+            raise _unreadable(recording, f"Stage I answer for {region.id}", exc) from None
+    ctx.progress(f"replayed {len(contexts)} region context(s) from {recording.path}")
+    return SceneContext(regions=contexts, overview=scene_overview(request.path, contexts))
+
+
+replay_scene.preflight = _preflight_for("scene", may_be_silent=True)
+
+
+def replay_strategy(request: StrategyRequest, ctx: StageContext) -> AdaptationStrategy:
+    recording = recording_of(ctx.options)
+    answers = final_exchanges(recording, "strategy")
+    if not answers:
+        if not request.records.regions:
+            from .anthropic_llm import choose_strategy
+
+            return choose_strategy(request, ctx)  # asks nothing when there is no region
+        raise PlanningFailed(f"the replay of {recording.path} has no recorded Stage II answer.")
+    try:
+        strategy = from_data(AdaptationStrategy, answers[-1].parsed)
+    except Exception as exc:
+        raise _unreadable(recording, "Stage II answer", exc) from None
+    ctx.progress(f"replayed the strategy from {recording.path}")
+    return strategy
+
+
+replay_strategy.preflight = _preflight_for("strategy", may_be_silent=True)
+
+
+def replay_waypoints(request: WaypointRequest, ctx: StageContext) -> WaypointPlan:
+    recording = recording_of(ctx.options)
+    answers = {e.attempt: e.parsed for e in final_exchanges(recording, "waypoints")}
+    if request.attempt not in answers:
+        made = sorted(answers)
+        span = f"attempts {made[0]} to {made[-1]}" if len(made) > 1 else f"attempt {made[0]}"
+        raise PlanningFailed(
+            f"the replay of {recording.path} ran out of recorded Stage III answers: attempt "
+            f"{request.attempt} is needed, but the recorded run made only {span}. The candidates "
+            f"fare differently now (a changed validator or refiner, or other parameters); "
+            f"plan anew with the LLM to go further.")
+    try:
+        plan = from_data(WaypointPlan, answers[request.attempt])
+    except Exception as exc:
+        raise _unreadable(recording, f"Stage III answer of attempt {request.attempt}", exc) from None
+    ctx.progress(f"replayed attempt {request.attempt} from {recording.path}")
+    return plan
+
+
+replay_waypoints.preflight = _preflight_for("waypoints", may_be_silent=False)

@@ -1,0 +1,235 @@
+"""What a competent model would answer, computed by the tests from the geometry.
+
+The scripted fake Messages API answers with these: Stage I labels read off the records B,
+a Stage II strategy from the decision rule, and Stage III plans built along γ that the
+real validator accepts (the tests assert that too, so an answer never passes by accident).
+Also the planning context (γ, B, the validator) computed in-process with the same stages
+and seed as a subprocess run uses.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from attrs import frozen
+
+from eflux_core.codec import to_data
+from eflux_core.events import EventBus
+from eflux_core.registry import Registry
+from eflux_core.stages import PathQuery, StageContext
+
+
+@frozen
+class Grounding:
+    """γ, B and M for a problem, as the pipeline computes them."""
+
+    problem: object
+    path: object
+    records: object
+    validator: object
+
+
+def ground(problem) -> Grounding:
+    stages = Registry.load(autoload=False).select({})
+    bus = EventBus(lambda event: None)
+
+    def ctx(stage):
+        impl = stages[stage]
+        return StageContext(problem=problem, stage=stage, plugin_id=impl.id,
+                            plugin_version=impl.version, bus=bus)
+
+    path = stages["path"].function(PathQuery.for_centroid(problem), ctx("path"))
+    records = stages["analysis"].function(problem, path, ctx("analysis"))
+    validator = stages["validation"].function(problem, path, ctx("validation"))
+    return Grounding(problem, path, records, validator)
+
+
+# ---- Stage I --------------------------------------------------------------------------------
+
+
+def severity(region, robot_radius: float) -> str:
+    if region.safe_width < 2 * robot_radius:
+        return "critical"
+    return "mild" if region.width_ratio >= 0.8 else \
+        "moderate" if region.width_ratio >= 0.5 else "severe"
+
+
+def pattern(region) -> str:
+    if len(region.cross_section.traversable_channels) >= 2:
+        return "dual_bypass"
+    if region.left_obstacles and region.right_obstacles:
+        return "corridor"
+    return "single_side_squeeze"
+
+
+def region_answer(g: Grounding, index: int) -> dict:
+    """submit_region_context input for region `index`, read off B."""
+    region = g.records.regions[index]
+    team = g.problem.team
+    previous = g.records.regions[index - 1].relation_to_next if index else None
+    left = ", ".join(region.left_obstacles) or "nothing"
+    right = ", ".join(region.right_obstacles) or "nothing"
+    kind = pattern(region)
+    return {
+        "layout": f"{region.id} is bounded on the left of γ by {left} and on the right by {right}.",
+        "pattern_evidence": f"bounded on both sides with {len(region.cross_section.channels)} channel(s)",
+        "reverse_check": f"a {kind} matches the cross-section of B",
+        "region_id": region.id,
+        "severity": severity(region, team.robot_radius),
+        "pattern": kind,
+        "description": f"A {kind.replace('_', ' ')} between {left} (left) and {right} (right), "
+                       f"narrowest {region.min_width:.3f} m.".replace(".000 m", " m"),
+        "nominal_passable": region.safe_width >= region.nominal_width,
+        "connected_passable": region.safe_width >= 2 * team.robot_radius,
+        "relation_to_previous": previous,
+        "relation_to_next": region.relation_to_next,
+    }
+
+
+# ---- Stage II -------------------------------------------------------------------------------
+
+
+def strategy_answer(g: Grounding, *, hold_early: float = 0.8) -> dict:
+    """submit_strategy input: one line deformation per region (the regions of the tests
+    are single-file corridors), holding the line `hold_early` before each region."""
+    params = g.problem.params.strategy
+    r2 = 2 * g.problem.team.robot_radius
+    adaptations = []
+    for k, region in enumerate(g.records.regions):
+        start, end = region.arc_range
+        hold = max(0.0, start - hold_early)
+        release = min(g.path.length, end + hold_early)
+        adaptations.append({
+            "id": f"D{k + 1}", "regions": [region.id], "kind": "deformation",
+            "s_begin": round(max(0.0, hold - params.lead_in), 3), "s_hold": round(hold, 3),
+            "s_release": round(release, 3),
+            "s_end": round(min(g.path.length, release + params.recovery), 3),
+            "deformation": {"mode": "line", "axis": "lateral", "target_width": r2},
+            "rationale": f"w^safe {region.safe_width} m fits one robot, not the formation"})
+    return {"reasoning": {"path_reading": f"{len(adaptations)} region(s)",
+                          "region_grouping": "each region alone",
+                          "strategy_evaluation": "w^safe >= 2r: deform into a line",
+                          "reverse_prediction": "the team files through and recovers",
+                          "feasibility_checks": "all regions covered"},
+            "adaptations": adaptations}
+
+
+# ---- Stage III ------------------------------------------------------------------------------
+
+
+def line_offsets(problem, spacing: float) -> np.ndarray:
+    """Single-file slots (team frame) ordered so robots keep their order: front to back,
+    left before right within a rank."""
+    nominal = problem.team.formation.array
+    order = sorted(range(len(nominal)), key=lambda i: (-nominal[i, 0], -nominal[i, 1]))
+    n = len(nominal)
+    slots = np.zeros_like(nominal)
+    for rank, i in enumerate(order):
+        slots[i] = ((n - 1) / 2 - rank) * spacing, 0.0
+    return slots
+
+
+def smoothstep(x):
+    x = np.clip(x, 0.0, 1.0)
+    return x * x * (3 - 2 * x)
+
+
+def blend(s: float, adaptation: dict) -> float:
+    b, h, r, e = (adaptation[k] for k in ("s_begin", "s_hold", "s_release", "s_end"))
+    if s <= b or s >= e:
+        return 0.0
+    if s < h:
+        return float(smoothstep((s - b) / max(h - b, 1e-9)))
+    if s <= r:
+        return 1.0
+    return float(1.0 - smoothstep((s - r) / max(e - r, 1e-9)))
+
+
+def plan_answer(g: Grounding, strategy: dict, *, spacing: float | None = None,
+                line_spacing: float = 0.8) -> dict:
+    """submit_plan input: the formation carried along γ, morphing into the line of each
+    adaptation and back."""
+    problem, path = g.problem, g.path
+    spacing = spacing or problem.params.waypoints.station_spacing
+    nominal = problem.team.formation.array
+    line = line_offsets(problem, line_spacing)
+    marks = [a[k] for a in strategy["adaptations"] for k in ("s_begin", "s_hold", "s_release", "s_end")]
+    s_values = np.unique(np.concatenate([np.arange(0.0, path.length, spacing), marks, [path.length]]))
+    ids = problem.team.robot_ids
+    stations = []
+    for s in s_values:
+        weight = max((blend(s, a) for a in strategy["adaptations"]), default=0.0)
+        offsets = (1 - weight) * nominal + weight * line
+        heading = float(path.heading(s))
+        c, n = math.cos(heading), math.sin(heading)
+        xy = offsets @ np.array([[c, n], [-n, c]]) + path.at(s)
+        stations.append({"positions": {r: [round(float(x), 4), round(float(y), 4)]
+                                       for r, (x, y) in zip(ids, xy)},
+                         "groups": [list(ids)]})
+    start = problem.start_positions()
+    stations[0]["positions"] = {r: [float(x), float(y)] for r, (x, y) in zip(ids, start)}
+    return {"robots": list(ids), "stations": stations, "note": "line through each corridor"}
+
+
+def admissible(g: Grounding, plan: dict) -> bool:
+    return g.validator.validate(plan).admissible
+
+
+def verdict(g: Grounding, plan: dict):
+    return g.validator.validate(plan)
+
+
+def station_positions(plan: dict, k: int) -> dict:
+    return plan["stations"][k]["positions"]
+
+
+def plan_data(plan) -> dict:
+    """A WaypointPlan as the dict form the tools take."""
+    data = to_data(plan)
+    return {"robots": data["robots"], "stations": [{"positions": s["positions"], "groups": s["groups"]}
+                                                   for s in data["stations"]]}
+
+
+# ---- running Algorithm 1 in-process ------------------------------------------------------------
+
+
+@frozen
+class Outcome:
+    """A planning run: its result (None when it failed), every event, and the failure."""
+
+    result: object
+    events: tuple
+    error: Exception | None
+
+    def of_kind(self, kind: str) -> list:
+        return [e.payload for e in self.events if e.kind == kind]
+
+    def exchanges(self, stage: str | None = None) -> list:
+        return [x for x in self.of_kind("llm_exchange") if stage is None or x.stage == stage]
+
+
+def run_planner(problem, choices: dict, *, options: dict | None = None,
+                observers=()) -> Outcome:
+    """Algorithm 1 over the registered stages, as `eflux plan` runs it, in this process."""
+    from eflux_core.errors import EfluxError
+    from eflux_core.pipeline import Planner
+    from eflux_core.session import Run
+
+    registry = Registry.load(autoload=False)
+    stages = registry.select(choices)
+    result, error = None, None
+    with Run(registry, problem, command="plan", stages=stages, observers=observers) as run:
+        try:
+            result = Planner(problem, stages, run.bus, options=options).run()
+        except EfluxError as exc:
+            error = exc
+    return Outcome(result, tuple(run.bus.events), error)
+
+
+LLM_ALL = {"scene": "anthropic", "strategy": "anthropic", "waypoints": "anthropic"}
+LLM_WAYPOINTS = {"waypoints": "anthropic"}
+
+
+def with_llm_params(problem, **values):
+    return problem.with_params(problem.params.override("llm", **values))
