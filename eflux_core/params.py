@@ -161,11 +161,14 @@ class TrackingParams:
     avoidance_weight: float = param(50.0, "weight of the short-range soft avoidance term", minimum=0)
     avoidance_range: float = param(0.15, "extra distance beyond contact at which avoidance starts",
                                    unit="m", minimum=0)
-    solver: Literal["sqp", "ipopt", "fatrop"] = param("sqp", "CasADi solver for each MPC")
+    solver: Literal["sqp", "ipopt"] = param("sqp", "CasADi solver for each MPC: sqpmethod with "
+                                            "qrqp and a Gauss-Newton Hessian, or IPOPT")
     late_after: float = param(0.05, "a solve slower than this falls back to braking", unit="s",
                               exclusive_minimum=0)
-    max_iterations: int = param(25, "iteration limit of each MPC solve; a solve that reaches it "
-                                "falls back to braking", minimum=1)
+    max_iterations: int = param(15, "iteration limit of each MPC solve", minimum=1)
+    accept_inexact: bool = param(True, "use the last iterate of a solve that stops at its "
+                                 "iteration limit (it is feasible and improves on the warm "
+                                 "start); off: such a solve falls back to braking")
 
 
 @frozen

@@ -1,30 +1,45 @@
 """The built-in tracker `mpc`: one nonlinear MPC per robot on unicycle kinematics.
 
-Each robot solves, at the control rate (10 Hz), a 12-step problem over its own states
-x_k = (p_k, θ_k) and controls u_k = (v_k, ω_k):
+Each robot solves, at the control rate (10 Hz), a 12-step problem over its controls
+u_k = (v_k, ω_k), its states x_k = (p_k, θ_k) following from the measured state by RK4
+integration of the unicycle (single shooting):
 
     min  Σ_k  w_p ||p_k - r_k||² + w_θ (1 - cos(θ_k - θ^r_k))
             + w_u ((v_k - v^r_k)² + ω_k²) + w_s ||u_k - u_{k-1}||²
             + w_a Σ_e max(0, d_o - dist(p_k, e))² + w_a Σ_j max(0, d_n - ||p_k - q_j,k||)²
-    s.t. x_{k+1} = RK4(x_k, u_k),  |v| <= v_max,  |ω| <= ω_max,  |v_k - v_{k-1}| <= a_max Δt
+    s.t. |v_k| <= v_max,  |ω_k| <= ω_max,  |v_k - v_{k-1}| <= a_max Δt
 
-with multiple shooting. r_k, θ^r_k, v^r_k come from the robot's own reference; e are
-the nearest obstacle and boundary edges (exact point-segment distance, active within
-d_o = r + avoidance_range of the centre, i.e. avoidance_range of the body); q_j,k are
-the neighbours' latest broadcast positions, predicted to move with the team (shifted by
-the robot's own reference motion r_k - r(t)), active within d_n = 2r + avoidance_range.
-Treating neighbours as standing still instead would make every robot brake for the one
-ahead of it in a column. The avoidance is short range on purpose: the plan is already
-collision free, the term is redundancy against tracking errors.
+The decision variables are the speed increments Δv_k = v_k - v_{k-1} and the turn
+rates ω_k, so the acceleration and turn-rate limits are simple bounds and only the speed
+limit is a (linear) constraint.
 
-The cost is a sum of squares, so the NLP (a CasADi `nlpsol`, sqpmethod with qrqp) gets
-the Gauss-Newton Hessian 2JᵀJ: positive semi-definite by construction and as sparse as
-the stages, so no convexification is needed (3.8.2's eigen-clip convexification fails
-on this problem and regularization densifies the QP). It is built once per shape and
-shared by every tracker of that shape in the process; each tracker keeps its own warm
-start, the previous solution shifted by one step. A solve that fails, takes longer than
-Θ.tracking.late_after, or is given a non-finite state falls back to braking; the
-command says which.
+r_k, θ^r_k, v^r_k come from the robot's own reference; e are the nearest obstacle and
+boundary edges (exact point-segment distance, active within d_o = r + avoidance_range of
+the centre, i.e. within avoidance_range of the body); q_j,k are the neighbours' latest
+broadcast positions, predicted to move with the team (shifted by the robot's own
+reference motion r_k - r(t)), active within d_n = 2r + avoidance_range. Treating
+neighbours as standing still instead makes every robot brake for the one ahead of it in
+a column. The avoidance is short range on purpose: the plan is already collision free;
+the term is redundancy against tracking errors.
+
+Solver choices, all measured (see benchmarks/bench_tracking.py):
+- The cost is a sum of squares, so sqpmethod gets the Gauss-Newton Hessian 2JᵀJ:
+  positive semi-definite by construction, so no convexification is needed. (CasADi
+  3.8.2's eigen-clip convexification aborts with no status whenever the Hessian is
+  already positive definite; regularization densifies the QP.)
+- Single shooting over bounded increments: every SQP iterate is a feasible control
+  sequence, and the QPs have no two constraints on the same variable to cycle on. A
+  solve that stops at its iteration limit still descended from the warm start; its first
+  control is used (Θ.tracking.accept_inexact), in the manner of real-time-iteration MPC.
+  With multiple shooting, or with the acceleration limit as a constraint on v, Gauss-
+  Newton SQP stalled whenever a robot was a metre or more off its reference.
+- The NLP is built once per shape and shared by every tracker of that shape in the
+  process; each tracker keeps its own warm start, the previous solution shifted by one
+  step, or a pursuit rollout after a failure.
+
+A solve that fails (an error, a non-finite result, or an inexact result when those are
+not accepted), takes longer than Θ.tracking.late_after, or is given a non-finite state
+falls back to braking at a_max; the command says which.
 """
 
 from __future__ import annotations
@@ -48,6 +63,10 @@ NEIGHBOUR_SLOTS = 7
 FAR = 1.0e4
 #: Per-step reference values: x, y, cos θ, sin θ, v.
 REF_WIDTH = 5
+#: Solver statuses whose (feasible, improved) last iterate may be used.
+INEXACT = ("Maximum_Iterations_Exceeded", "Search_Direction_Becomes_Too_Small")
+#: Iteration limit of each QP inside the SQP; a QP that needs more is cycling.
+QP_ITERATIONS = 100
 
 
 @hookimpl
@@ -77,11 +96,17 @@ class MpcShape:
 
     @property
     def n_w(self) -> int:
-        return 5 * self.horizon
+        return 2 * self.horizon
 
     @property
     def n_p(self) -> int:
-        return 3 + 2 + 7 + 2 + REF_WIDTH * self.horizon + 4 * self.edge_slots + 2 * self.neighbour_slots
+        return (3 + 2 + len(WEIGHTS) + 2 + REF_WIDTH * self.horizon + 4 * self.edge_slots
+                + 2 * self.neighbour_slots)
+
+
+#: The weights and activation distances passed to every solve, in this order.
+WEIGHTS = ("position", "heading", "control", "smoothness", "avoidance", "edge_range",
+           "neighbour_range")
 
 
 def _unicycle_rk4(ca, x, u, dt):
@@ -104,59 +129,60 @@ def _segment_distance(ca, p, a, b):
 
 @lru_cache(maxsize=8)
 def build_solver(shape: MpcShape):
-    """The NLP solver for one shape. Variables stage by stage, w = [u_0, x_1, u_1, x_2,
-    ...] (5 per stage); x_0 is the measured state, a parameter. The cost is a sum of
-    squared residuals, so sqpmethod gets its Gauss-Newton Hessian 2 JᵀJ: positive
-    semi-definite by construction, sparse, and no convexification needed."""
+    """The NLP solver for one shape. Variables w = [Δv_0, ω_0, Δv_1, ω_1, ...],
+    constraints g = [v_0, v_1, ...]; the parameters are laid out as
+    `MpcTracker._parameters` writes them."""
     import casadi as ca
 
     n = shape.horizon
     w = ca.SX.sym("w", shape.n_w)
     p = ca.SX.sym("p", shape.n_p)
-    stages = ca.reshape(w, 5, n)
+    controls = ca.reshape(w, 2, n)
     x0, u_prev = p[0:3], p[3:5]
-    wp, wh, wu, ws, wa, d_o, d_n = (ca.sqrt(p[5 + k]) if k < 5 else p[5 + k] for k in range(7))
-    ref_now = p[12:14]
-    offset = 14
-    ref = ca.reshape(p[offset:offset + REF_WIDTH * n], REF_WIDTH, n)
-    offset += REF_WIDTH * n
-    edges = ca.reshape(p[offset:offset + 4 * shape.edge_slots], 4, shape.edge_slots)
-    offset += 4 * shape.edge_slots
-    neighbours = ca.reshape(p[offset:offset + 2 * shape.neighbour_slots], 2, shape.neighbour_slots)
+    k = 5 + len(WEIGHTS)
+    wp, wh, wu, ws, wa = (ca.sqrt(p[5 + i]) for i in range(5))
+    d_o, d_n = p[10], p[11]
+    ref_now = p[k:k + 2]
+    k += 2
+    ref = ca.reshape(p[k:k + REF_WIDTH * n], REF_WIDTH, n)
+    k += REF_WIDTH * n
+    edges = ca.reshape(p[k:k + 4 * shape.edge_slots], 4, shape.edge_slots)
+    k += 4 * shape.edge_slots
+    neighbours = ca.reshape(p[k:k + 2 * shape.neighbour_slots], 2, shape.neighbour_slots)
 
-    residuals, constraints = [], []
+    residuals, speeds = [], []
     state, previous = x0, u_prev
-    for k in range(n):
-        uk, xk = stages[0:2, k], stages[2:5, k]
-        constraints += [xk - _unicycle_rk4(ca, state, uk, shape.dt), uk[0] - previous[0]]
-        pos = xk[0:2]
-        residuals += [wp * (pos - ref[0:2, k]),
-                      wh / math.sqrt(2) * ca.vertcat(ca.cos(xk[2]) - ref[2, k],
-                                                     ca.sin(xk[2]) - ref[3, k]),
-                      wu * ca.vertcat(uk[0] - ref[4, k], uk[1]),
-                      ws * (uk - previous)]
+    for i in range(n):
+        u = ca.vertcat(previous[0] + controls[0, i], controls[1, i])
+        speeds.append(u[0])
+        state = _unicycle_rk4(ca, state, u, shape.dt)
+        pos = state[0:2]
+        residuals += [wp * (pos - ref[0:2, i]),
+                      wh / math.sqrt(2) * ca.vertcat(ca.cos(state[2]) - ref[2, i],
+                                                     ca.sin(state[2]) - ref[3, i]),
+                      wu * ca.vertcat(u[0] - ref[4, i], u[1]),
+                      ws * (u - previous)]
         for e in range(shape.edge_slots):
             gap = d_o - _segment_distance(ca, pos, edges[0:2, e], edges[2:4, e])
             residuals.append(wa * ca.fmax(gap, 0))
-        drift = ref[0:2, k] - ref_now  # neighbours are predicted to move with the team
+        drift = ref[0:2, i] - ref_now  # neighbours are predicted to move with the team
         for j in range(shape.neighbour_slots):
             diff = pos - neighbours[:, j] - drift
             residuals.append(wa * ca.fmax(d_n - ca.sqrt(ca.dot(diff, diff) + 1e-8), 0))
-        state, previous = xk, uk
+        previous = u
     r = ca.vertcat(*residuals)
-    g = ca.vertcat(*constraints)
-    nlp = {"x": w, "p": p, "f": ca.dot(r, r), "g": g}
+    nlp = {"x": w, "p": p, "f": ca.dot(r, r), "g": ca.vertcat(*speeds)}
     options = _solver_options(shape)
     if shape.solver == "sqp":
         jac = ca.jacobian(r, w)
-        lam_f, lam_g = ca.SX.sym("lam_f"), ca.SX.sym("lam_g", g.numel())
+        lam_f, lam_g = ca.SX.sym("lam_f"), ca.SX.sym("lam_g", n)
         options["hess_lag"] = ca.Function(
             "nlp_hess_l", [w, p, lam_f, lam_g], [2 * lam_f * ca.mtimes(jac.T, jac)],
             ["x", "p", "lam_f", "lam_g"], ["hess_gamma_x_x"])
     return ca.nlpsol("mpc", _PLUGIN[shape.solver], nlp, options)
 
 
-_PLUGIN = {"sqp": "sqpmethod", "ipopt": "ipopt", "fatrop": "fatrop"}
+_PLUGIN = {"sqp": "sqpmethod", "ipopt": "ipopt"}
 
 
 def _solver_options(shape: MpcShape) -> dict[str, Any]:
@@ -164,15 +190,12 @@ def _solver_options(shape: MpcShape) -> dict[str, Any]:
     if shape.solver == "sqp":
         return {**quiet, "qpsol": "qrqp",
                 "qpsol_options": {"print_iter": False, "print_header": False,
-                                  "print_info": False, "error_on_fail": False},
-                "tol_du": 1e-4, "tol_pr": 1e-6,
-                "max_iter": shape.max_iterations, "print_header": False,
-                "print_iteration": False, "print_status": False}
-    if shape.solver == "ipopt":
-        return {**quiet, "ipopt": {"print_level": 0, "sb": "yes",
-                                   "max_iter": shape.max_iterations, "tol": 1e-6,
-                                   "warm_start_init_point": "yes"}}
-    return {**quiet, "fatrop": {"print_level": 0, "max_iter": shape.max_iterations}}
+                                  "print_info": False, "error_on_fail": False,
+                                  "max_iter": QP_ITERATIONS},
+                "tol_du": 1e-4, "tol_pr": 1e-6, "max_iter": shape.max_iterations,
+                "print_header": False, "print_iteration": False, "print_status": False}
+    return {**quiet, "ipopt": {"print_level": 0, "sb": "yes", "tol": 1e-6,
+                               "max_iter": shape.max_iterations}}
 
 
 # ---- one robot's tracker --------------------------------------------------------------------
@@ -200,7 +223,7 @@ class MpcTracker:
         self.edges_a, self.edges_b = _edges(problem)
         self.reference = None
         self.u_prev = np.zeros(2)
-        self._warm: dict[str, np.ndarray] | None = None
+        self._warm: np.ndarray | None = None
         self._weights = np.array([
             self.tracking.position_weight, self.tracking.heading_weight,
             self.tracking.control_weight, self.tracking.smoothness_weight,
@@ -208,11 +231,10 @@ class MpcTracker:
             self.radius + self.tracking.avoidance_range,
             2 * self.radius + self.tracking.avoidance_range])
         n = self.shape.horizon
-        v, w, dv = self.limits.v_max, self.limits.omega_max, self.limits.a_max * self.dt
-        self._lbx = np.tile([-v, -w, -np.inf, -np.inf, -np.inf], n)
-        self._ubx = np.tile([v, w, np.inf, np.inf, np.inf], n)
-        self._lbg = np.tile([0.0, 0.0, 0.0, -dv], n)
-        self._ubg = np.tile([0.0, 0.0, 0.0, dv], n)
+        self._ubx = np.tile([self.limits.a_max * self.dt, self.limits.omega_max], n)
+        self._lbx = -self._ubx
+        self._ubg = np.full(n, self.limits.v_max)
+        self._lbg = -self._ubg
         self.solves = 0
         self.fallbacks = 0
 
@@ -232,30 +254,33 @@ class MpcTracker:
             self._warm = None
             return self._brake("failed", 0.0, 0, "non-finite state")
         p = self._parameters(t, state, np.asarray(neighbours, dtype=float).reshape(-1, 2))
-        x0, lam_x0, lam_g0 = self._initial_guess(t, state)
         start = time.perf_counter()
         try:
-            sol = self.solver(x0=x0, p=p, lbx=self._lbx, ubx=self._ubx, lbg=self._lbg,
-                              ubg=self._ubg, lam_x0=lam_x0, lam_g0=lam_g0)
+            sol = self.solver(x0=self._initial_guess(t, state), p=p, lbx=self._lbx,
+                              ubx=self._ubx, lbg=self._lbg, ubg=self._ubg)
             stats = self.solver.stats()
-        except RuntimeError as exc:  # CasADi raises on NaN in its evaluations
+        except RuntimeError as exc:  # CasADi raises when an evaluation fails
             self._warm = None
-            return self._brake("failed", time.perf_counter() - start, 0, str(exc).splitlines()[0])
+            return self._brake("failed", time.perf_counter() - start, 0,
+                               str(exc).splitlines()[0])
         elapsed = time.perf_counter() - start
         self.solves += 1
         iterations = int(stats.get("iter_count", 0))
+        status = str(stats.get("return_status", ""))
         w = np.asarray(sol["x"]).reshape(-1)
-        if not stats.get("success", False) or not np.isfinite(w).all():
+        inexact = not stats.get("success", False)
+        usable = np.isfinite(w).all() and (
+            not inexact or (self.tracking.accept_inexact and status in INEXACT))
+        if not usable:
             self._warm = None
-            return self._brake("failed", elapsed, iterations, str(stats.get("return_status", "")))
-        self._warm = {"w": w, "lam_x": np.asarray(sol["lam_x"]).reshape(-1),
-                      "lam_g": np.asarray(sol["lam_g"]).reshape(-1)}
+            return self._brake("failed", elapsed, iterations, status)
+        self._warm = w
         if elapsed > self.tracking.late_after:
             return self._brake("late", elapsed, iterations, f"solve took {elapsed * 1e3:.1f} ms")
-        v, omega = float(w[0]), float(w[1])
+        v, omega = float(self.u_prev[0] + w[0]), float(w[1])
         self.u_prev = np.array([v, omega])
         return TrackerCommand(v=v, omega=omega, status="ok", solve_time=elapsed,
-                              iterations=iterations)
+                              iterations=iterations, note=status if inexact else "")
 
     # ---- pieces -------------------------------------------------------------------------
 
@@ -285,11 +310,10 @@ class MpcTracker:
         from eflux_core.geometry import point_segment_distance
 
         slots = np.full((self.shape.edge_slots, 4), FAR)
-        a, b = self.edges_a, self.edges_b
-        d = point_segment_distance(position[None, :], a, b)[0]
+        d = point_segment_distance(position[None, :], self.edges_a, self.edges_b)[0]
         k = np.argsort(d)[: self.shape.edge_slots]
-        slots[: len(k), 0:2] = a[k]
-        slots[: len(k), 2:4] = b[k]
+        slots[: len(k), 0:2] = self.edges_a[k]
+        slots[: len(k), 2:4] = self.edges_b[k]
         return slots
 
     def _nearest_neighbours(self, position: np.ndarray, neighbours: np.ndarray) -> np.ndarray:
@@ -301,25 +325,41 @@ class MpcTracker:
             slots[: len(k)] = finite[k]
         return slots
 
-    def _initial_guess(self, t: float, state: np.ndarray):
-        """The previous solution shifted by one step, or a guess from the reference."""
-        n = self.shape.horizon
+    def _initial_guess(self, t: float, state: np.ndarray) -> np.ndarray:
+        """The previous solution shifted by one step, or a pursuit rollout."""
         if self._warm is not None:
-            w = _shift(self._warm["w"], 5).reshape(n, 5)
-            w[-1, 2:] = _unicycle_step(w[-2, 2:], w[-1, :2], self.dt)
-            return (w.reshape(-1), _shift(self._warm["lam_x"], 5),
-                    _shift(self._warm["lam_g"], 4))
+            u = self._warm.reshape(-1, 2)
+            return np.vstack([u[1:], [0.0, u[-1, 1]]]).reshape(-1)
+        rollout = self._pursuit_rollout(t, state)
+        dv = np.diff(np.concatenate([[self.u_prev[0]], rollout[:, 0]]))
+        return np.column_stack([dv, rollout[:, 1]]).reshape(-1)
+
+    def _pursuit_rollout(self, t: float, state: np.ndarray) -> np.ndarray:
+        """Controls (n, 2) that steer towards each reference point in turn, within the
+        limits, integrated from the measured state."""
         rows = self._reference_rows(t)
-        heading = state[2] + np.unwrap(_wrap(np.arctan2(rows[:, 3], rows[:, 2]) - state[2]))
-        guess = np.column_stack([rows[:, 4], np.zeros(n), rows[:, 0:2], heading])
-        return guess.reshape(-1), np.zeros(self.shape.n_w), np.zeros(4 * n)
+        limits = self.limits
+        out = np.empty((self.shape.horizon, 2))
+        x, v_prev = state.copy(), float(self.u_prev[0])
+        for k in range(self.shape.horizon):
+            to = rows[k, 0:2] - x[0:2]
+            error = _wrap(math.atan2(to[1], to[0]) - x[2])
+            omega = float(np.clip(2.0 * error, -limits.omega_max, limits.omega_max))
+            v = max(math.cos(error), 0.0) * math.hypot(to[0], to[1]) / self.dt
+            v = float(np.clip(v, v_prev - limits.a_max * self.dt, v_prev + limits.a_max * self.dt))
+            v = min(v, limits.v_max)
+            x = _unicycle_step(x, np.array([v, omega]), self.dt)
+            out[k] = (v, omega)
+            v_prev = v
+        return out
 
 
 def _unicycle_step(x: np.ndarray, u: np.ndarray, dt: float) -> np.ndarray:
-    """Exact unicycle motion over dt, to extend a shifted warm start by one step."""
+    """Exact unicycle motion over dt with constant controls."""
     theta = x[2] + u[1] * dt
     if abs(u[1]) < 1e-9:
-        return np.array([x[0] + u[0] * dt * math.cos(x[2]), x[1] + u[0] * dt * math.sin(x[2]), theta])
+        return np.array([x[0] + u[0] * dt * math.cos(x[2]),
+                         x[1] + u[0] * dt * math.sin(x[2]), theta])
     r = u[0] / u[1]
     return np.array([x[0] + r * (math.sin(theta) - math.sin(x[2])),
                      x[1] - r * (math.cos(theta) - math.cos(x[2])), theta])
@@ -333,10 +373,5 @@ def _edges(problem) -> tuple[np.ndarray, np.ndarray]:
     return a, b
 
 
-def _shift(values: np.ndarray, width: int) -> np.ndarray:
-    v = values.reshape(-1, width)
-    return np.vstack([v[1:], v[-1:]]).reshape(-1)
-
-
-def _wrap(angle: np.ndarray) -> np.ndarray:
-    return (angle + np.pi) % (2 * np.pi) - np.pi
+def _wrap(angle: float) -> float:
+    return (angle + math.pi) % (2 * math.pi) - math.pi

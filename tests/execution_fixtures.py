@@ -1,0 +1,132 @@
+"""Hand-made synchronized plans for the execution tests: a centroid polyline, the nominal
+formation carried along it (turned with the path), and station times from a trapezoidal
+speed profile. Built from the plan classes directly, so the tracker and simulator can be
+tested without the planning stages."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from eflux_core import scenario
+from eflux_core.plan import TimedPlan, WaypointPlan
+
+
+def problem_from(text: str, **overrides):
+    """A Problem from scenario text, with Θ overrides given as section={field: value}."""
+    problem = scenario.loads(text)
+    params = problem.params
+    for section, values in overrides.items():
+        params = params.override(section, **values)
+    return problem.with_params(params)
+
+
+def trapezoid_times(s: np.ndarray, speed: float, accel: float) -> np.ndarray:
+    """Times at arc lengths s (increasing, from 0) for a rest-to-rest trapezoidal profile."""
+    length = float(s[-1])
+    ramp = min(speed / accel, math.sqrt(length / accel))
+    top = accel * ramp
+    ramp_s = 0.5 * accel * ramp ** 2
+    cruise = max(length - 2 * ramp_s, 0.0) / top
+    t = np.where(s < ramp_s, np.sqrt(2 * s / accel),
+                 np.where(s <= length - ramp_s, ramp + (s - ramp_s) / top,
+                          2 * ramp + cruise - np.sqrt(2 * np.maximum(length - s, 0.0) / accel)))
+    return np.maximum.accumulate(t)
+
+
+def timed_plan_along(problem, points, *, speed: float = 1.1, accel: float = 1.0,
+                     spacing: float = 0.2, heading: float | None = None) -> TimedPlan:
+    """The nominal formation carried along the centroid polyline `points`, facing along
+    it (or with a fixed `heading`)."""
+    formation = problem.team.formation
+    xy = np.asarray(points, dtype=float)
+    seg = np.linalg.norm(np.diff(xy, axis=0), axis=1)
+    arc = np.concatenate([[0.0], np.cumsum(seg)])
+    s = np.linspace(0.0, arc[-1], max(int(math.ceil(arc[-1] / spacing)), 1) + 1)
+    centres = np.column_stack([np.interp(s, arc, xy[:, 0]), np.interp(s, arc, xy[:, 1])])
+    k = np.clip(np.searchsorted(arc, s, side="right") - 1, 0, len(seg) - 1)
+    d = xy[k + 1] - xy[k]
+    headings = np.arctan2(d[:, 1], d[:, 0]) if heading is None else np.full(len(s), heading)
+    positions = np.stack([formation.placed(c, h) for c, h in zip(centres, headings)])
+    times = trapezoid_times(s, speed, accel)
+    plan = WaypointPlan.from_array(formation.robot_ids, positions,
+                                   [[formation.robot_ids]] * len(s), times=times)
+    return TimedPlan(plan=plan, duration=float(times[-1]), peak_speed=speed, peak_turn_rate=0.0)
+
+
+def timed_plan_of(problem, robot_paths: dict, times) -> TimedPlan:
+    """A plan from explicit per-robot station positions (S, 2) at shared times (S,)."""
+    robots = problem.team.robot_ids
+    positions = np.stack([np.asarray(robot_paths[r], dtype=float) for r in robots], axis=1)
+    plan = WaypointPlan.from_array(robots, positions, [[robots]] * len(times), times=times)
+    return TimedPlan(plan=plan, duration=float(times[-1]), peak_speed=0.0, peak_turn_rate=0.0)
+
+
+ONE_ROBOT = """\
+name = "one-robot"
+[workspace]
+size = [30.0, 30.0]
+[team]
+robot_radius = 0.15
+safety_margin = 0.1
+[[team.robots]]
+id = "r1"
+offset = [0.0, 0.0]
+[task]
+start = [2.0, 15.0]
+goal = [28.0, 15.0]
+"""
+
+TWO_ROBOTS = """\
+name = "two-robots"
+[workspace]
+size = [20.0, 10.0]
+[team]
+robot_radius = 0.15
+safety_margin = 0.1
+[[team.robots]]
+id = "r1"
+offset = [0.0, 0.5]
+[[team.robots]]
+id = "r2"
+offset = [0.0, -0.5]
+[task]
+start = [3.0, 5.0]
+goal = [17.0, 5.0]
+"""
+
+WALL = """\
+name = "wall-ahead"
+[workspace]
+size = [20.0, 10.0]
+[[obstacles]]
+id = "wall"
+rectangle = { center = [10.0, 5.0], size = [1.0, 6.0] }
+[team]
+robot_radius = 0.15
+safety_margin = 0.1
+[[team.robots]]
+id = "r1"
+offset = [0.0, 0.0]
+[task]
+start = [3.0, 5.0]
+goal = [17.0, 5.0]
+"""
+
+SQUARE_OPEN = """\
+name = "square-open"
+[workspace]
+size = [30.0, 10.0]
+[[obstacles]]
+id = "box"
+rectangle = { center = [15.0, 8.6], size = [4.0, 2.0] }
+[team]
+robot_radius = 0.15
+safety_margin = 0.1
+formation = "square"
+size = 1.5
+[task]
+start = [3.0, 5.0]
+goal = [21.0, 5.0]
+"""
