@@ -266,7 +266,8 @@ def eflux_add_commands(subparsers: "argparse._SubParsersAction") -> None:
         ``parser.set_defaults(func=callable)``. The callable receives the parsed
         ``argparse.Namespace`` and returns the exit code.
 
-    Every plugin's commands are added; a name already taken is an error naming the plugin.
+    Every plugin's commands are added and the hook's result is ignored; a command name
+    already taken is an error naming the plugin.
     """
 
 

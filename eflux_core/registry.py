@@ -77,7 +77,7 @@ class Registry:
         if autoload:
             _load_entry_points(pm, versions, sources)
         for plugin in extra:
-            name = pm.register(plugin)
+            name = pm.register(plugin, name=getattr(plugin, "name", None) or type(plugin).__name__)
             versions[name], sources[name] = getattr(plugin, "version", __version__), "runtime"
         return cls(pm, versions, sources)
 

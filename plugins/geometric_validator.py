@@ -34,7 +34,8 @@ from eflux_core.stages import StageContext
 from eflux_core.verdict import Verdict, Violation
 
 REACH_MARGIN = 1.0  # clearances are computed exactly up to required + this
-SCHEMA_LIMIT = 20   # schema records kept per plan; the rest are counted in the last one
+SCHEMA_LIMIT = 20   # schema records kept per plan
+COORDINATE_LIMIT = 1e6  # m; beyond this a coordinate is garbage, not geometry
 
 
 @hookimpl
@@ -182,6 +183,9 @@ class GeometricValidator:
             if not np.isfinite(coords).all():
                 out.append(_schema(f"station {k} has a coordinate that is not a finite number",
                                    stations=(k, k)))
+            elif np.abs(coords).max(initial=0.0) > COORDINATE_LIMIT:
+                out.append(_schema(f"station {k} has a coordinate beyond ±{COORDINATE_LIMIT:g} m, "
+                                   f"far outside any workspace", stations=(k, k)))
             members = [r for g in station.groups for r in g]
             if sorted(members) != sorted(plan.robots):
                 out.append(_schema(f"station {k}: groups {[list(g) for g in station.groups]} do "

@@ -62,7 +62,7 @@ def read(path: str | Path) -> Recording:
     metadata: dict[str, dict[str, str]] = {}
     events: list[Event] = []
     other: list[RawMessage] = []
-    complete, damage, undecodable, records = False, "", 0, 0
+    complete, data_end, damage, undecodable, records = False, False, "", 0, 0
     with handle:
         try:
             for record in StreamReader(handle, skip_magic=False).records:
@@ -87,7 +87,9 @@ def read(path: str | Path) -> Recording:
                             undecodable += 1
                     else:
                         other.append(RawMessage(topic, schema, record.log_time, data))
-                elif isinstance(record, (DataEnd, Footer)):
+                elif isinstance(record, DataEnd):
+                    data_end = True
+                elif isinstance(record, Footer):
                     complete = True
         except McapError as exc:
             if records == 0:
@@ -97,7 +99,9 @@ def read(path: str | Path) -> Recording:
             if records == 0:
                 raise RecordingError(f"{path} is not an MCAP recording ({exc}).") from exc
             damage = f"{type(exc).__name__}: {exc}"
-    if not complete and not damage:
+    if not complete and data_end:
+        damage = "its summary section is torn, but every event was read"
+    elif not complete and not damage:
         damage = "the file ends before the writer finished"
     if metadata.get("eflux") is None and not events:
         raise RecordingError(f"{path} is an MCAP file but holds no EFLUX events or metadata.")

@@ -1,0 +1,216 @@
+"""Scenario files: every malformed case is rejected with exit code 2 and a message that
+names the key (and line) and says what is expected."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from eflux_core import scenario
+from eflux_core.errors import ScenarioError
+
+from conftest import CORRIDOR
+
+
+def load_text(text: str):
+    return scenario.loads(text, source_name="s.toml")
+
+
+def error_of(text: str) -> str:
+    with pytest.raises(ScenarioError) as info:
+        load_text(text)
+    assert info.value.exit_code == 2
+    return info.value.message
+
+
+def replace(old: str, new: str, text: str = CORRIDOR) -> str:
+    assert old in text, old
+    return text.replace(old, new)
+
+
+def test_the_corridor_loads_into_the_model():
+    problem = load_text(CORRIDOR)
+    assert problem.name == "test-corridor"
+    assert [o.id for o in problem.obstacles] == ["wall-north", "wall-south"]
+    assert problem.team.robot_ids == ("r1", "r2", "r3", "r4")
+    assert problem.team.clearance == pytest.approx(0.25)
+    assert problem.team.nominal_width() == pytest.approx(1.8)
+    assert np.allclose(problem.team.formation.array.mean(axis=0), 0.0)
+    assert problem.source == CORRIDOR
+
+
+def test_toml_syntax_error_names_the_line():
+    message = error_of("name = \"x\"\n[workspace\nsize = [1, 2]\n")
+    assert "not valid TOML" in message and "line 2" in message
+
+
+def test_missing_key():
+    message = error_of(replace('goal = [17.5, 4.0]\n', ''))
+    assert "task" in message and "missing required key 'goal'" in message
+
+
+def test_unknown_key_suggests_the_near_spelling_and_gives_the_line():
+    message = error_of(replace("robot_radius", "robot_radious"))
+    assert "team.robot_radious" in message
+    assert "did you mean 'robot_radius'" in message
+    assert "line 12" in message  # the line of robot_radious in CORRIDOR
+    assert "missing" not in message  # the misspelling is reported once
+
+
+def test_unknown_parameter_key():
+    message = error_of(CORRIDOR + "[params.path]\ntime_budgt = 1.0\n")
+    assert "params.path.time_budgt" in message and "did you mean 'time_budget'" in message
+
+
+def test_wrong_type():
+    message = error_of(replace("size = 1.5", 'size = "big"'))
+    assert "team.size" in message and "must be a number" in message and "'big'" in message
+
+
+@pytest.mark.parametrize("literal", ["nan", "inf", "-inf"])
+def test_non_finite_numbers(literal):
+    message = error_of(replace("start = [2.5, 4.0]", f"start = [2.5, {literal}]"))
+    assert "task.start[1]" in message and "finite" in message
+
+
+@pytest.mark.parametrize("key", ["robot_radius", "safety_margin"])
+@pytest.mark.parametrize("value", ["0.0", "-0.1"])
+def test_non_positive_radius_or_margin(key, value):
+    line = f"{key} = {'0.15' if key == 'robot_radius' else '0.1'}"
+    message = error_of(replace(line, f"{key} = {value}"))
+    assert f"team.{key}" in message and "greater than 0" in message
+
+
+def test_boundary_needs_three_vertices():
+    message = error_of(replace("size = [20.0, 8.0]", "boundary = [[0.0, 0.0], [20.0, 0.0]]"))
+    assert "workspace.boundary" in message and "at least 3" in message
+
+
+def test_self_intersecting_boundary():
+    bowtie = "boundary = [[0.0, 0.0], [20.0, 8.0], [20.0, 0.0], [0.0, 8.0]]"
+    message = error_of(replace("size = [20.0, 8.0]", bowtie))
+    assert "workspace.boundary" in message and "not a simple polygon" in message
+
+
+def test_boundary_in_either_orientation():
+    clockwise = "boundary = [[0.0, 0.0], [0.0, 8.0], [20.0, 8.0], [20.0, 0.0]]"
+    problem = load_text(replace("size = [20.0, 8.0]", clockwise))
+    assert problem.workspace.bounds == (0.0, 0.0, 20.0, 8.0)
+
+
+def test_non_convex_obstacle_is_named():
+    arrow = 'polygon = [[5.0, 1.0], [7.0, 1.0], [6.0, 1.5], [7.0, 2.0], [5.0, 2.0]]'
+    text = replace('rectangle = { center = [10.0, 1.825], size = [6.0, 3.65] }', arrow)
+    message = error_of(text)
+    assert "obstacles[1].polygon" in message and "'wall-south'" in message
+    assert "not convex" in message and "[6, 1.5]" in message
+
+
+def test_obstacle_outside_the_workspace():
+    message = error_of(replace("center = [10.0, 1.825]", "center = [40.0, 1.825]"))
+    assert "obstacles[1]" in message and "entirely outside the workspace" in message
+
+
+def test_duplicate_obstacle_ids():
+    message = error_of(replace('id = "wall-south"', 'id = "wall-north"'))
+    assert "duplicate obstacle id 'wall-north'" in message
+
+
+def test_unknown_formation_lists_the_known_ones():
+    message = error_of(replace('"square"', '"sqare"'))
+    assert "team.formation" in message and "Did you mean 'square'" in message
+    for name in ("line", "triangle", "hexagon", "grid"):
+        assert name in message
+
+
+def test_template_count_that_the_template_does_not_take():
+    message = error_of(replace("size = 1.5", "size = 1.5\ncount = 5"))
+    assert "team.count" in message and "4 or 6 or 8" in message
+
+
+EXPLICIT = """\
+[team]
+robot_radius = 0.15
+safety_margin = 0.1
+[[team.robots]]
+id = "a"
+offset = [0.0, 0.6]
+[[team.robots]]
+id = "{second}"
+offset = [0.0, {y}]
+"""
+
+
+def with_team(team: str) -> str:
+    head, _, tail = CORRIDOR.partition("[team]")
+    return head + team + "[task]" + tail.partition("[task]")[2]
+
+
+def test_explicit_robots_load_with_the_centroid_moved_to_the_origin():
+    problem = load_text(with_team(EXPLICIT.format(second="b", y="-0.6")))
+    assert problem.team.formation.name == "custom"
+    assert problem.team.formation.offsets == ((0.0, 0.6), (0.0, -0.6))
+
+
+def test_duplicate_robot_ids():
+    message = error_of(with_team(EXPLICIT.format(second="a", y="-0.6")))
+    assert "team.robots[1]" in message and "duplicate robot id 'a'" in message
+
+
+def test_robots_closer_than_twice_radius_plus_margin():
+    message = error_of(with_team(EXPLICIT.format(second="b", y="0.3")))
+    assert "robots a and b" in message and "0.300 m apart" in message and "0.500 m" in message
+
+
+def test_template_and_explicit_robots_together():
+    message = error_of(replace("size = 1.5", 'size = 1.5\n[[team.robots]]\nid = "x"\noffset = [0.0, 0.0]'))
+    assert "'formation' (with 'size') or 'robots'" in message
+
+
+@pytest.mark.parametrize("key", ["start", "goal"])
+def test_start_or_goal_outside_the_workspace(key):
+    old = "start = [2.5, 4.0]" if key == "start" else "goal = [17.5, 4.0]"
+    message = error_of(replace(old, f"{key} = [25.0, 4.0]"))
+    assert f"task.{key}" in message and "outside the workspace" in message
+
+
+def test_nominal_formation_colliding_at_the_start():
+    message = error_of(replace("start = [2.5, 4.0]", "start = [6.5, 4.0]"))
+    assert "task.start" in message and "does not fit at the start" in message
+    assert "wall-" in message
+
+
+def test_an_impossible_task_is_not_a_loading_error():
+    # a wall across the whole room: valid input, planning (not loading) must say no
+    wall = '[[obstacles]]\nid = "dam"\nrectangle = { center = [10.0, 4.0], size = [1.0, 8.0] }\n'
+    problem = load_text(replace("[team]", wall + "[team]"))
+    assert problem.obstacle("dam").shape == "rectangle"
+
+
+def test_builtin_names_resolve_and_near_misses_are_suggested():
+    assert scenario.resolve("corridor-0.7-square").name == "corridor-0.7-square.toml"
+    with pytest.raises(ScenarioError) as info:
+        scenario.resolve("corridor-0.7-sqare")
+    assert "Did you mean the built-in 'corridor-0.7-square'" in info.value.message
+
+
+def test_circles_are_conservative_polygons():
+    circle = scenario.loads(replace('rectangle = { center = [10.0, 1.825], size = [6.0, 3.65] }',
+                                    'circle = { center = [10.0, 1.0], radius = 0.5 }'))
+    obstacle = circle.obstacle("wall-south")
+    d = np.linalg.norm(obstacle.array - [10.0, 1.0], axis=1)
+    apothem = d.min() * math.cos(math.pi / obstacle.CIRCLE_SEGMENTS)
+    assert apothem == pytest.approx(0.5) and obstacle.radius == 0.5
+
+
+def test_cli_check_prints_one_line_or_the_error(eflux, corridor_file, write_scenario):
+    ok = eflux("scenario", "check", corridor_file)
+    assert ok.returncode == 0 and ok.stdout.startswith("ok: test-corridor: 4 robots")
+    assert len(ok.stdout.strip().splitlines()) == 1
+    bad = write_scenario(replace("robot_radius", "robot_radious"), "bad.toml")
+    result = eflux("scenario", "check", bad)
+    assert result.returncode == 2
+    assert "bad.toml: line 12: team.robot_radious" in result.stderr
+    assert "Traceback" not in result.stderr

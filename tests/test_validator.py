@@ -1,0 +1,301 @@
+"""The deterministic validator M: never crashes on arbitrary plans, admissible plans are
+admissible by an independent (shapely) check, each blocking check fires where it should."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, assume, given, settings, strategies as st
+from shapely.geometry import LineString, Point, Polygon
+
+from eflux_core import scenario
+from eflux_core.events import EventBus
+from eflux_core.pipeline import Planner
+from eflux_core.plan import WaypointPlan
+from eflux_core.registry import Registry
+from eflux_core.stages import PathQuery
+
+REGISTRY = Registry.load(autoload=False)
+
+
+@pytest.fixture(scope="module")
+def planned():
+    """A real admissible plan for the 1.2 m corridor, and its validator."""
+    problem = scenario.load("corridor-1.2-square")
+    planner = Planner(problem, REGISTRY.select({}), EventBus(lambda e: None))
+    result = planner.run()
+    assert result.admissible
+    validator = planner.call("validation", problem, result.path)
+    return problem, result, validator
+
+
+def shapely_violations(problem, x: np.ndarray) -> list[str]:
+    """Everything the validator's blocking geometric checks look at, recomputed with
+    shapely and plain sampling."""
+    c, sep = problem.team.clearance, problem.team.separation
+    obstacles = [Polygon(o.array) for o in problem.obstacles]
+    room = Polygon(problem.workspace.array)
+    found = []
+    s, n = x.shape[:2]
+    for k in range(s):
+        for i in range(n):
+            p = Point(x[k, i])
+            if not room.contains(p) or room.exterior.distance(p) < c - 1e-9:
+                found.append(f"boundary {k} {i}")
+            if any(o.distance(p) < c - 1e-9 for o in obstacles):
+                found.append(f"obstacle {k} {i}")
+            if k + 1 < s and not np.allclose(x[k, i], x[k + 1, i]):
+                seg = LineString([x[k, i], x[k + 1, i]])
+                if any(o.distance(seg) < c - 1e-9 for o in obstacles) or \
+                        room.exterior.distance(seg) < c - 1e-9:
+                    found.append(f"segment {k} {i}")
+    tau = np.linspace(0.0, 1.0, 201)
+    for k in range(s - 1):
+        moving = x[k][None] + tau[:, None, None] * (x[k + 1] - x[k])[None]
+        for i in range(n):
+            for j in range(i + 1, n):
+                if np.linalg.norm(moving[:, i] - moving[:, j], axis=1).min() < sep - 1e-6:
+                    found.append(f"pair {k} {i} {j}")
+    return found
+
+
+def test_the_planned_plan_is_admissible_by_shapely_too(planned):
+    problem, result, validator = planned
+    assert validator.validate(result.final.plan).admissible
+    assert shapely_violations(problem, result.final.plan.array) == []
+
+
+@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(noise=st.floats(0.0, 0.25), seed=st.integers(0, 10_000), fraction=st.floats(0.02, 1.0))
+def test_admissible_means_admissible_by_an_independent_check(planned, noise, seed, fraction):
+    problem, result, validator = planned
+    x = result.final.plan.array.copy()
+    rng = np.random.default_rng(seed)
+    touched = rng.random(x.shape[:2]) < fraction
+    touched[[0, -1]] = False  # keep the endpoints, so only geometry is at stake
+    x[touched] += rng.normal(0.0, noise, (int(touched.sum()), 2))
+    verdict = validator.validate(result.final.plan.with_array(x))
+    independent = shapely_violations(problem, x)
+    geometric = [v for v in verdict.blocking_violations
+                 if v.kind in ("obstacle_clearance", "boundary", "segment_clearance",
+                               "separation", "swept_separation")]
+    if verdict.admissible:
+        assert independent == []
+    if independent:
+        assert geometric, independent[:5]
+
+
+json_values = st.recursive(
+    st.none() | st.booleans() | st.integers(-10**12, 10**12) |
+    st.floats(allow_nan=True, allow_infinity=True) | st.text(max_size=5),
+    lambda inner: st.lists(inner, max_size=4) | st.dictionaries(st.text(max_size=4), inner, max_size=4),
+    max_leaves=20)
+coordinate = st.floats(allow_nan=True, allow_infinity=True, width=64) | st.integers(-10**9, 10**9)
+stations = st.lists(st.fixed_dictionaries({
+    "positions": st.dictionaries(st.sampled_from(["r1", "r2", "r3", "r4", "r9", ""]),
+                                 st.lists(coordinate, min_size=0, max_size=3), max_size=5),
+    "groups": st.lists(st.lists(st.sampled_from(["r1", "r2", "r3", "r4", "x"]), max_size=4), max_size=3),
+}), max_size=6)
+
+
+@settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(data=st.one_of(json_values, st.fixed_dictionaries({"stations": stations}),
+                      st.fixed_dictionaries({"robots": st.lists(st.text(max_size=3), max_size=5),
+                                             "stations": stations})))
+def test_the_validator_never_crashes_on_arbitrary_plans(planned, data):
+    _, _, validator = planned
+    verdict = validator.validate(data)
+    assert not verdict.admissible
+    assert verdict.blocking >= 1 and verdict.score >= 1
+    assert all(v.message for v in verdict.violations)
+
+
+def test_huge_plans_are_checked_not_crashed(planned):
+    problem, result, validator = planned
+    x = result.final.plan.array.copy()
+    x[5:9, 1] = [1e300, -1e300]
+    verdict = validator.validate(result.final.plan.with_array(x))
+    assert not verdict.admissible and kinds(verdict) == ["schema"]
+    assert "far outside any workspace" in verdict.violations[0].message
+    x[5:9, 1] = [50.0, -50.0]
+    verdict = validator.validate(result.final.plan.with_array(x))
+    assert "boundary" in kinds(verdict)
+
+
+def _team_plan(problem, xs, groups=None) -> WaypointPlan:
+    x = np.asarray(xs, dtype=float)
+    ids = problem.team.robot_ids
+    return WaypointPlan.from_array(ids, x, groups or [[list(ids)]] * len(x))
+
+
+@pytest.fixture(scope="module")
+def open_room():
+    text = """
+name = "open"
+[workspace]
+size = [20.0, 10.0]
+[team]
+robot_radius = 0.15
+safety_margin = 0.1
+[[team.robots]]
+id = "a"
+offset = [0.0, 0.5]
+[[team.robots]]
+id = "b"
+offset = [0.0, -0.5]
+[task]
+start = [2.0, 5.0]
+goal = [18.0, 5.0]
+"""
+    problem = scenario.loads(text)
+    planner = Planner(problem, REGISTRY.select({}), EventBus(lambda e: None))
+    path = planner.call("path", PathQuery.for_centroid(problem))
+    return problem, planner.call("validation", problem, path)
+
+
+def straight_stations(problem, count=17):
+    x = np.linspace(2.0, 18.0, count)
+    return np.stack([np.column_stack([x, np.full(count, 5.5)]),
+                     np.column_stack([x, np.full(count, 4.5)])], axis=1)
+
+
+def kinds(verdict):
+    return sorted({v.kind for v in verdict.blocking_violations})
+
+
+def test_a_clean_plan_in_an_open_room_is_admissible(open_room):
+    problem, validator = open_room
+    verdict = validator.validate(_team_plan(problem, straight_stations(problem)))
+    assert verdict.admissible and verdict.shape_error == pytest.approx(0.0)
+
+
+def test_robots_that_swap_sides_between_two_stations_collide_while_moving(open_room):
+    problem, validator = open_room
+    x = straight_stations(problem)
+    x[8:, 0, 1], x[8:, 1, 1] = 4.5, 5.5  # a and b swap between stations 7 and 8
+    x[-1] = straight_stations(problem)[-1][[1, 0]]  # and end in each other's slot
+    verdict = validator.validate(_team_plan(problem, x))
+    swept = [v for v in verdict.blocking_violations if v.kind == "swept_separation"]
+    assert swept and swept[0].segments == (7, 7) and swept[0].robots == ("a", "b")
+    assert swept[0].actual == pytest.approx(0.0, abs=1e-9)
+
+
+def test_going_backwards_along_the_path_is_blocking(open_room):
+    problem, validator = open_room
+    x = straight_stations(problem)
+    x[9:12] -= [3.0, 0.0]
+    verdict = validator.validate(_team_plan(problem, x))
+    assert "progress" in kinds(verdict) and "direction" in kinds(verdict)
+
+
+def test_moving_sideways_is_a_direction_violation(open_room):
+    problem, validator = open_room
+    x = straight_stations(problem, 9)
+    x = np.insert(x, 5, x[4] + [-0.2, 2.0], axis=0)  # a step aside and a little back
+    verdict = validator.validate(_team_plan(problem, x))
+    direction = [v for v in verdict.blocking_violations if v.kind == "direction"]
+    assert direction and direction[0].segments == (4, 4)
+    assert direction[0].actual == pytest.approx(-(math.pi / 2 + math.atan2(0.2, 2.0)), abs=0.01)
+
+
+def test_the_first_and_last_stations_must_be_the_start_and_the_nominal_goal(open_room):
+    problem, validator = open_room
+    x = straight_stations(problem)
+    x[0] += [0.5, 0.0]
+    x[-1, 0] += [0.0, 0.4]
+    verdict = validator.validate(_team_plan(problem, x))
+    endpoints = [v for v in verdict.blocking_violations if v.kind == "endpoints"]
+    assert [v.stations for v in endpoints] == [(0, 0), (16, 16)]
+    rotated = straight_stations(problem)
+    rotated[-1] = [[18.5, 5.0], [17.5, 5.0]]  # nominal shape, turned a quarter: allowed
+    assert validator.validate(_team_plan(problem, rotated)).admissible
+
+
+def test_a_subgroup_disconnected_under_its_topology_is_blocking():
+    problem = scenario.loads("""
+name = "chain"
+[workspace]
+size = [20.0, 10.0]
+[team]
+robot_radius = 0.15
+safety_margin = 0.1
+edges = [["a", "b"], ["b", "c"]]
+[[team.robots]]
+id = "a"
+offset = [0.0, 1.0]
+[[team.robots]]
+id = "b"
+offset = [0.0, 0.0]
+[[team.robots]]
+id = "c"
+offset = [0.0, -1.0]
+[task]
+start = [2.0, 5.0]
+goal = [18.0, 5.0]
+""")
+    planner = Planner(problem, REGISTRY.select({}), EventBus(lambda e: None))
+    validator = planner.call("validation", problem, planner.call("path", PathQuery.for_centroid(problem)))
+    x = np.linspace(2.0, 18.0, 9)
+    xs = np.stack([np.column_stack([x, np.full(9, y)]) for y in (6.0, 5.0, 4.0)], axis=1)
+    groups = [[["a", "b", "c"]]] * 2 + [[["a", "c"], ["b"]]] * 5 + [[["a", "b", "c"]]] * 2
+    verdict = validator.validate(_team_plan(problem, xs, groups))
+    connectivity = [v for v in verdict.blocking_violations if v.kind == "connectivity"]
+    assert len(connectivity) == 1 and connectivity[0].stations == (2, 6)
+    assert connectivity[0].robots == ("a", "c")
+
+
+def test_schema_problems_are_named(open_room):
+    problem, validator = open_room
+    good = _team_plan(problem, straight_stations(problem))
+    from eflux_core.codec import to_data
+
+    data = to_data(good)
+    data["stations"][3]["positions"]["zz"] = [1.0, 2.0]
+    data["stations"][4]["groups"] = [["a"]]
+    verdict = validator.validate(data)
+    messages = " ".join(v.message for v in verdict.violations)
+    assert kinds(verdict) == ["schema"]
+    assert "station 3 has positions for ['a', 'b', 'zz']" in messages
+    assert "station 4: groups [['a']] do not partition the team" in messages
+    assert "are not the team" in validator.validate({"robots": ["a"], "stations": data["stations"]}).violations[0].message
+
+
+def test_the_tool_checks(planned):
+    problem, _, validator = planned
+    inside = validator.check_point([10.0, 4.0])
+    assert inside["ok"] and inside["clearance"] == pytest.approx(0.6)
+    near = validator.check_point([10.0, 4.5])
+    assert not near["ok"] and near["nearest"] == "wall-north" and near["required"] == 0.25
+    path = validator.check_path([[5.0, 4.0], [10.0, 4.0], [10.0, 6.0]])
+    assert not path["ok"] and path["worst_segment"] == 1
+    assert path["violating_segments"][0]["nearest"] == "wall-north"
+    snapshot = validator.check_snapshot({"r1": [0.0, 0.0], "r2": [0.3, 0.0], "r3": [0.0, 2.0],
+                                         "r4": [2.0, 2.0]}, [["r1", "r2"], ["r3", "r4"]])
+    assert not snapshot["ok"] and snapshot["too_close"] == [{"robots": ["r1", "r2"], "distance": 0.3}]
+    assert snapshot["lambda2"]["r1,r2"] == pytest.approx(2.0)
+    with pytest.raises(ValueError):
+        validator.check_point([float("nan"), 1.0])
+    with pytest.raises(ValueError):
+        validator.check_snapshot({"zz": [0, 0]})
+
+
+def test_check_plan_agrees_with_the_planner(eflux, tmp_path):
+    plan = tmp_path / "plan.json"
+    made = eflux("plan", "large-obstacle-square", "--plan-json", plan, "--no-record", "-q")
+    assert made.returncode == 0, made.stderr
+    checked = eflux("check-plan", "large-obstacle-square", plan)
+    assert checked.returncode == 0, checked.stdout + checked.stderr
+    assert "admissible" in checked.stdout
+    import json
+
+    data = json.loads(plan.read_text())
+    data["stations"][10]["positions"]["r1"] = [10.0, 2.6]  # inside the block
+    plan.write_text(json.dumps(data))
+    broken = eflux("check-plan", "large-obstacle-square", plan)
+    assert broken.returncode == 1
+    assert "BLOCKING obstacle_clearance" in broken.stdout and "inside obstacle block" in broken.stdout
+    plan.write_text("{not json")
+    garbage = eflux("check-plan", "large-obstacle-square", plan)
+    assert garbage.returncode == 2 and "is not JSON" in garbage.stderr
