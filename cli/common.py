@@ -31,6 +31,10 @@ def add_stage_arguments(parser: argparse.ArgumentParser) -> None:
     group.add_argument("--llm", metavar="ID",
                        help=f"use this implementation for all reasoning stages "
                             f"({', '.join(REASONING_STAGES)}), e.g. --llm anthropic")
+    group.add_argument("--replay", metavar="RUN.mcap", type=Path,
+                       help="answer the reasoning stages from the LLM exchanges of a recorded "
+                            "run (plugin `recorded`; implies --llm recorded unless --llm is "
+                            "given), e.g. to re-plan offline after a validator change")
 
 
 def add_planning_arguments(parser: argparse.ArgumentParser) -> None:
@@ -51,8 +55,9 @@ def add_recording_arguments(parser: argparse.ArgumentParser) -> None:
 
 def parse_uses(args: argparse.Namespace) -> dict[str, str]:
     uses: dict[str, str] = {}
-    if getattr(args, "llm", None):
-        uses.update({stage: args.llm for stage in REASONING_STAGES})
+    llm = getattr(args, "llm", None) or ("recorded" if getattr(args, "replay", None) else None)
+    if llm:
+        uses.update({stage: llm for stage in REASONING_STAGES})
     for item in getattr(args, "use", []) or []:
         match = re.fullmatch(r"\s*([a-z_]+)\s*=\s*([A-Za-z0-9_.\-]+)\s*", item)
         if not match:
@@ -103,3 +108,12 @@ def write_json(path: Path, data) -> None:
 
 def err(message: str) -> None:
     print(message, file=sys.stderr)
+
+
+def plugin_options(args: argparse.Namespace) -> dict:
+    """Options for the stage plugins: the recording `--replay` names, read once here."""
+    if not getattr(args, "replay", None):
+        return {}
+    from eflux_recordings.reader import read
+
+    return {"recorded": {"recording": read(args.replay)}}

@@ -67,12 +67,14 @@ def run(args) -> int:
     from eflux_core.pipeline import Planner
     from eflux_core.session import Run
 
+    options = common.plugin_options(args)  # before the recorder opens its file
     prep = prepare(args, "plan")
     problem, record_to = prep.problem, prep.record_to
     with Run(args.registry, problem, command="plan", stages=prep.stages,
              observers=prep.observers, run_id=prep.run_id) as session:
         try:
             result = Planner(problem, prep.stages, session.bus,
+                             options=options,
                              on_progress=prep.reporter.progress).run()
         except PlanningFailed:
             if record_to is not None:
@@ -117,7 +119,8 @@ def print_summary(problem, result, record_to, args) -> None:
     metrics = result.metrics()
     times = ", ".join(f"{k} {v * 1000:.0f} ms" for k, v in result.stage_times.items())
     print(f"  T_plan {metrics['T_plan']:.3f} s ({times})", file=out)
-    print(f"  N_att {result.attempts}, V_1st {result.first_blocking}", file=out)
+    tokens = f", N_tok {result.tokens}" if result.tokens else ""
+    print(f"  N_att {result.attempts}, V_1st {result.first_blocking}{tokens}", file=out)
     if result.records is not None:
         print(f"  narrow regions: {len(result.records.regions)}", file=out)
     if result.strategy is not None:

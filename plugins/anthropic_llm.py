@@ -648,18 +648,24 @@ def severity_of(region: NarrowRegion, robot_radius: float) -> str:
 NUMBER = re.compile(r"(?<![\w.\-])-?\d+(?:\.\d+)?(?![\w.]*\w)")
 
 
-def numbers_in(text: str, ids: Sequence[str] = ()) -> list[float]:
-    """The numbers a text quotes, identifiers (which may hold digits) left out."""
+def numbers_in(text: str, ids: Sequence[str] = ()) -> list[str]:
+    """The numbers a text quotes, as written; identifiers (which may hold digits) left out."""
     for ident in sorted(ids, key=len, reverse=True):
         text = text.replace(ident, " ")
-    return [float(m) for m in NUMBER.findall(text)]
+    return NUMBER.findall(text)
 
 
-def unquoted_numbers(text: str, source: str, ids: Sequence[str]) -> list[float]:
-    """Numbers in `text` that `source` does not contain (to its 3 decimals)."""
-    known = numbers_in(source, ids)
-    return [x for x in numbers_in(text, ids)
-            if not any(abs(x - k) <= 0.0005 + 1e-9 for k in known)]
+def unquoted_numbers(text: str, source: str, ids: Sequence[str]) -> list[str]:
+    """Numbers in `text` that are not numbers of `source`, rounded to as many decimals as
+    `text` writes them with (so 0.39 quotes 0.389, 0.4 does not quote 0.389)."""
+    known = [float(k) for k in numbers_in(source, ids)]
+    out = []
+    for quoted in numbers_in(text, ids):
+        decimals = len(quoted.partition(".")[2])
+        tolerance = 0.5 * 10.0 ** -min(decimals, 3) + 1e-9
+        if not any(abs(float(quoted) - k) <= tolerance for k in known):
+            out.append(quoted)
+    return out
 
 
 def parse_region_context(raw: Any, region: NarrowRegion, previous, problem: Problem,
@@ -711,7 +717,7 @@ def region_consistency(c: RegionContext, region: NarrowRegion, previous, problem
     invented = unquoted_numbers(c.description, prompt, _all_ids(problem, region))
     if invented:
         out.append(f"the description quotes numbers that are not in the records: "
-                   f"{', '.join(num(x) for x in invented)}; quote numbers only as given")
+                   f"{', '.join(invented)}; quote numbers only as given")
     return out
 
 

@@ -1,0 +1,102 @@
+"""The `recorded` plugin: an LLM run re-planned offline from its recording."""
+
+from __future__ import annotations
+
+import copy
+import json
+
+import pytest
+
+from anthropic_answers import (admissible, ground, plan_answer, region_answer, strategy_answer,
+                               verdict)
+from conftest import CORRIDOR, run_eflux
+from eflux_core import scenario
+from eflux_recordings.reader import read
+from fake_messages_api import FakeMessagesApi, reply_text, reply_tool_use
+
+pytestmark = pytest.mark.slow
+
+OFFLINE = {"ANTHROPIC_API_KEY": "", "ANTHROPIC_BASE_URL": "http://127.0.0.1:9"}
+
+
+@pytest.fixture(scope="module")
+def corridor(tmp_path_factory):
+    text = CORRIDOR + "\n[params.llm]\nretries = 0\ntimeout = 5.0\n"
+    path = tmp_path_factory.mktemp("scenario") / "corridor.toml"
+    path.write_text(text, encoding="utf-8")
+    g = ground(scenario.loads(text))
+    strategy = strategy_answer(g)
+    plan = plan_answer(g, strategy)
+    assert admissible(g, plan)
+    return {"file": path, "g": g, "scene": region_answer(g, 0), "strategy": strategy, "plan": plan}
+
+
+def record(corridor, tmp_path, *stage_iii_replies, name="llm.mcap"):
+    run, plan_file = tmp_path / name, tmp_path / (name + ".json")
+    with FakeMessagesApi() as api:
+        api.script(reply_tool_use("submit_region_context", corridor["scene"]),
+                   reply_tool_use("submit_strategy", corridor["strategy"]), *stage_iii_replies)
+        result = run_eflux("plan", corridor["file"], "--llm", "anthropic", "-o", run,
+                           "--plan-json", plan_file, env=api.env())
+    return result, run, plan_file
+
+
+def test_a_replay_gives_the_same_final_plan(corridor, tmp_path):
+    result, run, plan_file = record(corridor, tmp_path, reply_text("{not json"),
+                                    reply_tool_use("submit_plan", corridor["plan"]))
+    assert result.returncode == 0, result.stderr
+    assert "N_att 2" in result.stdout
+
+    replay, replay_plan = tmp_path / "replay.mcap", tmp_path / "replay.json"
+    again = run_eflux("plan", corridor["file"], "--replay", run, "-o", replay,
+                      "--plan-json", replay_plan, env=OFFLINE)
+    assert again.returncode == 0, again.stderr
+    assert "N_att 2, V_1st" in again.stdout and "N_tok" not in again.stdout
+    assert json.loads(replay_plan.read_text()) == json.loads(plan_file.read_text())
+    original, replayed = read(run), read(replay)
+    assert not replayed.of_kind("llm_exchange")
+    assert {c.stage: c.id for c in replayed.events[0].payload.stages}["scene"] == "recorded"
+    for kind in ("scene", "strategy", "candidate", "verdict", "plan"):
+        assert [e.payload for e in replayed.of_kind(kind)] == \
+               [e.payload for e in original.of_kind(kind)], kind
+
+
+def test_a_replay_that_runs_out_of_answers_is_a_clean_error(corridor, tmp_path):
+    # attempt 1 is admissible only after the refiner moves r1 0.1 m off wall-north
+    plan = corridor["plan"]
+    bad = copy.deepcopy(plan)
+    middle = [k for k, s in enumerate(plan["stations"]) if 9.0 <= s["positions"]["r1"][0] <= 10.2]
+    bad["stations"][middle[0]]["positions"]["r1"][1] = 4.2
+    assert [v.kind for v in verdict(corridor["g"], bad).blocking_violations] == ["obstacle_clearance"]
+    result, run, _ = record(corridor, tmp_path, reply_tool_use("submit_plan", bad))
+    assert result.returncode == 0 and "N_att 1, V_1st 1" in result.stdout
+
+    again = run_eflux("plan", corridor["file"], "--replay", run, "--no-refine", "--no-record",
+                      env=OFFLINE)
+    assert again.returncode == 1
+    assert "ran out of recorded Stage III answers: attempt 2 is needed, but the recorded run " \
+           "made only attempt 1" in again.stderr
+    assert "Traceback" not in again.stderr
+
+
+def test_recorded_needs_a_recording(corridor):
+    result = run_eflux("plan", corridor["file"], "--use", "waypoints=recorded", "--no-record",
+                       env=OFFLINE)
+    assert result.returncode == 2
+    assert "give it with --replay RUN.mcap" in result.stderr
+
+
+def test_a_run_without_llm_answers_cannot_be_replayed(corridor, tmp_path):
+    run = tmp_path / "offline.mcap"
+    assert run_eflux("plan", corridor["file"], "-o", run, env=OFFLINE).returncode == 0
+    result = run_eflux("plan", corridor["file"], "--replay", run, "--no-record", env=OFFLINE)
+    assert result.returncode == 2
+    assert "holds no recorded LLM answers for the scene stage" in result.stderr
+    assert "--use scene=geometric" in result.stderr
+
+
+def test_an_unreadable_replay_file_is_bad_input(corridor, tmp_path):
+    junk = tmp_path / "junk.mcap"
+    junk.write_bytes(b"not an mcap file")
+    result = run_eflux("plan", corridor["file"], "--replay", junk, "--no-record", env=OFFLINE)
+    assert result.returncode == 2 and "not an MCAP recording" in result.stderr
