@@ -61,7 +61,7 @@ class AnalysisParams:
                                 exclusive_minimum=0)
     ray_pairs: int = param(36, "opposing ray pairs cast over 360 degrees for the corridor width",
                            minimum=2)
-    ray_range: float = param(5.0, "rays see this far each way; wider corridors count as this wide",
+    ray_range: float = param(3.0, "rays see this far each way; wider corridors count as twice this",
                              unit="m", exclusive_minimum=0)
     cross_section_range: float = param(5.0, "how far each side of γ the lateral free-space profile "
                                        "of a narrow region reaches", unit="m", exclusive_minimum=0)
@@ -194,6 +194,9 @@ class SimParams:
                                  unit="m", exclusive_minimum=0)
     stop_on_contact: bool = param(True, "end the episode at the first contact; otherwise run on "
                                   "and count every contact onset")
+    workers: int = param(2, "threads that run the robots' trackers concurrently, as the robots' "
+                         "own computers would; 1 runs them one after another (the results are "
+                         "the same)", minimum=1)
 
 
 @frozen

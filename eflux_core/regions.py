@@ -52,7 +52,7 @@ class NarrowRegion:
     arc_range: tuple[float, float] = field(converter=tuple, metadata={"doc": "arc lengths of its ends", "unit": "m"})
     length: float = field(metadata={"unit": "m"})
     min_width: float = field(metadata={"doc": "w_j: minimum corridor width inside the region", "unit": "m"})
-    min_width_s: float = field(metadata={"doc": "arc length where the minimum width occurs", "unit": "m"})
+    min_width_s: float = field(metadata={"doc": "arc length where the width first reaches its minimum", "unit": "m"})
     min_width_point: Point = field(converter=to_point)
     min_margin: float = field(metadata={"doc": "smallest formation margin c_m inside the region", "unit": "m"})
     left_obstacles: tuple[str, ...] = field(converter=tuple, metadata={"doc": "obstacles bounding it on the left of γ ('boundary' for ∂X)"})
@@ -66,7 +66,7 @@ class NarrowRegion:
     total_turn: float = field(metadata={"doc": "summed absolute turning of γ across the region", "unit": "rad"})
     gap_to_next: float | None = field(metadata={"doc": "free length of γ to the next region", "unit": "m"})
     relation_to_next: Relation | None = field(metadata={"doc": "how it relates to the next region"})
-    cross_section: CrossSection = field(metadata={"doc": "lateral free-space profile at the minimum width"})
+    cross_section: CrossSection = field(metadata={"doc": "lateral free-space profile across the middle of the narrowest stretch"})
 
 
 @frozen

@@ -26,6 +26,7 @@ from eflux_core.stages import StageContext
 
 MIN_TREND_RUN = 0.3  # m from a region's start to its narrowest point before a trend is fitted
 WIDTH_TIE = 1e-3     # m: widths this close to the minimum count as the minimum
+MARGIN_REACH = 1.0   # m beyond r + δ up to which formation margins are exact (lower bounds beyond)
 
 
 @hookimpl
@@ -66,7 +67,8 @@ def measure(world: World, team, path: CentroidPath, params) -> Measurements:
     s = measurement_arc_lengths(path.length, params.measure_step)
     q, heading = path.at(s), path.heading(s)
     widths = corridor_widths(world, q, params.ray_pairs, params.ray_range)
-    clearance, owner, positions = placed_clearances(world, team, q, heading, params.ray_range)
+    clearance, owner, positions = placed_clearances(world, team, q, heading,
+                                                    team.clearance + MARGIN_REACH)
     margins = clearance.min(axis=1) - team.robot_radius
     return Measurements(s, q, widths, margins, clearance, owner, positions)
 
@@ -121,7 +123,7 @@ def _region(k: int, run: tuple[int, int], problem: Problem, path: CentroidPath, 
     s, q, widths, margins = m.s, m.q, m.widths, m.margins
     first, last = run
     rows = np.arange(first, last + 1)
-    at_min = narrowest(rows, widths)
+    reached, at_min = narrowest(rows, widths)
     left, right = bounding_obstacles(world, path, s[rows], q[rows], m.clearance[rows],
                                      m.owner[rows], m.positions[rows], team.clearance)
     w = float(widths[at_min])
@@ -131,27 +133,28 @@ def _region(k: int, run: tuple[int, int], problem: Problem, path: CentroidPath, 
         id=f"NR{k + 1}", index_range=(first, last),
         arc_range=(round(float(s[first]), 6), round(float(s[last]), 6)),
         length=round(float(s[last] - s[first]), 6),
-        min_width=round(w, 6), min_width_s=round(float(s[at_min]), 6),
-        min_width_point=q[at_min].round(6).tolist(),
+        min_width=round(w, 6), min_width_s=round(float(s[reached]), 6),
+        min_width_point=q[reached].round(6).tolist(),
         min_margin=round(float(margins[rows].min()), 6),
         left_obstacles=left, right_obstacles=right,
         context_obstacles=context_obstacles(world, q[rows], left + right,
                                             nominal / 2 + params.context_radius),
         nominal_width=round(nominal, 6), width_ratio=round(w / nominal, 6),
         safe_width=round(w - 2 * team.safety_margin, 6),
-        width_trend=round(width_trend(s, widths, first, at_min), 6),
+        width_trend=round(width_trend(s, widths, first, reached), 6),
         heading_change=round(float(turns.sum()), 6), total_turn=round(float(np.abs(turns).sum()), 6),
         gap_to_next=None, relation_to_next=None,
         cross_section=cross_section(world, path, float(s[at_min]), params.cross_section_range,
                                     team.separation))
 
 
-def narrowest(rows: np.ndarray, widths: np.ndarray) -> int:
-    """The middle of the stretch where the width is at its minimum (a corridor is as
-    narrow all along; its middle, not its mouth, is where to take the cross-section)."""
+def narrowest(rows: np.ndarray, widths: np.ndarray) -> tuple[int, int]:
+    """Where the width first reaches its minimum, and the middle of the stretch at the
+    minimum (a corridor is as narrow all along: its middle, not its mouth, is where to
+    take the cross-section)."""
     w = widths[rows]
     at = rows[w <= w.min() + WIDTH_TIE]
-    return int(at[len(at) // 2])
+    return int(at[0]), int(at[len(at) // 2])
 
 
 def bounding_obstacles(world: World, path: CentroidPath, s: np.ndarray, q: np.ndarray,
@@ -209,29 +212,32 @@ def cross_section(world: World, path: CentroidPath, s: float, half_range: float,
     pieces = line.intersection(world.free_space)
     segments = [g for g in getattr(pieces, "geoms", [pieces]) if g.geom_type == "LineString"
                 and g.length > 1e-9]
+    ends = np.array([np.asarray(g.coords)[[0, -1]] for g in segments]).reshape(-1, 2, 2)
+    offsets = (ends - point) @ normal                                  # (C, 2)
+    order = np.argsort(offsets, axis=1)
+    offsets = np.take_along_axis(offsets, order, 1)
+    ends = np.take_along_axis(ends, order[..., None], 1)
+    owners = _what_is_at(world, ends.reshape(-1, 2), offsets.reshape(-1), half_range)
     channels = []
-    for segment in segments:
-        ends = np.asarray(segment.coords)[[0, -1]]
-        offsets = (ends - point) @ normal
-        order = np.argsort(offsets)
-        lo, hi = offsets[order]
-        lo_end, hi_end = ends[order]
+    for k, (lo, hi) in enumerate(offsets):
         channels.append(Channel(
             offset_min=round(float(lo), 6), offset_max=round(float(hi), 6),
             width=round(float(hi - lo), 6), traversable=bool(hi - lo >= separation),
-            left_obstacle=_what_is_at(world, hi_end, hi, half_range),
-            right_obstacle=_what_is_at(world, lo_end, lo, half_range)))
+            left_obstacle=owners[2 * k + 1], right_obstacle=owners[2 * k]))
     channels.sort(key=lambda c: c.offset_min)
     return CrossSection(s=round(s, 6), point=point.round(6).tolist(),
                         heading=round(float(np.arctan2(tangent[1], tangent[0])), 6),
                         half_range=half_range, channels=channels)
 
 
-def _what_is_at(world: World, end: np.ndarray, offset: float, half_range: float) -> str:
-    if abs(abs(offset) - half_range) < 1e-6:
-        return "open"
-    _, owner = world.clearance(end[None])
-    return world.owner_id(int(owner[0]))
+def _what_is_at(world: World, ends: np.ndarray, offsets: np.ndarray, half_range: float) -> list[str]:
+    """What each end of a free interval touches: an obstacle, the boundary, or "open"
+    where the interval runs to the end of the cross-section."""
+    if not len(ends):
+        return []
+    _, owner = world.clearance(ends, reach=0.01)
+    return ["open" if abs(abs(o) - half_range) < 1e-6 else world.owner_id(int(k))
+            for o, k in zip(offsets, owner)]
 
 
 def _with_relations(regions: list[NarrowRegion], params) -> list[NarrowRegion]:

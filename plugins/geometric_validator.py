@@ -33,7 +33,7 @@ from eflux_core.plan import WaypointPlan
 from eflux_core.stages import StageContext
 from eflux_core.verdict import Verdict, Violation
 
-REACH_MARGIN = 1.0  # clearances are computed exactly up to required + this
+REACH_MARGIN = 0.5  # m: clearances are exact up to required + this, lower bounds beyond
 SCHEMA_LIMIT = 20   # schema records kept per plan
 COORDINATE_LIMIT = 1e6  # m; beyond this a coordinate is garbage, not geometry
 
