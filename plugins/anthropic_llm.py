@@ -446,10 +446,10 @@ class LlmSession:
             message = self.client().messages.create(
                 model=self.llm.model, max_tokens=self.llm.max_tokens, system=system,
                 messages=list(sent), tools=tools, tool_choice={"type": "auto"})
-        except anthropic.APIError as exc:
+        except anthropic.AnthropicError as exc:
             latency = time.perf_counter() - start
             reason = self.redact(_describe_api_error(exc, self.llm))
-            self._emit(system, sent, names, (), None, 0, 0, latency, error=reason)
+            self._emit(self.round, system, sent, names, (), None, 0, 0, latency, error=reason)
             raise PlanningFailed(self.failure_message(reason)) from None
         latency = time.perf_counter() - start
         usage = message.usage
@@ -460,15 +460,16 @@ class LlmSession:
 
     def record(self, reply: Reply, *, parsed: Any = None, parse_error: str | None = None,
                tool_results: Sequence[dict] = (), final: bool = False) -> None:
-        self._emit(reply.system, reply.messages, reply.tools, reply.content, reply.stop_reason,
+        self._emit(reply.round, reply.system, reply.messages, reply.tools, reply.content,
+                   reply.stop_reason,
                    reply.input_tokens, reply.output_tokens, reply.latency, parsed=parsed,
                    parse_error=parse_error, tool_results=tuple(tool_results), final=final)
 
-    def _emit(self, system, messages, tools, content, stop_reason, input_tokens, output_tokens,
-              latency, *, error=None, parsed=None, parse_error=None, tool_results=(),
-              final=False) -> None:
+    def _emit(self, round_: int, system, messages, tools, content, stop_reason, input_tokens,
+              output_tokens, latency, *, error=None, parsed=None, parse_error=None,
+              tool_results=(), final=False) -> None:
         self.ctx.emit("llm_exchange", LlmExchange(
-            stage=self.ctx.stage, attempt=self.attempt, round=self.round, model=self.llm.model,
+            stage=self.ctx.stage, attempt=self.attempt, round=round_, model=self.llm.model,
             temperature=None, max_tokens=self.llm.max_tokens, system=system, messages=messages,
             tools=tools, response=content, stop_reason=stop_reason, input_tokens=input_tokens,
             output_tokens=output_tokens, latency=round(latency, 6), error=error, parsed=parsed,
@@ -808,16 +809,16 @@ def strategy_consistency(a: AdaptationStrategy, request: StrategyRequest) -> tup
         out += _schedule_problems(adaptation, own, length)
         out += _shape_problems(adaptation, own, team)
     for first, second in zip(a.adaptations, a.adaptations[1:]):
-        if second.s_begin < first.s_end - S_TOLERANCE:
-            out.append(f"{first.id} (until s {num(first.s_end)}) and {second.id} (from s "
-                       f"{num(second.s_begin)}) overlap or are out of path order; merge them "
-                       f"into one adaptation or separate them")
+        if second.s_hold < first.s_release - S_TOLERANCE or second.s_begin < first.s_begin:
+            out.append(f"{first.id} (held until s {num(first.s_release)}) and {second.id} (held "
+                       f"from s {num(second.s_hold)}) overlap or are out of path order; merge "
+                       f"them into one adaptation or move them apart")
     if out:
         return out, ()
     checks = [f"every narrow region is covered: " +
               ", ".join(f"{rid} by {aid}" for rid, aid in covered.items()),
-              "adaptations are in path order and their transitions do not overlap",
-              "every adaptation holds its shape across its regions and recovers by s_end",
+              "adaptations are in path order and their holds do not overlap",
+              "every adaptation acts on each of its regions and holds its shape within them",
               "deformation widths lie between 2r and the smallest w^safe of their regions"]
     if any(x.reconfiguration for x in a.adaptations):
         checks += ["the subgroups of every split partition the team and take channels of B",
@@ -833,14 +834,16 @@ def _schedule_problems(a: Adaptation, regions: Sequence[NarrowRegion], length: f
     if not (-S_TOLERANCE <= a.s_begin <= a.s_hold <= a.s_release <= a.s_end <= length + S_TOLERANCE):
         out.append(f"{a.id}: needs 0 <= s_begin <= s_hold <= s_release <= s_end <= "
                    f"{num(length)} (the length of γ), got {', '.join(num(v) for v in s)}")
+    for region in regions:
+        start, end = region.arc_range
+        if a.s_begin > end + S_TOLERANCE or a.s_end < start - S_TOLERANCE:
+            out.append(f"{a.id} acts from s {num(a.s_begin)} to {num(a.s_end)}, which misses "
+                       f"{region.id} (s {num(start)} to {num(end)}) altogether")
     if regions:
-        first, last = min(r.arc_range[0] for r in regions), max(r.arc_range[1] for r in regions)
-        if a.s_hold > first + S_TOLERANCE:
-            out.append(f"{a.id}: s_hold {num(a.s_hold)} is after the start of its first region "
-                       f"(s {num(first)}); the adapted shape must be held before it")
-        if a.s_release < last - S_TOLERANCE:
-            out.append(f"{a.id}: s_release {num(a.s_release)} is before the end of its last region "
-                       f"(s {num(last)})")
+        start, end = min(r.arc_range[0] for r in regions), max(r.arc_range[1] for r in regions)
+        if a.s_hold > end + S_TOLERANCE or a.s_release < start - S_TOLERANCE:
+            out.append(f"{a.id}: the adapted shape is held from s {num(a.s_hold)} to "
+                       f"{num(a.s_release)}, outside its regions (s {num(start)} to {num(end)})")
     return out
 
 
@@ -929,7 +932,7 @@ def generate_waypoints(request: WaypointRequest, ctx: StageContext) -> WaypointP
                                               f"in this attempt: submit the plan now."}])
             messages += [_assistant(reply), _user([*results, *note])]
             continue
-        plan, problem = plan_from_reply(reply, answer, request, used >= budget and checks)
+        plan, problem = plan_from_reply(reply, answer, request, bool(checks) and used >= budget)
         session.record(reply, parsed=to_data(plan), parse_error=problem, final=True)
         return plan
 

@@ -92,3 +92,28 @@ def test_a_persistent_server_error_exits_1_with_a_clean_message(corridor, tmp_pa
     assert len(failed) == 1 and failed[0].error.startswith("server error, HTTP 503")
     assert recording.last("stage_failed").payload.stage == "scene"
     assert recording.last("run_finished").payload.exit_code == 1
+
+
+def test_mixed_stages_on_a_benchmark_scenario(tmp_path):
+    """The paper's 0.7 m corridor: deterministic Stages I-II, Claude's Stage III."""
+    from test_anthropic_checks import deterministic
+
+    from eflux_core.codec import to_data
+
+    g, _, _, strategy = deterministic("corridor-0.7-square")
+    plan = plan_answer(g, json.loads(json.dumps(to_data(strategy))))
+    assert admissible(g, plan)
+    run = tmp_path / "run.mcap"
+    with FakeMessagesApi() as api:
+        api.script(reply_tool_use("submit_plan", plan))
+        result = run_eflux("plan", "corridor-0.7-square", "--use", "waypoints=anthropic", "-o", run,
+                           env=api.env())
+    assert result.returncode == 0, result.stderr
+    assert "corridor-0.7-square: admissible plan" in result.stdout and "N_tok 150" in result.stdout
+    (request,) = api.requests
+    assert '"mode": "line"' in request.last_user_text and "wall-north" in request.last_user_text
+    recording = read(run)
+    chosen = {c.stage: c.id for c in recording.events[0].payload.stages}
+    assert (chosen["scene"], chosen["strategy"], chosen["waypoints"]) == \
+           ("geometric", "geometric", "anthropic")
+    assert [e.payload.stage for e in recording.of_kind("llm_exchange")] == ["waypoints"]
