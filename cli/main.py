@@ -18,6 +18,7 @@ from eflux_core import __version__
 
 from . import (check_plan_command, inspect_command, plan_command, plugins_command,
                scenario_command)
+from . import run_command
 
 DESCRIPTION = """\
 EFLUX plans and executes elastic multi-robot formation navigation: a team of disk
@@ -37,7 +38,7 @@ exit codes: 0 done, 1 no admissible plan or failed episode, 2 bad input, 130 int
 """
 
 BUILTIN_COMMANDS = (scenario_command, plugins_command, plan_command, check_plan_command,
-                    inspect_command)
+                    inspect_command, run_command)
 
 
 def build_parser(registry=None) -> argparse.ArgumentParser:

@@ -10,7 +10,7 @@ from typing import TextIO
 from eflux_core import __version__
 from eflux_core.hookspecs import hookimpl
 
-QUIET_KINDS = {"run_started", "llm_exchange", "run_finished"}
+QUIET_KINDS = {"run_started", "llm_exchange", "run_finished", "team_state", "team_command"}
 
 
 class TerminalReporter:

@@ -72,11 +72,13 @@ def formation_similarity_error(positions: np.ndarray, nominal: np.ndarray,
     return float(np.mean(shape_error(positions, nominal, adjacency)))
 
 
-def body_clearances(world, positions: np.ndarray, robot_radius: float) -> tuple[np.ndarray, np.ndarray]:
+def body_clearances(world, positions: np.ndarray, robot_radius: float,
+                    reach: float = np.inf) -> tuple[np.ndarray, np.ndarray]:
     """Gap between each robot's body and the nearest obstacle or boundary (negative:
-    overlap), and the owner index of that nearest thing; positions (..., 2) -> (...)."""
+    overlap), and the owner index of that nearest thing; positions (..., 2) -> (...).
+    Exact where the gap is below `reach`; elsewhere a lower bound above it."""
     p = np.asarray(positions, dtype=float)
-    clearance, owner = world.clearance(p.reshape(-1, 2))
+    clearance, owner = world.clearance(p.reshape(-1, 2), reach + robot_radius)
     return (clearance - robot_radius).reshape(p.shape[:-1]), owner.reshape(p.shape[:-1])
 
 

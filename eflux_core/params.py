@@ -194,9 +194,6 @@ class SimParams:
                                  unit="m", exclusive_minimum=0)
     stop_on_contact: bool = param(True, "end the episode at the first contact; otherwise run on "
                                   "and count every contact onset")
-    workers: int = param(2, "threads that run the robots' trackers concurrently, as the robots' "
-                         "own computers would; 1 runs them one after another (the results are "
-                         "the same)", minimum=1)
 
 
 @frozen

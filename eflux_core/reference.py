@@ -104,6 +104,25 @@ class Reference:
         """(positions (..., 2), headings (...), speeds (...)) at times t."""
         return self.position(t), self.heading(t), self.speed(t)
 
+    @cached_property
+    def _segment_table(self) -> np.ndarray:
+        heading, speed = self._segments
+        return np.column_stack([np.cos(heading), np.sin(heading), speed])
+
+    def table(self, t) -> np.ndarray:
+        """Rows (K, 5) of [x, y, cos θ, sin θ, speed] at times t (K,), in one pass (the
+        trackers sample their horizon with it at every control step)."""
+        t = np.asarray(t, dtype=float).reshape(-1)
+        if len(self.times) < 2:
+            return np.tile([*self.positions[0], 1.0, 0.0, 0.0], (len(t), 1))
+        k = self.segment_of(t)
+        start = self.times[k]
+        f = np.clip((t - start) / (self.times[k + 1] - start), 0.0, 1.0)[:, None]
+        position = self.positions[k] + f * (self.positions[k + 1] - self.positions[k])
+        rows = self._segment_table[k]
+        inside = (t >= self.times[0]) & (t < self.times[-1])
+        return np.column_stack([position, rows[:, :2], np.where(inside, rows[:, 2], 0.0)])
+
     def initial_pose(self) -> np.ndarray:
         """(x, y, θ) at the start: the first position, facing the first motion."""
         x, y = self.positions[0]

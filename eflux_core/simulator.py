@@ -34,21 +34,32 @@ from .stages import Tracker
 
 Emit = Callable[[str, Any], None]
 
+#: Body gaps are computed exactly below this at every substep (contacts, the minimum
+#: clearance); farther ones only at the control-rate samples, once, at the end.
+NEAR = 0.5
+
 
 # ---- kinematics -----------------------------------------------------------------------------
 
 
-def integrate_unicycles(poses: np.ndarray, controls: np.ndarray, dt: float) -> np.ndarray:
-    """Exact unicycle motion of every robot over dt with constant controls:
-    poses (N, 3) as (x, y, θ), controls (N, 2) as (v, ω) -> poses (N, 3)."""
+def unicycle_arcs(poses: np.ndarray, controls: np.ndarray, dt: float, steps: int = 1) -> np.ndarray:
+    """Exact unicycle motion of every robot with constant controls, sampled at the end of
+    each of `steps` equal substeps of dt: poses (N, 3) as (x, y, θ), controls (N, 2) as
+    (v, ω) -> poses (steps, N, 3)."""
     x, y, theta = poses.T
     v, omega = controls.T
-    new_theta = theta + omega * dt
+    tau = (dt / steps) * np.arange(1, steps + 1)[:, None]   # (S, 1)
+    new_theta = theta + omega * tau
     turning = np.abs(omega) > 1e-9
-    safe = np.where(turning, omega, 1.0)
-    dx = np.where(turning, v / safe * (np.sin(new_theta) - np.sin(theta)), v * dt * np.cos(theta))
-    dy = np.where(turning, -v / safe * (np.cos(new_theta) - np.cos(theta)), v * dt * np.sin(theta))
-    return np.column_stack([x + dx, y + dy, new_theta])
+    radius = np.where(turning, v / np.where(turning, omega, 1.0), 0.0)
+    dx = np.where(turning, radius * (np.sin(new_theta) - np.sin(theta)), v * tau * np.cos(theta))
+    dy = np.where(turning, -radius * (np.cos(new_theta) - np.cos(theta)), v * tau * np.sin(theta))
+    return np.stack([x + dx, y + dy, new_theta], axis=-1)
+
+
+def integrate_unicycles(poses: np.ndarray, controls: np.ndarray, dt: float) -> np.ndarray:
+    """Exact unicycle motion over dt: poses (N, 3), controls (N, 2) -> poses (N, 3)."""
+    return unicycle_arcs(poses, controls, dt)[-1]
 
 
 def goal_slots(formation: Formation, final_positions: np.ndarray, goal) -> np.ndarray:
@@ -182,12 +193,12 @@ class Simulator:
             commands.append(step_commands)
             self._emit("team_command", TeamCommand(t=t, robots=robots, commands=step_commands))
             controls = self._actuate(step_commands, limits, rng)
-            path = np.empty((sim.substeps, n, 3))
-            for j in range(sim.substeps):
-                poses = integrate_unicycles(poses, controls, h)
-                path[j] = poses
-            gaps, owners = metrics.body_clearances(self.world, path[..., :2], radius)
-            clearance_min = min(clearance_min, float(gaps.min()))
+            path = unicycle_arcs(poses, controls, dt, sim.substeps)
+            poses = path[-1]
+            gaps, owners = metrics.body_clearances(self.world, path[..., :2], radius, NEAR)
+            near = gaps[gaps < NEAR]
+            if near.size:
+                clearance_min = min(clearance_min, float(near.min()))
             pair_gaps = self._pair_gaps(path[..., :2], radius)
             if n > 1:
                 separation_min = min(separation_min, float(pair_gaps.min()))

@@ -33,9 +33,9 @@ Solver choices, all measured (see benchmarks/bench_tracking.py):
   control is used (Θ.tracking.accept_inexact), in the manner of real-time-iteration MPC.
   With multiple shooting, or with the acceleration limit as a constraint on v, Gauss-
   Newton SQP stalled whenever a robot was a metre or more off its reference.
-- The NLP is built once per shape and shared by every tracker of that shape in the
-  process; each tracker keeps its own warm start, the previous solution shifted by one
-  step, or a pursuit rollout after a failure.
+- The NLP is built once per shape and thread and shared by every tracker of that shape
+  running on the thread; each tracker keeps its own warm start, the previous solution
+  shifted by one step, or a pursuit rollout after a failure.
 
 A solve that fails (an error, a non-finite result, or an inexact result when those are
 not accepted), takes longer than Θ.tracking.late_after, or is given a non-finite state
@@ -45,8 +45,8 @@ falls back to braking at a_max; the command says which.
 from __future__ import annotations
 
 import math
+import threading
 import time
-from functools import lru_cache
 from typing import Any
 
 import numpy as np
@@ -56,9 +56,9 @@ from eflux_core.execution import TrackerCommand
 from eflux_core.hookspecs import hookimpl
 
 #: Obstacle and boundary edges each MPC considers (the nearest ones).
-EDGE_SLOTS = 6
+EDGE_SLOTS = 4
 #: Neighbours each MPC considers (the nearest ones).
-NEIGHBOUR_SLOTS = 7
+NEIGHBOUR_SLOTS = 4
 #: Where unused slots are put: far beyond any activation distance.
 FAR = 1.0e4
 #: Per-step reference values: x, y, cos θ, sin θ, v.
@@ -104,7 +104,8 @@ class MpcShape:
                 + 2 * self.neighbour_slots)
 
 
-#: The weights and activation distances passed to every solve, in this order.
+#: The weights (as square roots: they scale residuals) and activation distances passed to
+#: every solve, in this order.
 WEIGHTS = ("position", "heading", "control", "smoothness", "avoidance", "edge_range",
            "neighbour_range")
 
@@ -127,7 +128,22 @@ def _segment_distance(ca, p, a, b):
     return ca.sqrt(ca.dot(d, d) + 1e-8)
 
 
-@lru_cache(maxsize=8)
+_PER_THREAD = threading.local()
+
+
+def solver_for(shape: MpcShape):
+    """The solver of this shape for the calling thread. A CasADi Function keeps its work
+    memory inside, so two threads must not call the same one; trackers that run
+    concurrently (the simulator steps robots in parallel, as real robots compute) each
+    use their thread's copy."""
+    solvers = getattr(_PER_THREAD, "solvers", None)
+    if solvers is None:
+        solvers = _PER_THREAD.solvers = {}
+    if shape not in solvers:
+        solvers[shape] = build_solver(shape)
+    return solvers[shape]
+
+
 def build_solver(shape: MpcShape):
     """The NLP solver for one shape. Variables w = [Δv_0, ω_0, Δv_1, ω_1, ...],
     constraints g = [v_0, v_1, ...]; the parameters are laid out as
@@ -140,7 +156,7 @@ def build_solver(shape: MpcShape):
     controls = ca.reshape(w, 2, n)
     x0, u_prev = p[0:3], p[3:5]
     k = 5 + len(WEIGHTS)
-    wp, wh, wu, ws, wa = (ca.sqrt(p[5 + i]) for i in range(5))
+    wp, wh, wu, ws, wa = (p[5 + i] for i in range(5))  # square roots of the weights
     d_o, d_n = p[10], p[11]
     ref_now = p[k:k + 2]
     k += 2
@@ -174,12 +190,19 @@ def build_solver(shape: MpcShape):
     nlp = {"x": w, "p": p, "f": ca.dot(r, r), "g": ca.vertcat(*speeds)}
     options = _solver_options(shape)
     if shape.solver == "sqp":
-        jac = ca.jacobian(r, w)
-        lam_f, lam_g = ca.SX.sym("lam_f"), ca.SX.sym("lam_g", n)
-        options["hess_lag"] = ca.Function(
-            "nlp_hess_l", [w, p, lam_f, lam_g], [2 * lam_f * ca.mtimes(jac.T, jac)],
-            ["x", "p", "lam_f", "lam_g"], ["hess_gamma_x_x"])
+        options["hess_lag"] = _gauss_newton_hessian(ca, ca.Function("jac_r", [w, p], [ca.jacobian(r, w)]), shape)
     return ca.nlpsol("mpc", _PLUGIN[shape.solver], nlp, options)
+
+
+def _gauss_newton_hessian(ca, jacobian, shape: MpcShape):
+    """2 lam_f JᵀJ as a Function of (x, p, lam_f, lam_g). The product is formed at run
+    time from the evaluated sparse Jacobian; expanding it symbolically costs four times
+    as much per evaluation."""
+    w, p = ca.MX.sym("w", shape.n_w), ca.MX.sym("p", shape.n_p)
+    lam_f, lam_g = ca.MX.sym("lam_f"), ca.MX.sym("lam_g", shape.horizon)
+    jac = jacobian(w, p)
+    return ca.Function("nlp_hess_l", [w, p, lam_f, lam_g], [2 * lam_f * ca.mtimes(jac.T, jac)],
+                       ["x", "p", "lam_f", "lam_g"], ["hess_gamma_x_x"])
 
 
 _PLUGIN = {"sqp": "sqpmethod", "ipopt": "ipopt"}
@@ -192,7 +215,7 @@ def _solver_options(shape: MpcShape) -> dict[str, Any]:
                 "qpsol_options": {"print_iter": False, "print_header": False,
                                   "print_info": False, "error_on_fail": False,
                                   "max_iter": QP_ITERATIONS},
-                "tol_du": 1e-4, "tol_pr": 1e-6, "max_iter": shape.max_iterations,
+                "tol_du": 1e-2, "tol_pr": 1e-6, "max_iter": shape.max_iterations,
                 "print_header": False, "print_iteration": False, "print_status": False}
     return {**quiet, "ipopt": {"print_level": 0, "sb": "yes", "tol": 1e-6,
                                "max_iter": shape.max_iterations}}
@@ -219,24 +242,33 @@ class MpcTracker:
                               neighbour_slots=max(1, min(NEIGHBOUR_SLOTS, team_size - 1)),
                               solver=self.tracking.solver,
                               max_iterations=self.tracking.max_iterations)
-        self.solver = build_solver(self.shape)
-        self.edges_a, self.edges_b = _edges(problem)
+        solver_for(self.shape)  # build it now, in the thread that makes the tracker
+        self.edges_a, edges_b = _edges(problem)
+        self._edge_vectors = edges_b - self.edges_a
+        self._edge_inverse_lengths = 1.0 / np.maximum(
+            np.einsum("ij,ij->i", self._edge_vectors, self._edge_vectors), 1e-18)
+        self._edge_rows = np.column_stack([self.edges_a, edges_b])
         self.reference = None
         self.u_prev = np.zeros(2)
         self._warm: np.ndarray | None = None
         self._weights = np.array([
-            self.tracking.position_weight, self.tracking.heading_weight,
-            self.tracking.control_weight, self.tracking.smoothness_weight,
-            self.tracking.avoidance_weight,
+            *np.sqrt([self.tracking.position_weight, self.tracking.heading_weight,
+                      self.tracking.control_weight, self.tracking.smoothness_weight,
+                      self.tracking.avoidance_weight]),
             self.radius + self.tracking.avoidance_range,
             2 * self.radius + self.tracking.avoidance_range])
         n = self.shape.horizon
+        self._steps = self.dt * np.arange(n + 1)
         self._ubx = np.tile([self.limits.a_max * self.dt, self.limits.omega_max], n)
         self._lbx = -self._ubx
         self._ubg = np.full(n, self.limits.v_max)
         self._lbg = -self._ubg
         self.solves = 0
         self.fallbacks = 0
+
+    @property
+    def solver(self):
+        return solver_for(self.shape)
 
     # ---- Tracker protocol ---------------------------------------------------------------
 
@@ -256,9 +288,10 @@ class MpcTracker:
         p = self._parameters(t, state, np.asarray(neighbours, dtype=float).reshape(-1, 2))
         start = time.perf_counter()
         try:
-            sol = self.solver(x0=self._initial_guess(t, state), p=p, lbx=self._lbx,
-                              ubx=self._ubx, lbg=self._lbg, ubg=self._ubg)
-            stats = self.solver.stats()
+            solver = self.solver
+            sol = solver(x0=self._initial_guess(t, state), p=p, lbx=self._lbx, ubx=self._ubx,
+                         lbg=self._lbg, ubg=self._ubg)
+            stats = solver.stats()
         except RuntimeError as exc:  # CasADi raises when an evaluation fails
             self._warm = None
             return self._brake("failed", time.perf_counter() - start, 0,
@@ -293,28 +326,30 @@ class MpcTracker:
         return TrackerCommand(v=v, omega=0.0, status=status, solve_time=elapsed,
                               iterations=iterations, note=note)
 
-    def horizon_times(self, t: float) -> np.ndarray:
-        return t + self.dt * np.arange(1, self.shape.horizon + 1)
-
     def _reference_rows(self, t: float) -> np.ndarray:
-        positions, headings, speeds = self.reference.sample(self.horizon_times(t))
-        return np.column_stack([positions, np.cos(headings), np.sin(headings), speeds])
+        """[x, y, cos θ, sin θ, v] of the reference at t and at the horizon's steps."""
+        return self.reference.table(t + self._steps)
 
     def _parameters(self, t: float, state: np.ndarray, neighbours: np.ndarray) -> np.ndarray:
-        return np.concatenate([state, self.u_prev, self._weights, self.reference.position(t),
-                               self._reference_rows(t).reshape(-1),
+        rows = self._reference_rows(t)
+        return np.concatenate([state, self.u_prev, self._weights, rows[0, 0:2],
+                               rows[1:].reshape(-1),
                                self._nearest_edges(state[:2]).reshape(-1),
                                self._nearest_neighbours(state[:2], neighbours).reshape(-1)])
 
     def _nearest_edges(self, position: np.ndarray) -> np.ndarray:
-        from eflux_core.geometry import point_segment_distance
-
-        slots = np.full((self.shape.edge_slots, 4), FAR)
-        d = point_segment_distance(position[None, :], self.edges_a, self.edges_b)[0]
-        k = np.argsort(d)[: self.shape.edge_slots]
-        slots[: len(k), 0:2] = self.edges_a[k]
-        slots[: len(k), 2:4] = self.edges_b[k]
-        return slots
+        """The edges nearest to the robot as rows [ax, ay, bx, by], unused slots far away."""
+        a, ab = self.edges_a, self._edge_vectors
+        ap = position - a
+        f = np.clip(np.einsum("ij,ij->i", ap, ab) * self._edge_inverse_lengths, 0.0, 1.0)
+        gap = ap - f[:, None] * ab
+        d2 = np.einsum("ij,ij->i", gap, gap)
+        k = self.shape.edge_slots
+        if len(d2) <= k:
+            slots = np.full((k, 4), FAR)
+            slots[: len(d2)] = self._edge_rows
+            return slots
+        return self._edge_rows[np.argpartition(d2, k - 1)[:k]]
 
     def _nearest_neighbours(self, position: np.ndarray, neighbours: np.ndarray) -> np.ndarray:
         slots = np.full((self.shape.neighbour_slots, 2), FAR)
@@ -337,7 +372,7 @@ class MpcTracker:
     def _pursuit_rollout(self, t: float, state: np.ndarray) -> np.ndarray:
         """Controls (n, 2) that steer towards each reference point in turn, within the
         limits, integrated from the measured state."""
-        rows = self._reference_rows(t)
+        rows = self._reference_rows(t)[1:]
         limits = self.limits
         out = np.empty((self.shape.horizon, 2))
         x, v_prev = state.copy(), float(self.u_prev[0])
