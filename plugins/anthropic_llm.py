@@ -521,7 +521,9 @@ def _user(blocks: list[dict] | str) -> dict:
 
 
 def _assistant(reply: Reply) -> dict:
-    return {"role": "assistant", "content": [copy.deepcopy(b) for b in reply.content]}
+    # the API refuses empty text blocks in a request, even ones it sent itself
+    return {"role": "assistant", "content": [copy.deepcopy(b) for b in reply.content
+                                             if not (b.get("type") == "text" and not b.get("text"))]}
 
 
 def _tool_result(tool_use_id: str, content: Any, is_error: bool = False) -> dict:
