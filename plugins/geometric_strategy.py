@@ -208,7 +208,7 @@ def reconfiguration_adaptation(k: int, cluster: Cluster, lanes: list[Channel], p
         own = path_channel(cluster.binding)
         others = sorted((c for c in lanes if c is not own), key=lambda c: -c.width)
         lanes = sorted([own, others[0]], key=lambda c: c.offset_min)
-    groups = split_by_lane(offsets, lanes)
+    groups = split_by_lane(lateral_keys(problem, cluster.binding, offsets), lanes)
     subgroups, hybrid = [], False
     for g, (lane, members) in enumerate(zip(lanes, groups)):
         ids = tuple(team.robot_ids[i] for i in members)
@@ -231,10 +231,21 @@ def reconfiguration_adaptation(k: int, cluster: Cluster, lanes: list[Channel], p
                                 f"{_splitting_obstacle(lanes)}, merging at s {s_end:.2f} m")
 
 
-def split_by_lane(offsets: np.ndarray, lanes: list[Channel]) -> list[np.ndarray]:
-    """Robot indices per lane (lanes right to left): robots ordered by their lateral slot,
-    shared in proportion to the lanes' widths, at least one each."""
-    order = np.argsort(offsets[:, 1], kind="stable")  # right to left
+def lateral_keys(problem, region: NarrowRegion, offsets: np.ndarray) -> np.ndarray:
+    """How far left each robot is: its nominal slot, or, when the team replans from where
+    it stopped, its actual offset across γ at the bottleneck (so nobody crosses over)."""
+    if problem.task.positions is None:
+        return offsets[:, 1]
+    section = region.cross_section
+    normal = np.array([-np.sin(section.heading), np.cos(section.heading)])
+    actual = np.array([problem.task.positions[r] for r in problem.team.robot_ids])
+    return (actual - np.asarray(section.point)) @ normal
+
+
+def split_by_lane(keys: np.ndarray, lanes: list[Channel]) -> list[np.ndarray]:
+    """Robot indices per lane (lanes right to left): robots ordered by how far left they
+    are, shared in proportion to the lanes' widths, at least one each."""
+    order = np.argsort(keys, kind="stable")  # right to left
     widths = np.array([lane.width for lane in lanes])
     counts = np.maximum(1, np.round(len(order) * widths / widths.sum()).astype(int))
     while counts.sum() > len(order):

@@ -259,6 +259,9 @@ def _channel_path(a: Adaptation, group: Subgroup, lanes, frame: Frame, problem: 
     channel: the other channels are closed by thin gates across the cross-section."""
     team = problem.team
     start = frame.rigid(np.array([a.s_begin]), centre[None])[0, 0]
+    if problem.task.positions is not None and a.s_begin <= 1e-9:
+        # replanning mid-split: the subgroup's route starts where its robots stopped
+        start = np.mean([problem.task.positions[r] for r in group.robots], axis=0)
     goal = frame.rigid(np.array([a.s_end]), centre[None])[0, 0]
     section_s = 0.5 * (a.s_hold + a.s_release)
     gates = [_gate(frame, section_s, other, k) for k, other in enumerate(lanes)
@@ -334,7 +337,7 @@ def _from_actual_start(x: np.ndarray, s: np.ndarray, problem: Problem) -> np.nda
     if problem.task.positions is None:
         return x
     start = problem.start_positions()
-    ease = smoothstep(s / TURN_IN)[:, None, None]
+    ease = smoothstep(s / min(TURN_IN, 0.5 * s[-1]))[:, None, None]
     return (1 - ease) * start[None] + ease * x
 
 

@@ -1,0 +1,94 @@
+"""Online replanning from a snapshot of stopped robots (the planning side; the Zenoh
+processes that trigger it are tested in test_distributed.py)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from eflux_core import scenario
+from eflux_core.events import EventBus
+from eflux_core.pipeline import Planner
+from eflux_core.registry import Registry
+from eflux_core.replanning import (Trigger, rendezvous, replanning_problems, resized_team,
+                                   take_snapshot)
+
+REGISTRY = Registry.load(autoload=False)
+
+
+@pytest.fixture(scope="module")
+def executed():
+    """The 1.2 m corridor's plan and the team's poses along it at a given time."""
+    problem = scenario.load("corridor-1.2-square")
+    result = Planner(problem, REGISTRY.select({}), EventBus(lambda e: None)).run()
+    timed = result.timed
+
+    def poses_at(t):
+        k = int(np.searchsorted(timed.plan.times, t))
+        return {r: (*timed.plan.array[k, i], 0.0) for i, r in enumerate(timed.plan.robots)}
+
+    return problem, result, poses_at
+
+
+def replan(problem, snapshot):
+    for candidate, path in replanning_problems(problem, snapshot):
+        result = Planner(candidate, REGISTRY.select({}), EventBus(lambda e: None), path=path).run()
+        if result.admissible:
+            return candidate, path, result
+    raise AssertionError("no admissible replan")
+
+
+def test_a_failed_robot_leaves_a_three_robot_formation_that_starts_where_it_stopped(executed):
+    problem, result, poses_at = executed
+    poses = poses_at(3.0)
+    snapshot = take_snapshot(Trigger("robot_failed", robot="r2"), 3.0, poses, result.path, result.timed)
+    assert snapshot.remaining_path.length < result.path.length
+    assert len(snapshot.remaining_plan.stations) < len(result.timed.plan.stations)
+    candidate, path, replanned = replan(problem, snapshot)
+    assert candidate.team.robot_ids == ("r1", "r3", "r4")
+    assert candidate.team.formation.name == "triangle"
+    assert path is not None  # γ_rem reused
+    failed = candidate.obstacle("failed-r2")
+    assert np.allclose(failed.center, poses["r2"][:2])
+    first = replanned.final.plan.array[0]
+    assert np.allclose(first, [poses[r][:2] for r in candidate.team.robot_ids], atol=1e-9)
+    assert np.linalg.norm(replanned.final.plan.array[-1].mean(axis=0) - problem.task.goal) < 1e-6
+
+
+def test_a_failure_mid_corridor_keeps_the_remaining_slots(executed):
+    problem, result, poses_at = executed
+    snapshot = take_snapshot(Trigger("robot_failed", robot="r2"), 8.0, poses_at(8.0),
+                             result.path, result.timed)
+    candidate, _, replanned = replan(problem, snapshot)
+    assert replanned.admissible and len(candidate.team.robot_ids) == 3
+
+
+def test_a_goal_change_replans_in_full_and_a_formation_switch_reuses_the_path(executed):
+    problem, result, poses_at = executed
+    poses = poses_at(3.0)
+    goal = take_snapshot(Trigger("goal_changed", goal=(16.0, 5.0)), 3.0, poses, result.path, result.timed)
+    candidate, path, replanned = replan(problem, goal)
+    assert path is None and candidate.task.goal == (16.0, 5.0)
+    assert np.linalg.norm(replanned.final.plan.array[-1].mean(axis=0) - [16.0, 5.0]) < 1e-6
+    switch = take_snapshot(Trigger("formation_changed", formation="diamond"), 3.0, poses,
+                           result.path, result.timed)
+    candidate, path, replanned = replan(problem, switch)
+    assert path is not None and candidate.team.formation.name == "diamond"
+    assert replanned.final.verdict.admissible
+
+
+def test_a_joining_robot_gets_a_slot_and_a_rendezvous_behind_the_team(executed):
+    problem, result, poses_at = executed
+    poses = dict(poses_at(3.0))
+    poses["r5"] = (1.0, 1.0, 0.0)
+    snapshot = take_snapshot(Trigger("robot_joined", robot="r5"), 3.0, poses, result.path, result.timed)
+    team = resized_team(problem.team, list(problem.team.robot_ids) + ["r5"])
+    assert team.robot_ids[-1] == "r5" and team.formation.name == "wedge"
+    meeting = np.array(rendezvous(team, snapshot, "r5"))
+    members = np.array([poses[r][:2] for r in problem.team.robot_ids])
+    assert np.linalg.norm(members - meeting, axis=1).min() >= team.separation
+    assert meeting[0] < members[:, 0].min()  # behind a team heading +x
+    poses["r5"] = (*meeting, 0.0)
+    moved = take_snapshot(Trigger("robot_joined", robot="r5"), 3.0, poses, result.path, result.timed)
+    candidate, _, replanned = replan(problem, moved)
+    assert candidate.team.robot_ids == ("r1", "r2", "r3", "r4", "r5") and replanned.admissible
