@@ -201,13 +201,16 @@ class LlmParams:
     """The LLM client of the `anthropic` stage plugins."""
 
     model: str = param("claude-sonnet-4-5", "model name")
-    temperature: float = param(0.2, "sampling temperature (the paper uses 0.2)", minimum=0,
-                               maximum=1)
+    temperature: float = param(0.2, "sampling temperature of the paper; not sent, because the "
+                               "API version of the anthropic SDK 2.x (2026-10-21) rejects "
+                               "sampling parameters", minimum=0, maximum=1)
     max_tokens: int = param(8192, "largest reply", minimum=1)
     timeout: float = param(120.0, "time allowed for one request", unit="s", exclusive_minimum=0)
     retries: int = param(2, "retries of rate-limited, failed or timed-out requests", minimum=0)
     tool_rounds: int = param(8, "largest number of tool-calling rounds in one Stage III attempt",
                              minimum=0)
+    corrections: int = param(2, "times Stage I (per region) or Stage II asks again after an "
+                             "answer that is unusable or inconsistent with B", minimum=0)
 
 
 @frozen

@@ -58,7 +58,6 @@ PLUGIN_ID = "anthropic"
 KEY_ENV = "ANTHROPIC_API_KEY"
 BASE_URL_ENV = "ANTHROPIC_BASE_URL"
 DEFAULT_BASE_URL = "https://api.anthropic.com"
-CORRECTIONS = 2          # re-asks of Stage I/II after an unusable or inconsistent answer
 S_TOLERANCE = 0.05       # m: slack on arc lengths in the schedule checks
 WIDTH_TOLERANCE = 0.01   # m: slack on widths quoted from B
 CHANNEL_TOLERANCE = 0.05  # m: a subgroup's channel must match one of B's within this
@@ -583,10 +582,11 @@ def _answer_input(reply: Reply, answer_name: str) -> tuple[Any, str | None]:
 
 def converse(session: LlmSession, system: str, user: str, tool: dict,
              parse: Callable[[Any], tuple[Any, list[str]]], subject: str) -> Any:
-    """Ask until `parse` accepts the answer, at most CORRECTIONS + 1 times (Stages I, II)."""
+    """Ask until `parse` accepts the answer, at most Θ.llm.corrections + 1 times."""
     messages = [_user(user)]
     problems: list[str] = []
-    for _ in range(CORRECTIONS + 1):
+    replies = session.llm.corrections + 1
+    for _ in range(replies):
         reply = session.send(system, messages, [tool])
         raw, problem = _answer_input(reply, tool["name"])
         result, problems = (None, [problem]) if problem else parse(raw)
@@ -597,8 +597,9 @@ def converse(session: LlmSession, system: str, user: str, tool: dict,
         messages += [_assistant(reply), _correction(reply, tool["name"], problems)]
     raise PlanningFailed(
         f"{STAGE_TITLES[session.ctx.stage]}: the model's answer for {subject} was still unusable "
-        f"after {CORRECTIONS + 1} replies: {'; '.join(problems)}. The exchanges are in the run's "
-        f"recording. Try another model (Θ.llm.model) or the deterministic plugin "
+        f"after {replies} replies: {'; '.join(problems)}. The exchanges are in the run's "
+        f"recording. Allow more corrections (Θ.llm.corrections), try another model "
+        f"(Θ.llm.model) or use the deterministic plugin "
         f"(--use {session.ctx.stage}=geometric).")
 
 

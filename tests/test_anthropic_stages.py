@@ -374,3 +374,15 @@ def test_the_key_is_redacted_from_errors(g, answers, api):
     assert api.api_key not in out.error.message and "[API key]" in out.error.message
     assert "authentication failed (check the key), HTTP 401" in out.error.message
     assert api.api_key not in json.dumps([event_to_data(e) for e in out.events])
+
+
+def test_the_correction_budget_is_theta(g, answers, api):
+    problem = with_llm_params(g.problem, corrections=0)
+    wrong = {**answers["scene"], "pattern": "dual_bypass"}
+    api.script(reply_tool_use("submit_region_context", wrong))
+    out = run_planner(problem, LLM_ALL)
+
+    assert isinstance(out.error, PlanningFailed)
+    assert "still unusable after 1 replies: pattern dual_bypass needs at least two traversable " \
+           "channels" in out.error.message
+    assert len(api.requests) == 1
