@@ -566,12 +566,15 @@ def _correction(reply: Reply, answer_name: str, problems: Sequence[str]) -> dict
                   for u in uses])
 
 
+CUT_OFF = "the reply was cut off at Θ.llm.max_tokens before it was complete"
+
+
 def _answer_input(reply: Reply, answer_name: str) -> tuple[Any, str | None]:
+    if reply.stop_reason == "max_tokens":  # a tool call in it may be truncated too
+        return None, CUT_OFF
     block = reply.answer([answer_name])
     if block is not None:
         return block.get("input"), None
-    if reply.stop_reason == "max_tokens":
-        return None, "the reply was cut off at Θ.llm.max_tokens before it was complete"
     if reply.stop_reason == "refusal":
         return None, "the model refused to answer"
     if reply.tool_uses():
@@ -597,7 +600,7 @@ def converse(session: LlmSession, system: str, user: str, tool: dict,
         messages += [_assistant(reply), _correction(reply, tool["name"], problems)]
     raise PlanningFailed(
         f"{STAGE_TITLES[session.ctx.stage]}: the model's answer for {subject} was still unusable "
-        f"after {replies} replies: {'; '.join(problems)}. The exchanges are in the run's "
+        f"after {replies} repl{'y' if replies == 1 else 'ies'}: {'; '.join(problems)}. The exchanges are in the run's "
         f"recording. Allow more corrections (Θ.llm.corrections), try another model "
         f"(Θ.llm.model) or use the deterministic plugin "
         f"(--use {session.ctx.stage}=geometric).")
@@ -966,6 +969,8 @@ def plan_from_reply(reply: Reply, answer: dict | None, request: WaypointRequest,
                     out_of_rounds: bool) -> tuple[WaypointPlan, str | None]:
     """The candidate this reply gives; an unusable reply gives an empty stand-in (its note
     says why) so the validator reports it as a schema violation."""
+    if reply.stop_reason == "max_tokens":
+        return stand_in(request, CUT_OFF), CUT_OFF
     if answer is not None and answer.get("name") == "submit_edits":
         return edits_plan(answer.get("input"), request)
     if answer is not None:

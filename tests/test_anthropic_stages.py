@@ -11,6 +11,8 @@ import copy
 import json
 import re
 
+import attrs
+
 import pytest
 
 from anthropic_answers import (LLM_ALL, admissible, ground, plan_answer, region_answer,
@@ -383,6 +385,17 @@ def test_the_correction_budget_is_theta(g, answers, api):
     out = run_planner(problem, LLM_ALL)
 
     assert isinstance(out.error, PlanningFailed)
-    assert "still unusable after 1 replies: pattern dual_bypass needs at least two traversable " \
+    assert "still unusable after 1 reply: pattern dual_bypass needs at least two traversable " \
            "channels" in out.error.message
     assert len(api.requests) == 1
+
+
+def test_a_reply_cut_off_at_max_tokens_is_unusable(g, answers, api):
+    truncated = reply_tool_use("submit_plan", {"robots": ["r1"]})
+    api.script(*stages_i_ii(answers), attrs.evolve(truncated, stop_reason="max_tokens"),
+               reply_tool_use("submit_plan", answers["plan"]))
+    out = run_planner(g.problem, LLM_ALL)
+
+    assert out.result.admissible and out.result.attempts == 2
+    first = out.exchanges("waypoints")[0]
+    assert first.stop_reason == "max_tokens" and "cut off at Θ.llm.max_tokens" in first.parse_error
