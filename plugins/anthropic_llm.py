@@ -49,7 +49,7 @@ from eflux_core.plan import Station, WaypointPlan
 from eflux_core.regions import EnvironmentRecords, NarrowRegion
 from eflux_core.scene import RegionContext, SceneContext
 from eflux_core.stages import SceneRequest, StageContext, StrategyRequest, WaypointRequest
-from eflux_core.strategy import Adaptation, AdaptationStrategy, Deformation
+from eflux_core.strategy import Adaptation, AdaptationStrategy
 from eflux_core.verdict import Violation
 
 from . import prompts
