@@ -43,7 +43,10 @@ PLANNERS = {
 # chords cut inside the curve by at most c(1 - cos(π / 4q)). Inflating by 1/cos covers it.
 QUAD_SEGMENTS = 8
 INFLATION = 1.0 / math.cos(math.pi / (4 * QUAD_SEGMENTS))
-CHECK_MARGIN = 1e-3  # between motion checks a path can cut a corner by less than this
+# Between two motion checks h apart a path can cut into the rounded corner of an
+# inflated obstacle by about h²/(8(r+δ)); checks every (r+δ)/8 keep that under 1 mm,
+# and the free region is shrunk by this margin on top.
+CHECK_MARGIN = 5e-3
 FALLBACK_BUDGET = 0.5  # s, for RRTConnect when the chosen planner found nothing
 
 
@@ -151,7 +154,7 @@ def _solve(query: PathQuery, free, params, planner_name: str, budget: float) -> 
     setup.setStateValidityChecker(lambda s: bool(contains_xy(free, s[0], s[1])))
     info = setup.getSpaceInformation()
     extent = max(x1 - x0, y1 - y0)
-    info.setStateValidityCheckingResolution(max(query.clearance / 4, 0.01) / extent)
+    info.setStateValidityCheckingResolution(max(query.clearance / 8, 0.005) / extent)
     start, goal = space.allocState(), space.allocState()
     start[0], start[1] = query.start
     goal[0], goal[1] = query.goal

@@ -152,15 +152,17 @@ def test_segment_clearance_agrees_with_shapely_while_clear(a, b):
         assert clearance[0] <= 1e-12
 
 
-def test_the_ompl_path_keeps_its_clearance_everywhere():
-    problem = scenario.load("dense-field-2-square")
+@pytest.mark.parametrize("name", ["dense-field-1-square", "dense-field-2-square", "sparse-field-square"])
+def test_the_ompl_path_keeps_its_clearance_everywhere(name):
+    problem = scenario.load(name)
     planner = Planner(problem, REGISTRY.select({}), EventBus(lambda e: None))
-    path = planner.call("path", PathQuery.for_centroid(problem))
     world = World(problem.workspace, problem.obstacles)
-    clearance, _ = world.segment_clearance(path.array[:-1], path.array[1:])
-    assert clearance.min() >= problem.team.clearance - 1e-9
-    assert tuple(path.points[0]) == problem.task.start and tuple(path.points[-1]) == problem.task.goal
-    assert path.length >= np.linalg.norm(np.subtract(problem.task.goal, problem.task.start))
+    for _ in range(6):  # the generator moves on between calls: six different paths
+        path = planner.call("path", PathQuery.for_centroid(problem))
+        clearance, _ = world.segment_clearance(path.array[:-1], path.array[1:])
+        assert clearance.min() >= problem.team.clearance - 1e-9
+        assert tuple(path.points[0]) == problem.task.start
+        assert tuple(path.points[-1]) == problem.task.goal
 
 
 def test_resampling_is_dense_at_turns_and_sparse_on_straights():
