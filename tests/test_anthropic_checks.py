@@ -63,8 +63,9 @@ def test_a_split_that_is_no_partition_or_leaves_b_s_channels_is_rejected(split):
     lost = attrs.evolve(a, reconfiguration=attrs.evolve(
         a.reconfiguration, subgroups=(attrs.evolve(groups[0], robots=groups[0].robots[:1]), groups[1])))
     assert any("do not partition the team" in p for p in _problems(request, lost))
+    beyond = max(c.offset_max for r in g.records.regions for c in r.cross_section.channels) + 1.0
     elsewhere = attrs.evolve(a, reconfiguration=attrs.evolve(
-        a.reconfiguration, subgroups=(attrs.evolve(groups[0], channel_offset=3.3), groups[1])))
+        a.reconfiguration, subgroups=(attrs.evolve(groups[0], channel_offset=beyond), groups[1])))
     assert any("is not a traversable channel of B" in p for p in _problems(request, elsewhere))
     same = attrs.evolve(a, reconfiguration=attrs.evolve(
         a.reconfiguration, subgroups=(groups[0], attrs.evolve(
