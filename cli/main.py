@@ -18,7 +18,7 @@ from eflux_core import __version__
 
 from . import (check_plan_command, inspect_command, plan_command, plugins_command,
                scenario_command)
-from . import run_command
+from . import render_command, run_command
 
 DESCRIPTION = """\
 EFLUX plans and executes elastic multi-robot formation navigation: a team of disk
@@ -38,7 +38,7 @@ exit codes: 0 done, 1 no admissible plan or failed episode, 2 bad input, 130 int
 """
 
 BUILTIN_COMMANDS = (scenario_command, plugins_command, plan_command, check_plan_command,
-                    inspect_command, run_command)
+                    inspect_command, run_command, render_command)
 
 
 def build_parser(registry=None) -> argparse.ArgumentParser:
@@ -107,8 +107,10 @@ def main(argv: list[str] | None = None) -> int:
 
     argv = sys.argv[1:] if argv is None else list(argv)
     try:
-        registry = _registry_if_needed(argv)
-        parser = build_parser(registry)
+        registry = OnDemandRegistry()
+        parser = build_parser(None)
+        if _plugin_commands_needed(argv, parser):
+            parser = build_parser(registry)
         args = parser.parse_args(argv)
         configure_logging(args.verbose, args.quiet)
         if not getattr(args, "func", None):
@@ -128,13 +130,33 @@ def main(argv: list[str] | None = None) -> int:
         return _report_internal_error()
 
 
-def _registry_if_needed(argv: list[str]):
-    """The plugin registry; skipped for plain --help and --version so they answer at once."""
-    if argv[:1] in (["--version"], ["-h"], ["--help"], []):
-        return None
-    from eflux_core.registry import Registry
+class OnDemandRegistry:
+    """The plugin registry, loaded the first time a command uses it, so that commands
+    which need no plugins (`scenario check`, `inspect`) start without importing them."""
 
-    return Registry.load()
+    def __init__(self) -> None:
+        self._registry = None
+
+    def __getattr__(self, name: str):
+        if name.startswith("__"):
+            raise AttributeError(name)
+        if self._registry is None:
+            from eflux_core.registry import Registry
+
+            self._registry = Registry.load()
+        return getattr(self._registry, name)
+
+
+def _plugin_commands_needed(argv: list[str], builtin: argparse.ArgumentParser) -> bool:
+    """Plugins may add commands: load them for the top-level help and for any command
+    that is not built in; a built-in command parses without them."""
+    if argv[:1] == ["--version"]:
+        return False
+    words = [a for a in argv if not a.startswith("-")]
+    if not words:
+        return True
+    commands = builtin._subparsers._group_actions[0].choices
+    return words[0] not in commands
 
 
 def _report_internal_error() -> int:
