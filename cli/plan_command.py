@@ -56,9 +56,11 @@ def prepare(args, command: str) -> Prepared:
     observers: list = [reporter]
     record_to = common.recording_path(args, problem)
     if record_to is not None:
+        from eflux_recordings.foxglove import FoxgloveScene
         from eflux_recordings.writer import McapRecorder
 
-        observers.append(McapRecorder(record_to, run_metadata(problem, stages, command, run_id)))
+        recorder = McapRecorder(record_to, run_metadata(problem, stages, command, run_id))
+        observers += [recorder, FoxgloveScene(recorder)]
     return Prepared(problem, stages, run_id, reporter, observers, record_to)
 
 
