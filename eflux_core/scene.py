@@ -6,13 +6,25 @@ from typing import Literal
 
 from attrs import field, frozen
 
-from .regions import Relation
+from .regions import NarrowRegion, Relation
 
 Severity = Literal["mild", "moderate", "severe", "critical"]
 Pattern = Literal["corridor", "funnel", "chicane", "single_side_squeeze", "dual_bypass"]
 
 SEVERITIES: tuple[str, ...] = ("mild", "moderate", "severe", "critical")
 PATTERNS: tuple[str, ...] = ("corridor", "funnel", "chicane", "single_side_squeeze", "dual_bypass")
+
+
+def severity_of(region: NarrowRegion, robot_radius: float) -> Severity:
+    """The severity label RegionContext defines, from ρ and w^safe: critical when no
+    connected formation fits (w^safe < 2r), else mild, moderate or severe by ρ."""
+    if region.safe_width < 2 * robot_radius:
+        return "critical"
+    if region.width_ratio >= 0.8:
+        return "mild"
+    if region.width_ratio >= 0.5:
+        return "moderate"
+    return "severe"
 
 
 @frozen

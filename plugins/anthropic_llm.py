@@ -47,7 +47,7 @@ from eflux_core.model import Problem
 from eflux_core.path import CentroidPath
 from eflux_core.plan import Station, WaypointPlan
 from eflux_core.regions import EnvironmentRecords, NarrowRegion
-from eflux_core.scene import RegionContext, SceneContext
+from eflux_core.scene import RegionContext, SceneContext, severity_of
 from eflux_core.stages import SceneRequest, StageContext, StrategyRequest, WaypointRequest
 from eflux_core.strategy import Adaptation, AdaptationStrategy
 from eflux_core.verdict import Violation
@@ -639,17 +639,6 @@ def scene_prompt(template: prompts.PromptTemplate, request: SceneRequest,
         obstacles=obstacles_text(problem), region_list=region_list_text(records),
         region_id=region.id, region_record=region_text(region, problem))
     return template.render("system"), user
-
-
-def severity_of(region: NarrowRegion, robot_radius: float) -> str:
-    """The label RegionContext defines: critical when no connected formation fits."""
-    if region.safe_width < 2 * robot_radius:
-        return "critical"
-    if region.width_ratio >= 0.8:
-        return "mild"
-    if region.width_ratio >= 0.5:
-        return "moderate"
-    return "severe"
 
 
 NUMBER = re.compile(r"(?<![\w.\-])-?\d+(?:\.\d+)?(?![\w.]*\w)")

@@ -17,7 +17,7 @@ from __future__ import annotations
 
 from eflux_core.hookspecs import hookimpl
 from eflux_core.regions import Channel, NarrowRegion
-from eflux_core.scene import RegionContext, SceneContext
+from eflux_core.scene import RegionContext, SceneContext, severity_of
 from eflux_core.stages import SceneRequest, StageContext
 
 FUNNEL_SLOPES = (-1.0, -0.1)  # m of width per m of path: steeper is a corridor's mouth
@@ -44,22 +44,12 @@ def region_context(region: NarrowRegion, team, relation_to_previous) -> RegionCo
     pattern = classify(region, team.separation)
     channels = region.cross_section.traversable_channels
     return RegionContext(
-        region_id=region.id, severity=severity(region, team.robot_radius), pattern=pattern,
+        region_id=region.id, severity=severity_of(region, team.robot_radius), pattern=pattern,
         description=describe(region, pattern, team),
         nominal_passable=region.safe_width >= region.nominal_width,
         connected_passable=region.safe_width >= 2 * team.robot_radius,
         traversable_channels=len(channels),
         relation_to_previous=relation_to_previous, relation_to_next=region.relation_to_next)
-
-
-def severity(region: NarrowRegion, robot_radius: float) -> str:
-    if region.safe_width < 2 * robot_radius:
-        return "critical"
-    if region.width_ratio >= 0.8:
-        return "mild"
-    if region.width_ratio >= 0.5:
-        return "moderate"
-    return "severe"
 
 
 def path_channel(region: NarrowRegion) -> Channel | None:
