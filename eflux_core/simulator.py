@@ -92,7 +92,7 @@ class Episode:
 
 
 @define
-class _Progress:
+class Progress:
     """Deadlock watch: the centroid's best advance along the planned centroid path."""
 
     path: CentroidPath
@@ -107,6 +107,79 @@ class _Progress:
         if self.best - self.anchor >= self.step:
             self.anchor, self.anchor_time = self.best, t
         return t - self.anchor_time
+
+
+# ---- judgements shared by every executor (this simulator, the Zenoh world and coordinator) -----
+
+
+def arrived(poses: np.ndarray, goal: np.ndarray, slots: np.ndarray, sim) -> bool:
+    """Success test: the centroid within Θ.sim.goal_tolerance of the goal and every robot
+    within Θ.sim.slot_tolerance of its slot; poses (N, 2 or 3), slots (N, 2)."""
+    centroid = poses[:, :2].mean(axis=0)
+    if np.linalg.norm(centroid - goal) > sim.goal_tolerance:
+        return False
+    return bool(np.all(np.linalg.norm(poses[:, :2] - slots, axis=1) <= sim.slot_tolerance))
+
+
+def pair_gaps(positions: np.ndarray, radius: float) -> np.ndarray:
+    """Body gaps (S, N, N) between every pair, +inf on the diagonal."""
+    d = np.linalg.norm(positions[:, :, None, :] - positions[:, None, :, :], axis=-1)
+    n = positions.shape[1]
+    return d - 2 * radius + np.where(np.eye(n, dtype=bool), np.inf, 0.0)
+
+
+def new_contacts(world: World, robots: tuple[str, ...], t: float, h: float, path: np.ndarray,
+                 gaps: np.ndarray, owners: np.ndarray, pair_gap: np.ndarray,
+                 touching: set[tuple[str, str]]) -> list[Contact]:
+    """Contacts that begin in the control period from t, sampled at its substeps of h:
+    path (S, N, 3), gaps and owners (S, N) from `metrics.body_clearances`, pair gaps
+    (S, N, N). A pair already touching is not counted again until it separates."""
+    if not ((gaps < 0).any() or (pair_gap < 0).any()):
+        touching.clear()
+        return []
+    found: list[Contact] = []
+    for j in range(path.shape[0]):
+        now: set[tuple[str, str]] = set()
+        for i in np.flatnonzero(gaps[j] < 0):
+            other = world.owner_id(int(owners[j, i]))
+            now.add((robots[i], other))
+            if (robots[i], other) not in touching:
+                kind = "boundary" if owners[j, i] == world.boundary_index else "obstacle"
+                found.append(Contact(t=t + (j + 1) * h, kind=kind, robot=robots[i],
+                                     other=other, gap=float(gaps[j, i]),
+                                     position=tuple(path[j, i, :2])))
+        for a, b in zip(*np.nonzero(np.triu(pair_gap[j] < 0, 1))):
+            pair = (robots[a], robots[b])
+            now.add(pair)
+            if pair not in touching:
+                found.append(Contact(t=t + (j + 1) * h, kind="robot", robot=robots[a],
+                                     other=robots[b], gap=float(pair_gap[j, a, b]),
+                                     position=tuple(path[j, a, :2])))
+        touching.clear()
+        touching.update(now)
+    return found
+
+
+def plan_formation(problem: Problem, robots: tuple[str, ...]) -> Formation:
+    """The nominal formation in the plan's robot order."""
+    formation = problem.team.formation
+    if formation.robot_ids == tuple(robots):
+        return formation
+    index = [formation.robot_ids.index(r) for r in robots]
+    return Formation.from_offsets(formation.name, robots, formation.array[index],
+                                  formation.edges, formation.size)
+
+
+def plan_centroid_path(timed: TimedPlan, goal: np.ndarray) -> CentroidPath:
+    """The planned centroid trajectory, ending at the goal: what deadlock is measured on."""
+    points = centroid_reference(timed).positions
+    if np.linalg.norm(points[-1] - goal) > 1e-9:
+        points = np.vstack([points, goal])
+    keep = np.concatenate([[True], np.linalg.norm(np.diff(points, axis=0), axis=1) > 1e-9])
+    points = points[keep]
+    if len(points) < 2:
+        points = np.vstack([points, points + 1e-6])
+    return CentroidPath.from_points(points, planner="plan")
 
 
 @define
@@ -149,7 +222,7 @@ class Simulator:
         slots = goal_slots(formation, self.timed.plan.array[-1], problem.task.goal)
         goal = np.asarray(problem.task.goal, dtype=float)
         centroid_path = self._centroid_path(goal)
-        progress = _Progress(centroid_path, sim.progress_step)
+        progress = Progress(centroid_path, sim.progress_step)
         limits = np.array([problem.params.limits.v_max, problem.params.limits.omega_max])
 
         times, samples, commands = [], [], []
@@ -263,71 +336,25 @@ class Simulator:
         return np.clip(np.nan_to_num(u), -limits, limits)
 
     def _arrived(self, poses, centroid, goal, slots) -> bool:
-        sim = self.problem.params.sim
-        if np.linalg.norm(centroid - goal) > sim.goal_tolerance:
-            return False
-        return bool(np.all(np.linalg.norm(poses[:, :2] - slots, axis=1) <= sim.slot_tolerance))
+        return arrived(poses, goal, slots, self.problem.params.sim)
 
     # ---- contacts -----------------------------------------------------------------------
 
-    @staticmethod
-    def _pair_gaps(positions: np.ndarray, radius: float) -> np.ndarray:
-        """Body gaps (S, N, N) between every pair, +inf on the diagonal."""
-        d = np.linalg.norm(positions[:, :, None, :] - positions[:, None, :, :], axis=-1)
-        n = positions.shape[1]
-        return d - 2 * radius + np.where(np.eye(n, dtype=bool), np.inf, 0.0)
+    _pair_gaps = staticmethod(pair_gaps)
 
     def _contacts(self, t: float, h: float, path: np.ndarray, gaps: np.ndarray,
                   owners: np.ndarray, pair_gaps: np.ndarray,
                   touching: set[tuple[str, str]]) -> list[Contact]:
-        """Contacts that begin in this control period (a pair already touching is not
-        counted again until it separates)."""
-        if not ((gaps < 0).any() or (pair_gaps < 0).any()):
-            touching.clear()
-            return []
-        robots = self.robots
-        found: list[Contact] = []
-        for j in range(path.shape[0]):
-            now: set[tuple[str, str]] = set()
-            for i in np.flatnonzero(gaps[j] < 0):
-                other = self.world.owner_id(int(owners[j, i]))
-                now.add((robots[i], other))
-                if (robots[i], other) not in touching:
-                    kind = "boundary" if owners[j, i] == self.world.boundary_index else "obstacle"
-                    found.append(Contact(t=t + (j + 1) * h, kind=kind, robot=robots[i],
-                                         other=other, gap=float(gaps[j, i]),
-                                         position=tuple(path[j, i, :2])))
-            for a, b in zip(*np.nonzero(np.triu(pair_gaps[j] < 0, 1))):
-                pair = (robots[a], robots[b])
-                now.add(pair)
-                if pair not in touching:
-                    found.append(Contact(t=t + (j + 1) * h, kind="robot", robot=robots[a],
-                                         other=robots[b], gap=float(pair_gaps[j, a, b]),
-                                         position=tuple(path[j, a, :2])))
-            touching.clear()
-            touching.update(now)
-        return found
+        return new_contacts(self.world, self.robots, t, h, path, gaps, owners, pair_gaps,
+                            touching)
 
     # ---- helpers ------------------------------------------------------------------------
 
     def _formation(self) -> Formation:
-        """The nominal formation in the plan's robot order."""
-        formation = self.problem.team.formation
-        if formation.robot_ids == self.robots:
-            return formation
-        index = [formation.robot_ids.index(r) for r in self.robots]
-        return Formation.from_offsets(formation.name, self.robots, formation.array[index],
-                                      formation.edges, formation.size)
+        return plan_formation(self.problem, self.robots)
 
     def _centroid_path(self, goal: np.ndarray) -> CentroidPath:
-        points = centroid_reference(self.timed).positions
-        if np.linalg.norm(points[-1] - goal) > 1e-9:
-            points = np.vstack([points, goal])
-        keep = np.concatenate([[True], np.linalg.norm(np.diff(points, axis=0), axis=1) > 1e-9])
-        points = points[keep]
-        if len(points) < 2:
-            points = np.vstack([points, points + 1e-6])
-        return CentroidPath.from_points(points, planner="plan")
+        return plan_centroid_path(self.timed, goal)
 
     def _emit(self, kind: str, payload: Any) -> None:
         if self.emit is not None:
