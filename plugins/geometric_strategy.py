@@ -27,6 +27,7 @@ shape, so it is held whenever any robot is in the region.
 
 from __future__ import annotations
 
+import attrs
 import numpy as np
 from attrs import frozen
 
@@ -38,6 +39,7 @@ from eflux_core.shapes import deformed, distortion, footprint_width
 from eflux_core.stages import StageContext, StrategyRequest
 from eflux_core.strategy import (Adaptation, AdaptationStrategy, Deformation, Reconfiguration,
                                  Subgroup)
+from eflux_core.strategy_checks import check_strategy
 
 from .geometric_scene import bypass_channels, path_channel
 
@@ -88,8 +90,12 @@ def adapt(request: StrategyRequest, ctx: StageContext) -> AdaptationStrategy:
     adaptations = [plan_cluster(k, cluster, problem, params, request.path.length, trace)
                    for k, cluster in enumerate(clusters)]
     adaptations = chain_progressive(adaptations, clusters)
-    checks = consistency_checks(adaptations, records.regions, problem.team.robot_ids)
-    return AdaptationStrategy(adaptations=adaptations, trace=trace, checks=checks)
+    strategy = AdaptationStrategy(adaptations=adaptations, trace=trace, checks=())
+    problems, checks = check_strategy(strategy, records, problem.team, request.path.length)
+    if problems:  # the rule above should never produce these: report, don't execute
+        raise PlanningFailed("the deterministic strategy failed its own consistency check: "
+                             + "; ".join(problems))
+    return attrs.evolve(strategy, checks=checks)
 
 
 def cluster_regions(regions, contexts) -> list[Cluster]:
@@ -280,8 +286,6 @@ def _splitting_obstacle(lanes: list[Channel]) -> str:
 def chain_progressive(adaptations: list[Adaptation], clusters: list[Cluster]) -> list[Adaptation]:
     """Progressive neighbours change shape from one to the next without recovering: the
     first's release window becomes the second's lead-in."""
-    import attrs
-
     out = list(adaptations)
     for k in range(len(out) - 1):
         if clusters[k].regions[-1].relation_to_next != "progressive":
@@ -294,25 +298,3 @@ def chain_progressive(adaptations: list[Adaptation], clusters: list[Cluster]) ->
         out[k] = attrs.evolve(a, s_end=b.s_hold)
         out[k + 1] = attrs.evolve(b, s_begin=a.s_release)
     return out
-
-
-def consistency_checks(adaptations: list[Adaptation], regions, robot_ids) -> list[str]:
-    covered = [r for a in adaptations for r in a.regions]
-    missing = sorted({r.id for r in regions} - set(covered))
-    if missing or len(covered) != len(set(covered)):
-        raise PlanningFailed(f"the strategy does not cover every narrow region exactly once "
-                             f"(missing {missing})")
-    for a in adaptations:
-        if not a.s_begin <= a.s_hold <= a.s_release <= a.s_end:
-            raise PlanningFailed(f"adaptation {a.id} is scheduled out of order")
-        if a.reconfiguration is not None:
-            members = sorted(r for g in a.reconfiguration.subgroups for r in g.robots)
-            if members != sorted(robot_ids):
-                raise PlanningFailed(f"the subgroups of {a.id} do not partition the team")
-    checks = [f"all {len(regions)} narrow region(s) covered exactly once",
-              "every adaptation begins, holds, releases and ends in order"]
-    splits = [a for a in adaptations if a.reconfiguration is not None]
-    if splits:
-        checks.append(f"{len(splits)} split(s): subgroups partition the team and merge by "
-                      + ", ".join(f"s {a.s_end:.2f} m" for a in splits))
-    return checks

@@ -13,6 +13,7 @@ from eflux_core.events import EventBus
 from eflux_core.registry import Registry
 from eflux_core.stages import SceneRequest, StageContext, StrategyRequest
 from eflux_core.strategy import AdaptationStrategy, Deformation
+from eflux_core.strategy_checks import check_strategy
 from eflux_plugins import anthropic_llm as llm
 from eflux_plugins import prompts
 
@@ -42,7 +43,7 @@ def test_the_deterministic_answers_pass_the_checks(name):
         previous = g.records.regions[k - 1].relation_to_next if k else None
         system, user = llm.scene_prompt(template, SceneRequest(g.problem, g.path, g.records), region)
         assert llm.region_consistency(context, region, previous, g.problem, system + user) == []
-    problems, checks = llm.strategy_consistency(strategy, request)
+    problems, checks = check_strategy(strategy, request.records, request.problem.team, request.path.length)
     assert problems == [] and checks[0].startswith("every narrow region is covered")
 
 
@@ -52,7 +53,7 @@ def split():
 
 
 def _problems(request, adaptation):
-    return llm.strategy_consistency(AdaptationStrategy((adaptation,), (), ()), request)[0]
+    return check_strategy(AdaptationStrategy((adaptation,), (), ()), request.records, request.problem.team, request.path.length)[0]
 
 
 def test_a_split_that_is_no_partition_or_leaves_b_s_channels_is_rejected(split):
@@ -102,7 +103,7 @@ def test_a_schedule_out_of_order_or_off_its_region_is_rejected(split):
     problems = _problems(request, away)
     assert any("which misses NR1" in p for p in problems)
     assert any("outside its regions" in p for p in problems)
-    twice = llm.strategy_consistency(AdaptationStrategy((a, attrs.evolve(a, id="A2")), (), ()),
-                                     request)[0]
+    twice = check_strategy(AdaptationStrategy((a, attrs.evolve(a, id="A2")), (), ()),
+                           request.records, request.problem.team, request.path.length)[0]
     assert any("NR1 is covered twice, by A1 and A2" in p for p in twice)
     assert any("overlap or are out of path order" in p for p in twice)
