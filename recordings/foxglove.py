@@ -307,7 +307,7 @@ class FoxgloveScene:
         self.trail.append(poses[:, :2].copy())
         self.robots = tuple(payload.robots)
         self.steps += 1
-        if self.steps % TRAIL_EVERY == 1:
+        if self.steps % TRAIL_EVERY == 0:
             self.write_trails(payload.robots, at)
 
     def robots_entity(self, robots, poses: np.ndarray, ns: int) -> dict:
@@ -332,7 +332,9 @@ class FoxgloveScene:
         return entity("robots", ns, cylinders=cylinders, arrows=arrows, lines=lines, texts=labels)
 
     def write_trails(self, robots, ns: int) -> None:
-        history = np.stack(self.trail)  # (T, N, 2)
+        """The whole trail so far (at 5 Hz, and the latest pose), in one self-contained
+        message: a scene entered by seeking shows all of it."""
+        history = np.stack(self.trail[::2] + ([self.trail[-1]] if len(self.trail) % 2 == 0 else []))
         entities = [entity(f"trail/{rid}", ns, lines=[line(history[:, k], robot_color(k), 0.03,
                                                            z=0.04)])
                     for k, rid in enumerate(robots)]
