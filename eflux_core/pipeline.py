@@ -133,6 +133,7 @@ class Planner:
             return impl.function(*args, ctx)
         except PlanningFailed as exc:
             self.fail(stage, type(exc).__name__, exc.message)
+            exc.stage = stage  # the run's outcome names the stage that gave up
             raise
         except Exception as exc:
             self.fail(stage, "internal_error", f"{type(exc).__name__}: {exc}")

@@ -10,7 +10,7 @@ from .params import Params
 from .plan import WaypointPlan
 from .verdict import Verdict
 
-Outcome = Literal["admissible", "no_admissible_plan", "no_path", "stage_missing",
+Outcome = Literal["admissible", "no_admissible_plan", "no_path", "stage_missing", "stage_failed",
                   "input_error", "interrupted", "internal_error",
                   "success", "contact", "deadlock", "time_limit"]
 

@@ -75,7 +75,8 @@ def outcome_of(exc: BaseException | None) -> tuple[str, int]:
     if isinstance(exc, StageMissing):
         return "stage_missing", exc.exit_code
     if isinstance(exc, PlanningFailed):
-        return "no_admissible_plan", exc.exit_code
+        failed_in = getattr(exc, "stage", None)
+        return ("stage_failed" if failed_in else "no_admissible_plan"), exc.exit_code
     if isinstance(exc, EfluxError):
         return "internal_error", exc.exit_code
     return "internal_error", 1

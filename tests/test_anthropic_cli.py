@@ -91,7 +91,8 @@ def test_a_persistent_server_error_exits_1_with_a_clean_message(corridor, tmp_pa
     failed = [e.payload for e in recording.of_kind("llm_exchange")]
     assert len(failed) == 1 and failed[0].error.startswith("server error, HTTP 503")
     assert recording.last("stage_failed").payload.stage == "scene"
-    assert recording.last("run_finished").payload.exit_code == 1
+    finished = recording.last("run_finished").payload
+    assert (finished.outcome, finished.exit_code) == ("stage_failed", 1)
 
 
 def test_mixed_stages_on_a_benchmark_scenario(tmp_path):
