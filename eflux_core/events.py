@@ -88,7 +88,30 @@ def _builtin_kinds() -> dict[str, EventKind]:
         EventKind("team_command", TeamCommand, "tracking", title="Tracker commands at a control step"),
         EventKind("episode", EpisodeResult, "simulation", title="Episode result and metrics"),
     ]
+    kinds += _distributed_kinds()
     return {k.name: k for k in kinds}
+
+
+def _distributed_kinds() -> list[EventKind]:
+    """Distributed execution over Zenoh: what the coordinator sends, receives and decides."""
+    from .execution import Contact
+    from .messages import (ControlReply, ControlRequest, Membership, MissionState, PlanMessage,
+                           RobotCommand, RobotReference, RobotState)
+    from .replanning import Snapshot, Trigger
+
+    return [
+        EventKind("trigger", Trigger, "replanning", title="Replanning trigger"),
+        EventKind("snapshot", Snapshot, "replanning", title="Replanning snapshot"),
+        EventKind("plan_published", PlanMessage, "coordinator", title="Plan published to the team"),
+        EventKind("reference", RobotReference, "coordinator", title="Reference sent to a robot"),
+        EventKind("mission", MissionState, "coordinator", title="Mission state sent to the team"),
+        EventKind("membership", Membership, "coordinator", title="Tracker appeared or disappeared"),
+        EventKind("control_request", ControlRequest, "coordinator", title="Operator request"),
+        EventKind("control_reply", ControlReply, "coordinator", title="Answer to an operator request"),
+        EventKind("robot_state", RobotState, "world", title="Robot state received"),
+        EventKind("robot_command", RobotCommand, "tracking", title="Tracker command received"),
+        EventKind("contact", Contact, "world", title="Contact reported by the world"),
+    ]
 
 
 _KINDS: dict[str, EventKind] = {}

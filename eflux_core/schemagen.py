@@ -122,6 +122,9 @@ def generated_schemas() -> dict[str, dict]:
         require_all=False)}
     for kind in event_kinds().values():
         out[kind.schema_file] = event_schema(kind)
+    from .messages import message_schemas
+
+    out.update(message_schemas())
     return out
 
 
