@@ -27,7 +27,6 @@ import numpy as np
 
 from benchlib import Report, arguments
 from eflux_core import scenario
-from eflux_core.events import EventBus
 from eflux_core.pipeline import Planner
 from eflux_core.registry import Registry
 

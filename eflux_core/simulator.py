@@ -182,6 +182,30 @@ def plan_centroid_path(timed: TimedPlan, goal: np.ndarray) -> CentroidPath:
     return CentroidPath.from_points(points, planner="plan")
 
 
+def episode_result(world: World, formation: Formation, radius: float, outcome: str,
+                   message: str, times: np.ndarray, poses: np.ndarray,
+                   commands: list[tuple[TrackerCommand, ...]], contacts: list[Contact],
+                   near_clearance: float = math.inf,
+                   near_separation: float = math.inf) -> EpisodeResult:
+    """The result and metrics of an episode from its samples, times (T,) and poses
+    (T, N, 3), and the commands of every step; `near_*` are the smallest gaps seen
+    between the samples (at the substeps), if any were measured."""
+    success = outcome == "success"
+    xy = poses[..., :2]
+    values = metrics.episode_metrics(times, xy, nominal=formation.array,
+                                     adjacency=formation.adjacency, success=success,
+                                     contacts=len(contacts))
+    values["min_clearance"] = min(near_clearance, metrics.min_clearance(world, xy, radius))
+    if xy.shape[1] > 1:
+        values["min_separation"] = min(near_separation, metrics.min_separation(xy, radius))
+    flat = [c for step in commands for c in step]
+    values.update(metrics.solve_time_stats(np.array([c.solve_time for c in flat])))
+    values["fallbacks"] = float(sum(c.fallback for c in flat))
+    values["robot_steps"] = float(len(flat))
+    return EpisodeResult(outcome=outcome, success=success, message=message,
+                         duration=float(times[-1]), contacts=contacts, metrics=values)
+
+
 @define
 class Simulator:
     """Runs one episode of `timed` with one tracker per robot."""
@@ -289,23 +313,9 @@ class Simulator:
                     outcome, message = "contact", first.summary()
                     break
 
-        times_a = np.asarray(times)
-        poses_a = np.asarray(samples)
-        success = outcome == "success"
-        values = metrics.episode_metrics(times_a, poses_a[..., :2], nominal=formation.array,
-                                         adjacency=formation.adjacency, success=success,
-                                         contacts=len(contacts))
-        sample_gap = metrics.min_clearance(self.world, poses_a[..., :2], radius)
-        values["min_clearance"] = min(clearance_min, sample_gap)
-        if n > 1:
-            values["min_separation"] = min(separation_min,
-                                           metrics.min_separation(poses_a[..., :2], radius))
-        flat = [c for step in commands for c in step]
-        values.update(metrics.solve_time_stats(np.array([c.solve_time for c in flat])))
-        values["fallbacks"] = float(sum(c.fallback for c in flat))
-        values["robot_steps"] = float(len(flat))
-        result = EpisodeResult(outcome=outcome, success=success, message=message,
-                               duration=float(times_a[-1]), contacts=contacts, metrics=values)
+        times_a, poses_a = np.asarray(times), np.asarray(samples)
+        result = episode_result(self.world, formation, radius, outcome, message, times_a,
+                                poses_a, commands, contacts, clearance_min, separation_min)
         self._emit("episode", result)
         return Episode(robots=robots, times=times_a, poses=poses_a, commands=commands,
                        result=result, dt=dt)

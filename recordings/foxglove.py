@@ -111,7 +111,11 @@ DELETION = _object("foxglove.SceneEntityDeletion", {
 
 
 def _schema(body: dict) -> dict:
-    return {"$comment": "Written by eflux from Foxglove's published schema", **body}
+    """A standalone schema; Foxglove knows it by its MCAP schema name, the `$id` is ours."""
+    name = body["title"].split(".", 1)[1]
+    return {"$schema": "https://json-schema.org/draft/2020-12/schema",
+            "$id": f"https://eflux.dev/schemas/foxglove/{name}.json",
+            "$comment": "Written by eflux from Foxglove's published schema", **body}
 
 
 SCENE_UPDATE = ("foxglove.SceneUpdate", _schema(_object(
