@@ -214,7 +214,9 @@ def reconfiguration_adaptation(k: int, cluster: Cluster, lanes: list[Channel], p
         own = path_channel(cluster.binding)
         others = sorted((c for c in lanes if c is not own), key=lambda c: -c.width)
         lanes = sorted([own, others[0]], key=lambda c: c.offset_min)
-    groups = split_by_lane(lateral_keys(problem, cluster.binding, offsets), lanes)
+    own = path_channel(cluster.binding)
+    groups = split_by_lane(lateral_keys(problem, cluster.binding, offsets), lanes,
+                           lanes.index(own) if own in lanes else 0)
     subgroups, hybrid = [], False
     for g, (lane, members) in enumerate(zip(lanes, groups)):
         ids = tuple(team.robot_ids[i] for i in members)
@@ -248,16 +250,20 @@ def lateral_keys(problem, region: NarrowRegion, offsets: np.ndarray) -> np.ndarr
     return (actual - np.asarray(section.point)) @ normal
 
 
-def split_by_lane(keys: np.ndarray, lanes: list[Channel]) -> list[np.ndarray]:
+def split_by_lane(keys: np.ndarray, lanes: list[Channel], own: int) -> list[np.ndarray]:
     """Robot indices per lane (lanes right to left): robots ordered by how far left they
-    are, shared in proportion to the lanes' widths, at least one each."""
+    are, shared in proportion to the lanes' widths, at least one each; a robot left over
+    by the proportion goes to γ's own lane (`own`), the one the team is already heading for."""
     order = np.argsort(keys, kind="stable")  # right to left
-    widths = np.array([lane.width for lane in lanes])
-    counts = np.maximum(1, np.round(len(order) * widths / widths.sum()).astype(int))
-    while counts.sum() > len(order):
+    n = len(order)
+    share = n * np.array([lane.width for lane in lanes]) / sum(lane.width for lane in lanes)
+    counts = np.maximum(1, np.floor(share + 1e-9).astype(int))
+    while counts.sum() > n:
         counts[np.argmax(counts)] -= 1
-    while counts.sum() < len(order):
-        counts[np.argmax(widths - counts)] += 1
+    while counts.sum() < n:
+        remainder = share - counts
+        best = np.flatnonzero(remainder >= remainder.max() - 1e-9)
+        counts[own if own in best else best[0]] += 1
     return np.split(order, np.cumsum(counts)[:-1])
 
 
