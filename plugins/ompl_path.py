@@ -12,7 +12,8 @@ planning call seeds it with Θ.path.seed and a budget in iterations (not seconds
 result independent of the machine's speed; Θ.path.time_budget is only a safety cap.
 
 OMPL objects live only inside `_solve` and are dropped before it returns, so no nanobind
-leak warnings appear at exit; OMPL's own log stays quiet unless eflux runs with -vv.
+leak warnings appear at exit; OMPL's own log stays quiet unless eflux runs with -v (its
+info messages) or -vv (debug).
 """
 
 from __future__ import annotations
@@ -140,7 +141,8 @@ def _solve(query: PathQuery, free, params, planner_name: str, budget: float) -> 
     from ompl import util as ou
     from shapely import contains_xy
 
-    ou.setLogLevel(ou.LOG_DEBUG if log.isEnabledFor(logging.DEBUG) else ou.LOG_NONE)
+    ou.setLogLevel(ou.LOG_DEBUG if log.isEnabledFor(logging.DEBUG) else
+                   ou.LOG_INFO if log.isEnabledFor(logging.INFO) else ou.LOG_NONE)
     _seed_once(ou, params.seed)
     x0, y0, x1, y1 = query.workspace.bounds
     space = ob.RealVectorStateSpace(2)

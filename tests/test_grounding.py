@@ -207,7 +207,7 @@ def test_the_path_is_reproducible_with_a_seed_and_ompl_stays_quiet():
 
 def test_ompl_logs_only_when_asked(eflux, corridor_file):
     quiet = eflux("plan", corridor_file, "--no-record")
-    loud = eflux("plan", corridor_file, "--no-record", "-vv")
+    loud = eflux("plan", corridor_file, "--no-record", "-v")
     assert quiet.returncode == loud.returncode == 0
     assert "BITstar" not in quiet.stdout + quiet.stderr
     assert "BITstar" in loud.stdout + loud.stderr
