@@ -141,6 +141,7 @@ def print_episode(episode, metrics, wall, record_to, args) -> None:
     if result.outcome != "success":
         print(f"  {result.message}", file=out)
     if record_to is not None:
-        print(f"  recorded to {record_to}", file=out)
+        print(f"  recorded to {record_to} (see it: eflux render {record_to} -o run.png)",
+              file=out)
     if getattr(args, "trajectory_json", None):
         print(f"  trajectories written to {args.trajectory_json}", file=out)
