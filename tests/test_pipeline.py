@@ -201,3 +201,51 @@ def test_station_times_respect_the_limits(tmp_path):
         assert lead[k] <= 0.5 * np.sqrt(2 * limits.a_max * length[k]) * (1 + 1e-4)
     accel = np.abs(np.diff(lead)) / (0.5 * (dt[:-1] + dt[1:]))
     assert np.percentile(accel, 95) <= limits.a_max * 1.5
+
+
+class _SequentialStrategist:
+    """A third-party Stage II: the deterministic strategy, but the corridor is passed by
+    two pairs one after the other (a sequential split), to check that Stage III and the
+    rest of Algorithm 1 take any valid A, not just the deterministic one's."""
+
+    from eflux_core.hookspecs import hookimpl
+
+    @hookimpl
+    def eflux_register_adaptation_strategies(self, register):
+        register("pairs-in-turn", self.adapt)
+
+    @staticmethod
+    def adapt(request, ctx):
+        import attrs
+
+        from eflux_core.strategy import Deformation, Reconfiguration, Subgroup
+        from eflux_plugins.geometric_strategy import adapt
+
+        strategy = adapt(request, ctx)
+        (a,) = strategy.adaptations
+        squeeze = Deformation(mode="compress", axis="lateral", target_width=0.95)
+        pairs = Reconfiguration(split="sequential", subgroups=[
+            Subgroup(id="G1", robots=("r1", "r4"), channel_offset=0.0, channel_width=1.2,
+                     order=0, deformation=squeeze),
+            Subgroup(id="G2", robots=("r2", "r3"), channel_offset=0.0, channel_width=1.2,
+                     order=1, deformation=squeeze)])
+        split = attrs.evolve(a, kind="reconfiguration", deformation=None, reconfiguration=pairs)
+        return attrs.evolve(strategy, adaptations=[split])
+
+
+def test_a_sequential_split_from_another_strategist_is_planned():
+    problem = scenario.load("corridor-1.2-square")
+    registry = Registry.load(autoload=False, extra=[_SequentialStrategist()])
+    bus = EventBus(lambda e: None)
+    result = Planner(problem, registry.select({"strategy": "pairs-in-turn"}), bus).run()
+    assert result.admissible
+    plan = result.final.plan
+    assert max(len(s.groups) for s in plan.stations) == 2
+    x = plan.array
+    inside = np.flatnonzero(np.abs(x[:, :, 0].mean(axis=1) - 10.0) < 1.0)
+    front = x[inside][:, [0, 3]]
+    back = x[inside][:, [1, 2]]
+    # in the corridor the pairs pass one behind the other, each squeezed abreast
+    assert np.all(front[..., 0].min(axis=1) - back[..., 0].max(axis=1) >= problem.team.separation)
+    for pair in (front, back):
+        assert np.all(np.ptp(pair[..., 1], axis=1) <= 0.95 - 2 * 0.15 + 1e-6)
