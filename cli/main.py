@@ -19,6 +19,8 @@ from eflux_core import __version__
 from . import (check_plan_command, inspect_command, plan_command, plugins_command,
                scenario_command)
 from . import render_command, run_command
+from . import (control_command, coordinator_command, launch_command, sim_command,
+               tracker_command)
 
 DESCRIPTION = """\
 EFLUX plans and executes elastic multi-robot formation navigation: a team of disk
@@ -39,6 +41,8 @@ exit codes: 0 done, 1 no admissible plan or failed episode, 2 bad input, 130 int
 
 BUILTIN_COMMANDS = (scenario_command, plugins_command, plan_command, check_plan_command,
                     inspect_command, run_command, render_command)
+BUILTIN_COMMANDS += (coordinator_command, tracker_command, sim_command, launch_command,
+                     control_command)
 
 
 def build_parser(registry=None) -> argparse.ArgumentParser:

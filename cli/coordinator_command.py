@@ -1,0 +1,145 @@
+"""`eflux coordinator`: plan, publish, watch the team and replan online, over Zenoh."""
+
+from __future__ import annotations
+
+import argparse
+from types import SimpleNamespace
+
+from . import common, network, plan_command, run_command
+
+EPISODE_OUTCOMES = ("success", "contact", "deadlock", "time_limit")
+
+
+def add_to(subparsers) -> None:
+    parser = subparsers.add_parser(
+        "coordinator", help="plan a scenario and coordinate its execution over Zenoh",
+        description="Plan a scenario as `eflux plan` does, then publish the plan on eflux/T/plan "
+                    "and one reference per robot on eflux/T/robot/ID/reference, and watch the "
+                    "team: the trackers' liveliness tokens, the robot states, contacts. It "
+                    "judges the episode as `eflux run` does (success, contact, deadlock, time "
+                    "limit) and replans online when a tracker disappears (the robot failed: it "
+                    "stays where it stopped, as an obstacle), a new tracker appears (the robot "
+                    "joins: it drives to a rendezvous behind the team, then the team replans "
+                    "with it), or `eflux goal` / `eflux formation` ask. On each trigger it "
+                    "holds the team, takes the replanning snapshot, replans, and publishes "
+                    "the new plan with a higher plan id. Everything it sends and receives is "
+                    "recorded to MCAP and its events go to eflux/T/events. It waits for a "
+                    "tracker and a state of every robot before it plans. Prints the summary of "
+                    "`eflux run`; exit 0 when the team reaches the goal, 1 when the episode "
+                    "fails or no admissible plan is found, 2 on bad input, 130 on Ctrl-C.",
+        epilog=network.NETWORK_HELP, formatter_class=argparse.RawDescriptionHelpFormatter)
+    common.add_scenario_argument(parser)
+    network.add_team_argument(parser)
+    parser.add_argument("--trajectory-json", metavar="TRAJ.json", type=common.Path,
+                        help="write the executed trajectories and metrics in the stable form "
+                             "of `eflux run --trajectory-json` (times from the first plan's "
+                             "start; nominal_offsets of the final team)")
+    group = parser.add_argument_group("coordination")
+    group.add_argument("--lead", type=float, default=0.3, metavar="S",
+                       help="world time between publishing a plan and its start (default 0.3 s)")
+    group.add_argument("--start-timeout", type=float, metavar="S",
+                       help="give up (exit 1) if the trackers and robot states have not all "
+                            "appeared after this long (default: wait, saying what is missing)")
+    group.add_argument("--state-timeout", type=float, default=10.0, metavar="S",
+                       help="end the mission when no robot state arrives for this long "
+                            "(default 10 s)")
+    common.add_recording_arguments(parser)
+    common.add_stage_arguments(parser)
+    common.add_planning_arguments(parser)
+    network.add_network_arguments(parser)
+    parser.set_defaults(func=run)
+
+
+def run(args) -> int:
+    from eflux_core.coordinator import Coordinator, CoordinatorOptions
+    from eflux_core.errors import InputError
+    from eflux_core.messages import Keys
+    from eflux_core.session import Run
+    from eflux_core.transport import open_transport
+    from eflux_plugins.zenoh_events import ZenohEventPublisher
+
+    keys = Keys(args.team)
+    for flag, value in (("--lead", args.lead), ("--state-timeout", args.state_timeout),
+                        ("--start-timeout", args.start_timeout)):
+        if value is not None and value < 0:
+            raise InputError(f"{flag} must be 0 or more, got {value}")
+    net = network.network_options(args)
+    options = common.plugin_options(args)
+    prep = plan_command.prepare(args, "coordinator")
+    problem, record_to = prep.problem, prep.record_to
+    with network.stop_on_signals() as stop:
+        transport = open_transport(net, "coordinator", rendezvous=True)
+        try:
+            observers = prep.observers + [ZenohEventPublisher(transport, keys.events)]
+            with Run(args.registry, problem, command="coordinator", stages=prep.stages,
+                     observers=observers, run_id=prep.run_id) as session:
+                coordinator = Coordinator(
+                    problem, prep.stages, session.bus, transport, keys, planner_options=options,
+                    options=CoordinatorOptions(lead=args.lead, start_timeout=args.start_timeout,
+                                               state_timeout=args.state_timeout),
+                    line=prep.reporter.line, progress=prep.reporter.progress, stop=stop)
+                try:
+                    outcome = coordinator.run()
+                except KeyboardInterrupt:
+                    session.finish("interrupted", 130, "interrupted before the mission started")
+                    common.err("eflux: interrupted before the mission started")
+                    return 130
+                code = finish(session, problem, outcome, coordinator, args)
+        finally:
+            transport.close()
+    print_outcome(problem, outcome, coordinator, record_to, args)
+    return code
+
+
+def finish(session, problem, outcome, coordinator, args) -> int:
+    first = outcome.first
+    if not first.admissible or first.timed is None:
+        message = plan_command.no_plan_message(first) if first.final is not None else \
+            "no admissible plan"
+        session.finish("no_admissible_plan", 1, message, stage_times=first.stage_times,
+                       metrics=first.metrics())
+        return 1
+    ended, message = coordinator.ended
+    metrics = {**first.metrics(), **(outcome.result.metrics if outcome.result else {})}
+    if args.trajectory_json and outcome.trajectory is not None:
+        common.write_json(args.trajectory_json, _trajectory_data(outcome.trajectory))
+    if ended == "success":
+        code = 0
+    elif ended == "interrupted":
+        code = 130
+    else:
+        code = 1
+    run_outcome = ended if ended in EPISODE_OUTCOMES + ("interrupted", "no_admissible_plan") \
+        else "time_limit"
+    session.finish(run_outcome, code, "" if code == 0 else message,
+                   stage_times=first.stage_times, metrics=metrics)
+    return code
+
+
+def _trajectory_data(trajectory):
+    from eflux_core.codec import to_data
+
+    return to_data(trajectory)
+
+
+def print_outcome(problem, outcome, coordinator, record_to, args) -> None:
+    first = outcome.first
+    if not first.admissible or first.timed is None:
+        plan_command.print_summary(problem, first, record_to, args)
+        common.err(f"eflux: {plan_command.no_plan_message(first) if first.final else 'no admissible plan'}")
+        return
+    plan_command.print_summary(problem, first, None, args)
+    ended, message = coordinator.ended
+    for replan in outcome.replans:
+        print(f"  replanned at {replan.line()}")
+    for why in outcome.refused:
+        print(f"  refused: {why}")
+    if outcome.result is not None and outcome.result.metrics:
+        metrics = {**first.metrics(), **outcome.result.metrics}
+        run_command.print_episode(SimpleNamespace(result=outcome.result), metrics,
+                                  max(outcome.wall, 1e-9), record_to, args)
+    elif record_to is not None:
+        print(f"  recorded to {record_to}")
+    if ended != "success":
+        common.err(f"eflux: the mission ended in {ended.replace('_', ' ')}: {message}. The "
+                   f"recording shows where; `eflux inspect` lists what happened.")

@@ -1,0 +1,273 @@
+"""`eflux launch`: the coordinator, one tracker per robot and the simulator, as separate
+processes on this machine, started together and stopped together."""
+
+from __future__ import annotations
+
+import argparse
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+from . import common, network
+
+#: Wall time the processes get to stop after SIGTERM before they are killed.
+GRACE = 5.0
+
+
+def add_to(subparsers) -> None:
+    parser = subparsers.add_parser(
+        "launch", help="run the coordinator, the trackers and the simulator as processes",
+        description="Start `eflux coordinator`, one `eflux tracker` per robot of the scenario "
+                    "and `eflux sim` as separate processes on this machine, connected over "
+                    "Zenoh on a free loopback port; show the coordinator's progress; stop them "
+                    "all when the mission ends or on Ctrl-C. Prints the same summary as "
+                    "`eflux run` and exits with the coordinator's code (0 success, 1 failed "
+                    "episode or no plan, 2 bad input, 130 interrupted). While it runs, "
+                    "`eflux goal`, `eflux formation` and extra `eflux tracker`s can join with "
+                    "the --connect endpoint it prints. The trackers' and the simulator's "
+                    "output goes to log files (their folder is printed if something fails).",
+        formatter_class=argparse.RawDescriptionHelpFormatter)
+    common.add_scenario_argument(parser)
+    parser.add_argument("--team", metavar="T",
+                        help="the team name (default: launch-<pid>, so launches do not mix)")
+    parser.add_argument("--trajectory-json", metavar="TRAJ.json", type=common.Path,
+                        help="write the executed trajectories and metrics (as `eflux run`)")
+    parser.add_argument("--real-time", action="store_true",
+                        help="simulate at wall-clock speed (default: lock-step, faster)")
+    parser.add_argument("--robot", action="append", default=[], metavar="ID@X,Y[,THETA]",
+                        help="an extra robot parked in the simulator, to join later with "
+                             "`eflux tracker --robot ID --connect ...` (repeatable)")
+    parser.add_argument("--port", type=int, metavar="P",
+                        help="the coordinator's loopback port (default: a free one)")
+    parser.add_argument("--logs", metavar="DIR", type=Path,
+                        help="where the processes' output goes (default: a temporary folder)")
+    common.add_recording_arguments(parser)
+    common.add_stage_arguments(parser)
+    common.add_planning_arguments(parser)
+    parser.set_defaults(func=run)
+
+
+def _free_port() -> int:
+    import socket
+
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _die_with_parent() -> None:
+    """In the child: SIGTERM when the launcher dies, however it dies (Linux)."""
+    try:
+        import ctypes
+
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        pass
+
+
+class SimulatorDied(Exception):
+    pass
+
+
+class Child:
+    """One process of the launch and where its output goes."""
+
+    def __init__(self, name: str, argv: list[str], log: Path | None, *, relay_stderr: bool) -> None:
+        self.name = name
+        self.log = log
+        env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+        out = open(log, "w", encoding="utf-8") if log is not None else None
+        self._out = out
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "eflux_cli.main", *argv], env=env, text=True,
+            stdout=subprocess.PIPE if relay_stderr else out,
+            stderr=subprocess.PIPE if relay_stderr else subprocess.STDOUT,
+            start_new_session=True, preexec_fn=_die_with_parent)
+        self.stdout: list[str] = []
+        self._threads = []
+        if relay_stderr:
+            self._threads = [threading.Thread(target=self._pump, args=(self.proc.stderr, sys.stderr), daemon=True),
+                             threading.Thread(target=self._collect, daemon=True)]
+            for thread in self._threads:
+                thread.start()
+
+    def _pump(self, stream, to) -> None:
+        for text in stream:
+            print(text, end="", file=to, flush=True)
+
+    def _collect(self) -> None:
+        for text in self.proc.stdout:
+            self.stdout.append(text)
+
+    def drain(self) -> None:
+        for thread in self._threads:
+            thread.join(timeout=5)
+        if self._out is not None:
+            self._out.close()
+
+    def tail(self, lines: int = 8) -> str:
+        if self.log is None or not self.log.exists():
+            return ""
+        text = self.log.read_text(encoding="utf-8", errors="replace").splitlines()
+        return "\n".join(f"    {t}" for t in text[-lines:])
+
+
+def run(args) -> int:
+    from eflux_core.errors import ExecutionFailed, InputError
+    from eflux_core.transport import probe
+
+    problem = common.load_problem(args)  # bad input fails here, before anything starts
+    team = args.team or f"launch-{os.getpid()}"
+    from eflux_core.messages import Keys
+
+    Keys(team)
+    port = args.port or _free_port()
+    endpoint = f"tcp/127.0.0.1:{port}"
+    logs = args.logs or Path(tempfile.mkdtemp(prefix="eflux-launch-"))
+    try:
+        logs.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise InputError(f"--logs {logs}: cannot create it: {exc.strerror or exc}") from exc
+    shared = _planning_flags(args)
+    coordinator_argv = ["coordinator", args.scenario, "--team", team, "--listen", endpoint,
+                        "--start-timeout", "120", *shared, *_recording_flags(args)]
+    if args.quiet:
+        coordinator_argv.append("-q")
+    if args.verbose:
+        coordinator_argv.append("-" + "v" * args.verbose)
+    children: list[Child] = []
+    with network.stop_on_signals() as stop:
+        try:
+            coordinator = Child("coordinator", coordinator_argv, None, relay_stderr=True)
+            children.append(coordinator)
+            _wait_listening(endpoint, coordinator, stop)
+            sim_argv = ["sim", args.scenario, "--team", team, "--connect", endpoint,
+                        *[f"--robot={r}" for r in args.robot]]
+            if args.real_time:
+                sim_argv.append("--real-time")
+            if args.seed is not None:
+                sim_argv += ["--seed", str(args.seed)]
+            children.append(Child("sim", sim_argv, logs / "sim.log", relay_stderr=False))
+            for rid in problem.team.robot_ids:
+                children.append(Child(f"tracker {rid}", [
+                    "tracker", "--team", team, "--robot", rid, "--connect", endpoint,
+                    *[f"--use={u}" for u in args.use if u.startswith("tracking=")]],
+                    logs / f"tracker-{rid}.log", relay_stderr=False))
+            _note(args, f"launch: team {team} on {endpoint}: coordinator (pid "
+                        f"{coordinator.proc.pid}), sim, {len(problem.team.robot_ids)} trackers; "
+                        f"join with --team {team} --connect {endpoint}; logs in {logs}")
+            try:
+                code = _supervise(children, stop, args)
+            except SimulatorDied as exc:
+                raise ExecutionFailed(f"{exc} Logs in {logs}.") from None
+        finally:
+            _stop_all(children)
+    coordinator.drain()
+    sys.stdout.write("".join(coordinator.stdout))
+    sys.stdout.flush()
+    if stop.is_set():
+        return 130 if code is None else code
+    if code is None:
+        raise ExecutionFailed(f"the launch ended before the coordinator finished; logs in {logs}")
+    if code not in (0, 1, 2, 130):
+        failed = [c for c in children if c.proc.returncode not in (0, None, -signal.SIGTERM)]
+        details = "\n".join(f"  {c.name} (exit {c.proc.returncode}):\n{c.tail()}" for c in failed)
+        common.err(f"eflux: the coordinator exited with {code}; logs in {logs}\n{details}")
+    return code
+
+
+def _note(args, text: str) -> None:
+    if not args.quiet:
+        print(text, file=sys.stderr, flush=True)
+
+
+def _planning_flags(args) -> list[str]:
+    out = [f"--use={u}" for u in args.use]
+    if args.llm:
+        out += ["--llm", args.llm]
+    if args.replay:
+        out += ["--replay", str(args.replay)]
+    if args.seed is not None:
+        out += ["--seed", str(args.seed)]
+    if args.attempts is not None:
+        out += ["--attempts", str(args.attempts)]
+    if args.no_refine:
+        out.append("--no-refine")
+    return out
+
+
+def _recording_flags(args) -> list[str]:
+    out = []
+    if args.output:
+        out += ["-o", str(args.output)]
+    if args.no_record:
+        out.append("--no-record")
+    if args.trajectory_json:
+        out += ["--trajectory-json", str(args.trajectory_json)]
+    return out
+
+
+def _wait_listening(endpoint: str, coordinator: Child, stop) -> None:
+    from eflux_core.errors import ExecutionFailed
+
+    from eflux_core.transport import probe
+
+    deadline = time.monotonic() + 60.0
+    while probe(endpoint):
+        if coordinator.proc.poll() is not None or stop.is_set():
+            return
+        if time.monotonic() > deadline:
+            raise ExecutionFailed(f"the coordinator did not start listening on {endpoint} "
+                                  f"within 60 s")
+        time.sleep(0.05)
+
+
+def _supervise(children: list[Child], stop, args) -> int | None:
+    """Wait for the coordinator; report processes that end early. The coordinator's code,
+    or None if the launch was stopped first."""
+    coordinator, sim = children[0], children[1] if len(children) > 1 else None
+    reported: set[str] = set()
+    while True:
+        if stop.is_set():
+            if coordinator.proc.poll() is None:
+                coordinator.proc.send_signal(signal.SIGINT)  # it records "interrupted"
+                try:
+                    return coordinator.proc.wait(timeout=GRACE * 2)
+                except subprocess.TimeoutExpired:
+                    return None
+            return coordinator.proc.returncode
+        code = coordinator.proc.poll()
+        if code is not None:
+            return code
+        for child in children[1:]:
+            if child.name not in reported and child.proc.poll() is not None:
+                reported.add(child.name)
+                _note(args, f"launch: {child.name} exited with {child.proc.returncode}:\n"
+                            f"{child.tail()}")
+                if child is sim:
+                    coordinator.proc.send_signal(signal.SIGINT)
+                    coordinator.proc.wait()
+                    raise SimulatorDied(f"the simulator exited with {child.proc.returncode} "
+                                        f"before the mission ended:\n{child.tail()}")
+        time.sleep(0.05)
+
+
+def _stop_all(children: list[Child]) -> None:
+    """SIGTERM to whatever still runs, then SIGKILL after the grace period: no orphans."""
+    for child in children:
+        if child.proc.poll() is None:
+            child.proc.send_signal(signal.SIGTERM)
+    deadline = time.monotonic() + GRACE
+    for child in children:
+        try:
+            child.proc.wait(timeout=max(deadline - time.monotonic(), 0.1))
+        except subprocess.TimeoutExpired:
+            child.proc.kill()
+            child.proc.wait()
+    for child in children[1:]:
+        child.drain()

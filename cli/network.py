@@ -1,0 +1,91 @@
+"""Arguments and steps the distributed commands share: the team, the Zenoh endpoints and
+config file, and signal handling for long-running processes."""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import threading
+from contextlib import contextmanager
+from pathlib import Path
+
+DEFAULT_TEAM = "default"
+
+NETWORK_HELP = """\
+network:
+  Every process joins Zenoh as a peer with multicast scouting off. By default the
+  coordinator listens on tcp/127.0.0.1:7447 and every other process connects there, which
+  works on one machine with no configuration. On several machines, give the coordinator
+  --listen tcp/0.0.0.0:7447 (or a TLS endpoint) and the others --connect tcp/HOST:7447, or
+  a Zenoh config file (--zenoh-config) with authentication, access control and TLS: see
+  docs/distributed.md and docs/zenoh/.
+"""
+
+
+def add_team_argument(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--team", default=DEFAULT_TEAM, metavar="T",
+                        help=f"the team: every key expression is under eflux/T/ (default: "
+                             f"{DEFAULT_TEAM})")
+
+
+def add_network_arguments(parser: argparse.ArgumentParser) -> None:
+    group = parser.add_argument_group("network (Zenoh)")
+    group.add_argument("--connect", action="append", default=[], metavar="ENDPOINT",
+                       help="connect to this Zenoh endpoint, e.g. tcp/127.0.0.1:7447 "
+                            "(repeatable)")
+    group.add_argument("--listen", action="append", default=[], metavar="ENDPOINT",
+                       help="listen on this Zenoh endpoint, e.g. tcp/0.0.0.0:7447 (repeatable)")
+    group.add_argument("--zenoh-config", metavar="FILE",
+                       help="a Zenoh JSON5 config file (mode, authentication, access control, "
+                            "TLS); replaces the one-machine defaults, --connect/--listen still "
+                            "override its endpoints")
+
+
+def network_options(args, *, lease: float | None = None):
+    from eflux_core.transport import NetworkOptions, check_endpoints
+
+    from eflux_core.errors import InputError
+
+    if args.zenoh_config and not Path(args.zenoh_config).is_file():
+        raise InputError(f"--zenoh-config {args.zenoh_config}: no such file. Give a Zenoh JSON5 "
+                         f"configuration (examples in docs/zenoh/).")
+    return NetworkOptions(connect=check_endpoints(args.connect, "--connect"),
+                          listen=check_endpoints(args.listen, "--listen"),
+                          config_file=args.zenoh_config, lease=lease)
+
+
+@contextmanager
+def stop_on_signals():
+    """A threading.Event set by SIGINT or SIGTERM (long-running processes shut down
+    cleanly instead of dying mid-write); `.signal` says which came."""
+    stop = threading.Event()
+    stop.signal = None  # type: ignore[attr-defined]
+
+    def handler(signum, frame) -> None:
+        stop.signal = signum  # type: ignore[attr-defined]
+        stop.set()
+
+    previous = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield stop
+    finally:
+        for s, h in previous.items():
+            signal.signal(s, h)
+
+
+def exit_code(stop) -> int:
+    """0 after SIGTERM (asked to stop), 130 after Ctrl-C."""
+    return 130 if getattr(stop, "signal", None) == signal.SIGINT else 0
+
+
+def say(quiet: bool):
+    import sys
+    import time
+
+    started = time.monotonic()
+
+    def line(text: str) -> None:
+        if not quiet:
+            print(f"[{time.monotonic() - started:6.2f}s] {text}", file=sys.stderr, flush=True)
+
+    return line

@@ -1,0 +1,79 @@
+"""`eflux sim`: the world process that stands in for the robots on the Zenoh network."""
+
+from __future__ import annotations
+
+import argparse
+import re
+
+from . import common, network
+
+
+def add_to(subparsers) -> None:
+    parser = subparsers.add_parser(
+        "sim", help="simulate the robots of a scenario on the Zenoh network",
+        description="Simulate the robots of a scenario for the distributed processes: "
+                    "integrate the commands on eflux/T/robot/ID/cmd (unicycle kinematics, the "
+                    "contact check of `eflux run`), publish every robot's state on "
+                    "eflux/T/robot/ID/state, and contacts on eflux/T/contact. A robot without "
+                    "a command brakes. Lock-step by default: each period waits for the "
+                    "commands of every live tracker, and the clock stands while nothing "
+                    "executes, so runs are fast and their simulated times do not depend on "
+                    "the machine; --real-time runs at wall-clock speed instead. A robot "
+                    "driver that publishes the same state messages replaces this process.",
+        epilog=network.NETWORK_HELP, formatter_class=argparse.RawDescriptionHelpFormatter)
+    common.add_scenario_argument(parser)
+    network.add_team_argument(parser)
+    parser.add_argument("--real-time", action="store_true",
+                        help="one control period per period of wall time")
+    parser.add_argument("--robot", action="append", default=[], metavar="ID@X,Y[,THETA]",
+                        help="an extra robot, parked at (X, Y) facing THETA (radians), which can "
+                             "join the team when a tracker for it starts (repeatable)")
+    parser.add_argument("--step-timeout", type=float, default=1.0, metavar="S",
+                        help="lock-step: wall time a period waits for the commands before the "
+                             "missing ones brake (default 1 s)")
+    parser.add_argument("--seed", type=int, help="seed of the noise (Θ.sim.seed)")
+    network.add_network_arguments(parser)
+    parser.set_defaults(func=run)
+
+
+EXTRA = re.compile(r"([A-Za-z0-9_\-.]+)@(-?[\d.]+),(-?[\d.]+)(?:,(-?[\d.]+))?")
+
+
+def parse_extra(values, problem) -> dict:
+    from eflux_core.errors import InputError
+
+    out = {}
+    for value in values:
+        match = EXTRA.fullmatch(value.strip())
+        if not match:
+            raise InputError(f"--robot {value!r}: write ID@X,Y or ID@X,Y,THETA, e.g. r5@1.0,1.0")
+        rid = match.group(1)
+        if rid in problem.team.robot_ids or rid in out:
+            raise InputError(f"--robot {value!r}: robot {rid} is already in the world")
+        out[rid] = (float(match.group(2)), float(match.group(3)), float(match.group(4) or 0.0))
+    return out
+
+
+def run(args) -> int:
+    from eflux_core.errors import InputError
+    from eflux_core.messages import Keys
+    from eflux_core.transport import open_transport
+    from eflux_core.world import WorldNode, start_poses
+
+    keys = Keys(args.team)
+    problem = common.load_problem(args)
+    if args.step_timeout <= 0:
+        raise InputError(f"--step-timeout must be positive, got {args.step_timeout}")
+    poses = start_poses(problem, parse_extra(args.robot, problem))
+    line = network.say(args.quiet)
+    with network.stop_on_signals() as stop:
+        transport = open_transport(network.network_options(args), "simulator", wait=line,
+                                   stop=stop)
+        try:
+            node = WorldNode(transport, keys, problem, poses, real_time=args.real_time,
+                             step_timeout=args.step_timeout, say=line)
+            node.run(stop)
+        finally:
+            transport.close()
+        line(f"world: stopped at t={node.t:.1f} s")
+        return network.exit_code(stop)

@@ -1,0 +1,63 @@
+"""`eflux tracker`: the tracker process of one robot, on the Zenoh network."""
+
+from __future__ import annotations
+
+import argparse
+
+from . import network
+
+
+def add_to(subparsers) -> None:
+    parser = subparsers.add_parser(
+        "tracker", help="run one robot's tracker as a process on the Zenoh network",
+        description="Run the tracker of one robot (default: the `mpc` tracker, the same code "
+                    "as in `eflux run`). It declares the liveliness token eflux/T/alive/ID, "
+                    "follows the references the coordinator publishes for ID (refusing ones "
+                    "for another robot and plans older than the one it follows), and answers "
+                    "every state of its robot on eflux/T/robot/ID/state with a command on "
+                    "eflux/T/robot/ID/cmd at the control rate. Until a plan arrives it waits "
+                    "and says what it waits for. Stop it with Ctrl-C or SIGTERM; the "
+                    "coordinator then treats the robot as failed.",
+        epilog=network.NETWORK_HELP, formatter_class=argparse.RawDescriptionHelpFormatter)
+    network.add_team_argument(parser)
+    parser.add_argument("--robot", required=True, metavar="ID", help="the robot's id, e.g. r1")
+    parser.add_argument("--lease", type=float, default=1.0, metavar="S",
+                        help="Zenoh lease of this process (transport/link/tx/lease): a hung "
+                             "tracker is declared gone after this long (default 1 s; it "
+                             "overrides the value of --zenoh-config)")
+    parser.add_argument("--use", action="append", default=[], metavar="tracking=ID",
+                        help="the tracker implementation (default: mpc; `eflux plugins`)")
+    network.add_network_arguments(parser)
+    parser.set_defaults(func=run)
+
+
+def run(args) -> int:
+    from eflux_core.errors import InputError
+    from eflux_core.messages import Keys, check_robot_id
+    from eflux_core.tracker_node import TrackerNode
+    from eflux_core.transport import open_transport
+
+    from . import common
+
+    keys = Keys(args.team)
+    robot = check_robot_id(args.robot)
+    uses = common.parse_uses(args)
+    if set(uses) - {"tracking"}:
+        raise InputError(f"eflux tracker only takes --use tracking=ID, not "
+                         f"{', '.join(sorted(set(uses) - {'tracking'}))}")
+    if args.lease <= 0:
+        raise InputError(f"--lease must be positive, got {args.lease}")
+    impl = args.registry.select(uses)["tracking"]
+    if impl is None:
+        raise InputError("no tracker implementation is installed; see `eflux plugins`")
+    line = network.say(args.quiet)
+    with network.stop_on_signals() as stop:
+        transport = open_transport(network.network_options(args, lease=args.lease),
+                                   f"tracker {robot}", wait=line, stop=stop)
+        try:
+            node = TrackerNode(transport, keys, robot, impl.function, say=line)
+            node.run(stop)
+        finally:
+            transport.close()
+        line(f"tracker {robot}: stopped after {node.commands} commands")
+        return network.exit_code(stop)

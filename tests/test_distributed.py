@@ -1,0 +1,676 @@
+"""Distributed execution over Zenoh: the coordinator, one tracker per robot and the world
+as real processes on 127.0.0.1 (free ports, real Zenoh), and online replanning when a
+tracker dies, hangs or joins, and when an operator changes the goal or the formation.
+
+The world runs lock-step, so where a trigger lands is set by simulated time: a test
+waits for a world time in open space, pauses the world process (SIGSTOP), causes the
+trigger, waits for the coordinator's `trigger` event on eflux/<team>/events, and lets
+the world go on (SIGCONT). Recorded trajectories are checked independently (shapely
+bodies, numpy metrics written here, not eflux_core's) as the `eflux run` tests do.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from shapely.geometry import Point as ShapelyPoint
+from shapely.geometry import Polygon
+
+from conftest import REPO, free_port, run_eflux
+from eflux_core import scenario
+from eflux_core.messages import Keys, PlanMessage, RobotCommand, RobotState
+from eflux_core.transport import NetworkOptions, open_transport
+from eflux_recordings.reader import read
+
+pytestmark = pytest.mark.slow
+
+#: Open space: one box well off the route, no narrow region anywhere near it.
+OPEN_ROOM = """\
+name = "open-room"
+description = "an open room with one box well off the route"
+[workspace]
+size = [20.0, 8.0]
+[[obstacles]]
+id = "box"
+rectangle = { center = [10.0, 7.2], size = [2.0, 1.0] }
+[team]
+robot_radius = 0.15
+safety_margin = 0.1
+formation = "square"
+size = 1.5
+[task]
+start = [2.5, 4.0]
+goal = [15.0, 4.0]
+"""
+
+ROBOTS = ("r1", "r2", "r3", "r4")
+WAIT = 120.0  # wall seconds any single wait may take before the test fails
+
+
+# ---- processes ------------------------------------------------------------------------------
+
+
+def eflux_process(*args, log: Path, stdout=None, cwd: Path = REPO) -> subprocess.Popen:
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    return subprocess.Popen([sys.executable, "-m", "eflux_cli.main", *map(str, args)],
+                            stdout=stdout or open(log, "w"), stderr=open(log.with_suffix(".err"), "w")
+                            if stdout else subprocess.STDOUT, text=True, env=env, cwd=cwd)
+
+
+class Team:
+    """A coordinator, a world and trackers as separate processes, and a Zenoh session of
+    the test's own that watches world time and the coordinator's events."""
+
+    def __init__(self, tmp_path: Path, scenario_file: Path, *, team: str = "test",
+                 sim_args=(), coordinator_args=(), robots=ROBOTS, configs: dict | None = None) -> None:
+        self.tmp = tmp_path
+        self.team = team
+        self.keys = Keys(team)
+        self.endpoint = f"tcp/127.0.0.1:{free_port()}"
+        self.recording = tmp_path / "run.mcap"
+        self.trajectory = tmp_path / "traj.json"
+        self.configs = configs or {}
+        self.trackers: dict[str, subprocess.Popen] = {}
+        self.coordinator = eflux_process(
+            "coordinator", scenario_file, "--team", team, "--listen", self.endpoint,
+            "-o", self.recording, "--trajectory-json", self.trajectory,
+            "--state-timeout", "60",  # the tests pause the world
+            *self._config("coordinator"), *coordinator_args,
+            log=tmp_path / "coordinator.log", stdout=subprocess.PIPE)
+        self._wait_listening()
+        self.sim = eflux_process("sim", scenario_file, "--team", team, "--connect", self.endpoint,
+                                 *self._config("sim"), *sim_args, log=tmp_path / "sim.log")
+        for rid in robots:
+            self.start_tracker(rid)
+        self.world_t = 0.0
+        self.events: list[dict] = []
+        self.watch = open_transport(self._watch_options(), "test")
+        self.watch.subscribe(self.keys.state(robots[0]), RobotState, self._on_state)
+        self.watch.subscribe_raw(self.keys.events, lambda data, key: self.events.append(json.loads(data)))
+
+    def _config(self, name: str) -> list[str]:
+        return ["--zenoh-config", self.configs[name]] if name in self.configs else []
+
+    def _watch_options(self) -> NetworkOptions:
+        if "watch" in self.configs:
+            return NetworkOptions(connect=[self.endpoint], config_file=str(self.configs["watch"]))
+        return NetworkOptions(connect=[self.endpoint])
+
+    def _wait_listening(self) -> None:
+        from eflux_core.transport import probe
+
+        deadline = time.monotonic() + WAIT
+        while probe(self.endpoint):
+            assert self.coordinator.poll() is None, self.coordinator.communicate()
+            assert time.monotonic() < deadline
+            time.sleep(0.05)
+
+    def _on_state(self, state: RobotState, key: str) -> None:
+        self.world_t = max(self.world_t, state.t)
+
+    def start_tracker(self, rid: str) -> subprocess.Popen:
+        self.trackers[rid] = eflux_process(
+            "tracker", "--team", self.team, "--robot", rid, "--connect", self.endpoint,
+            *self._config(f"tracker-{rid}"), log=self.tmp / f"tracker-{rid}.log")
+        return self.trackers[rid]
+
+    def wait_world_time(self, t: float) -> None:
+        self._wait(lambda: self.world_t >= t, f"world time {t} s")
+
+    def wait_event(self, kind: str, where=lambda e: True) -> dict:
+        found: list[dict] = []
+
+        def seen() -> bool:
+            found[:] = [e for e in list(self.events) if e["kind"] == kind and where(e)]
+            return bool(found)
+
+        self._wait(seen, f"a {kind} event")
+        return found[0]
+
+    def _wait(self, condition, what: str) -> None:
+        deadline = time.monotonic() + WAIT
+        while not condition():
+            if self.coordinator.poll() is not None:
+                out, _ = self.coordinator.communicate()
+                pytest.fail(f"the coordinator ended while waiting for {what}:\n{out}\n{self.log()}")
+            if time.monotonic() > deadline:
+                pytest.fail(f"timed out waiting for {what}\n{self.log()}")
+            time.sleep(0.01)
+
+    def pause_world(self) -> None:
+        self.sim.send_signal(signal.SIGSTOP)
+
+    def resume_world(self) -> None:
+        self.sim.send_signal(signal.SIGCONT)
+
+    def finish(self) -> tuple[int, str]:
+        try:
+            out, _ = self.coordinator.communicate(timeout=WAIT)
+        except subprocess.TimeoutExpired:
+            pytest.fail(f"the coordinator did not finish\n{self.log()}")
+        return self.coordinator.returncode, out
+
+    def log(self) -> str:
+        path = self.tmp / "coordinator.err"
+        return path.read_text()[-4000:] if path.exists() else ""
+
+    def close(self) -> None:
+        self.watch.close()
+        processes = [self.coordinator, self.sim, *self.trackers.values()]
+        for p in processes:
+            if p.poll() is None:
+                p.send_signal(signal.SIGCONT)
+                p.terminate()
+        for p in processes:
+            try:
+                p.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait()
+
+
+@pytest.fixture
+def open_room(write_scenario) -> Path:
+    return write_scenario(OPEN_ROOM, "open-room.toml")
+
+
+@pytest.fixture
+def team_of(tmp_path):
+    started: list[Team] = []
+
+    def make(scenario_file, **kwargs) -> Team:
+        team = Team(tmp_path, scenario_file, **kwargs)
+        started.append(team)
+        return team
+
+    yield make
+    for team in started:
+        team.close()
+
+
+# ---- the independent check ------------------------------------------------------------------
+
+
+def laplacian(p: np.ndarray) -> np.ndarray:
+    """Normalized Laplacian of the complete graph weighted by squared distances."""
+    a = ((p[:, None, :] - p[None, :, :]) ** 2).sum(-1)
+    d = a.sum(1)
+    return np.eye(len(p)) - a / np.sqrt(np.outer(d, d))
+
+
+def check_trajectories(data: dict, problem, *, final_team, goal=None, stopped: dict | None = None) -> None:
+    """What `eflux run`'s trajectories must satisfy, recomputed from the file alone:
+    no body touches an obstacle, the boundary or another body at any sample; the final
+    team's centroid ends at the goal in its nominal shape; L_total and T_tr are what the
+    file says; failed robots stay where they stopped."""
+    r = problem.team.robot_radius
+    tolerance = problem.params.sim.goal_tolerance
+    robots = {k: np.array(v, dtype=float) for k, v in data["robots"].items()}
+    times = next(iter(robots.values()))[:, 0]
+    assert all(np.array_equal(v[:, 0], times) for v in robots.values())
+    assert np.all(np.diff(times) > 0) and times[0] >= -1e-9
+    boundary = Polygon(problem.workspace.boundary)
+    obstacles = [Polygon(o.vertices) for o in problem.obstacles]
+    ids = sorted(robots)
+    xy = np.stack([robots[k][:, 1:3] for k in ids], axis=1)  # (T, N, 2)
+    for k in range(0, len(times), 2):
+        for i in range(len(ids)):
+            body = ShapelyPoint(*xy[k, i]).buffer(r, 32)
+            assert boundary.contains(body), (times[k], ids[i], "boundary")
+            assert all(not body.intersects(o) for o in obstacles), (times[k], ids[i])
+        gaps = np.linalg.norm(xy[k, :, None] - xy[k, None], axis=-1) + np.eye(len(ids)) * 1e3
+        assert gaps.min() >= 2 * r, (times[k], "robots touch")
+    final = np.stack([robots[k][-1, 1:3] for k in final_team])
+    goal = np.asarray(goal if goal is not None else problem.task.goal)
+    assert np.linalg.norm(final.mean(axis=0) - goal) <= tolerance + 1e-9
+    nominal = np.array([data["nominal_offsets"][k] for k in final_team])
+    assert set(data["nominal_offsets"]) == set(final_team)
+    assert np.sum((laplacian(final) - laplacian(nominal)) ** 2) < 0.05
+    metrics = data["metrics"]
+    length = sum(np.linalg.norm(np.diff(v[:, 1:3], axis=0), axis=1).sum() for v in robots.values())
+    assert metrics["L_total"] == pytest.approx(length, rel=1e-9)
+    assert metrics["T_tr"] == pytest.approx(times[-1], abs=1e-9)
+    assert metrics["contacts"] == 0
+    for rid, where in (stopped or {}).items():
+        after = robots[rid][:, 0] >= where[0]
+        assert np.allclose(robots[rid][after, 1:3], where[1], atol=1e-6), rid
+
+
+def kinds(recording) -> list[str]:
+    return [e.kind for e in recording.events]
+
+
+def plans(recording) -> list[PlanMessage]:
+    return [e.payload for e in recording.of_kind("plan_published")]
+
+
+def first_after(recording, kind: str, seq: int):
+    return next(e for e in recording.events if e.kind == kind and e.seq > seq)
+
+
+# ---- the whole team -------------------------------------------------------------------------
+
+
+def no_processes_of(team: str) -> list[str]:
+    """Command lines of live processes that still belong to a launch's team."""
+    found = []
+    for entry in Path("/proc").iterdir():
+        if entry.name.isdigit():
+            try:
+                cmdline = (entry / "cmdline").read_bytes().replace(b"\0", b" ").decode()
+            except OSError:
+                continue
+            if f"--team {team} " in cmdline + " " and "eflux_cli.main" in cmdline:
+                found.append(cmdline)
+    return found
+
+
+def test_launch_runs_the_team_as_processes_to_the_goal(tmp_path):
+    recording, trajectory = tmp_path / "run.mcap", tmp_path / "traj.json"
+    result = run_eflux("launch", "corridor-1.2-square", "--team", "launched", "-o", recording,
+                       "--trajectory-json", trajectory, "--logs", tmp_path / "logs", timeout=240)
+    assert result.returncode == 0, result.stderr + result.stdout
+    assert "corridor-1.2-square: admissible plan" in result.stdout
+    assert "episode: success" in result.stdout and "T_tr" in result.stdout
+    assert "MPC:" in result.stdout and f"recorded to {recording}" in result.stdout
+    assert "coordinator" in result.stderr and "mission success" in result.stderr
+    assert no_processes_of("launched") == []
+    for rid in ROBOTS:
+        assert "following plan 1" in (tmp_path / "logs" / f"tracker-{rid}.log").read_text()
+    data = json.loads(trajectory.read_text())
+    problem = scenario.load("corridor-1.2-square")
+    assert data["success"] and data["outcome"] == "success" and data["dt"] == pytest.approx(0.1)
+    check_trajectories(data, problem, final_team=ROBOTS)
+    xy = np.stack([np.array(data["robots"][k])[:, 1:3] for k in ROBOTS], axis=1)
+    nominal = np.array([data["nominal_offsets"][k] for k in ROBOTS])
+    e_sim = np.mean([np.sum((laplacian(p) - laplacian(nominal)) ** 2) for p in xy])
+    assert data["metrics"]["e_sim"] == pytest.approx(e_sim, rel=1e-6)
+    run = read(recording)
+    assert run.complete and run.eflux["command"] == "coordinator"
+    (plan,) = plans(run)
+    assert plan.plan_id == 1 and plan.robots == ROBOTS and plan.kind == "team"
+    assert {e.payload.robot for e in run.of_kind("reference")} == set(ROBOTS)
+    assert {e.payload.robot for e in run.of_kind("robot_state")} == set(ROBOTS)
+    assert {e.payload.robot for e in run.of_kind("robot_command")} == set(ROBOTS)
+    assert {e.payload.robot for e in run.of_kind("membership") if e.payload.alive} == set(ROBOTS)
+    assert run.last("episode").payload.outcome == "success"
+    assert run.last("run_finished").payload.outcome == "success"
+
+
+def test_a_killed_tracker_leaves_a_three_robot_team_that_replans_and_arrives(team_of, open_room):
+    team = team_of(open_room)
+    team.wait_world_time(3.0)
+    team.pause_world()
+    team.trackers["r2"].send_signal(signal.SIGKILL)
+    team.wait_event("trigger")
+    team.resume_world()
+    code, out = team.finish()
+    assert code == 0, out + team.log()
+    assert "replanned at" in out and "robot r2 failed -> plan 2 (3 robots, triangle)" in out
+    run = read(team.recording)
+    trigger = run.of_kind("trigger")[0]
+    assert (trigger.payload.kind, trigger.payload.robot) == ("robot_failed", "r2")
+    gone = [e for e in run.of_kind("membership") if not e.payload.alive]
+    assert gone[0].payload.robot == "r2" and gone[0].seq < trigger.seq
+    snapshot = first_after(run, "snapshot", trigger.seq)
+    new_plan = first_after(run, "plan_published", snapshot.seq)
+    assert snapshot.derived_from == (trigger.seq,)
+    assert set(snapshot.payload.poses) == set(ROBOTS)
+    assert snapshot.payload.remaining_path.length < 12.5
+    plan = new_plan.payload
+    assert plan.plan_id == 2 and plan.robots == ("r1", "r3", "r4") and plan.trigger == trigger.payload
+    assert plan.problem.team.formation.name == "triangle"
+    failed = plan.problem.obstacle("failed-r2")
+    assert np.allclose(failed.center, snapshot.payload.poses["r2"][:2])
+    first = plan.timed.plan.array[0]  # the new plan starts where the robots stopped
+    assert np.allclose(first, [snapshot.payload.poses[r][:2] for r in plan.robots], atol=1e-6)
+    data = json.loads(team.trajectory.read_text())
+    problem = scenario.load(open_room)
+    # file times count from plan 1's start, like the snapshot's time: r2 stays where it stopped
+    check_trajectories(data, problem, final_team=("r1", "r3", "r4"),
+                       stopped={"r2": (snapshot.payload.t, snapshot.payload.poses["r2"][:2])})
+    assert run.last("run_finished").payload.outcome == "success"
+
+
+def test_a_hung_tracker_is_dropped_after_its_lease(team_of, open_room):
+    team = team_of(open_room)
+    team.wait_world_time(3.0)
+    team.trackers["r3"].send_signal(signal.SIGSTOP)
+    try:
+        code, out = team.finish()
+    finally:
+        team.trackers["r3"].send_signal(signal.SIGCONT)
+    assert code == 0, out + team.log()
+    assert "robot r3 failed -> plan 2 (3 robots" in out
+    run = read(team.recording)
+    assert plans(run)[-1].robots == ("r1", "r2", "r4")
+
+
+def test_a_robot_that_joins_meets_the_team_then_counts(team_of, open_room):
+    team = team_of(open_room, sim_args=("--robot", "r5@1.0,1.0,0.0"))
+    team.wait_world_time(3.0)
+    team.pause_world()
+    team.start_tracker("r5")
+    team.wait_event("trigger")
+    team.resume_world()
+    code, out = team.finish()
+    assert code == 0, out + team.log()
+    assert "robot r5 joined -> plan 3 (5 robots, wedge)" in out
+    run = read(team.recording)
+    trigger = run.of_kind("trigger")[0]
+    assert (trigger.payload.kind, trigger.payload.robot) == ("robot_joined", "r5")
+    meet, joined = plans(run)[1:]
+    assert meet.kind == "rendezvous" and meet.robots == ("r5",)
+    assert joined.kind == "team" and joined.robots == (*ROBOTS, "r5")
+    snapshots = [e.payload for e in run.of_kind("snapshot")]
+    assert len(snapshots) == 2 and "r5" in snapshots[-1].poses
+    end = meet.timed.plan.array[-1, 0]  # r5 was where the rendezvous plan ends before it counted
+    assert np.linalg.norm(np.array(snapshots[-1].poses["r5"][:2]) - end) <= 0.3
+    data = json.loads(team.trajectory.read_text())
+    check_trajectories(data, scenario.load(open_room), final_team=(*ROBOTS, "r5"))
+
+
+def test_a_new_goal_replans_in_full_from_where_the_team_stopped(team_of, open_room):
+    team = team_of(open_room)
+    team.wait_world_time(3.0)
+    team.pause_world()
+    ask = eflux_process("goal", "--team", team.team, "--connect", team.endpoint, "12", "5.5",
+                        log=team.tmp / "goal.log", stdout=subprocess.PIPE)
+    team.wait_event("trigger")
+    team.resume_world()
+    answer, _ = ask.communicate(timeout=WAIT)
+    assert ask.returncode == 0, answer + (team.tmp / "goal.err").read_text()
+    assert answer.startswith("plan 2 (team)") and "new goal (12.0, 5.5)" in answer
+    code, out = team.finish()
+    assert code == 0, out + team.log()
+    run = read(team.recording)
+    request = run.of_kind("control_request")[0].payload
+    assert request.kind == "goal" and request.goal == (12.0, 5.5)
+    trigger = run.of_kind("trigger")[0]
+    assert trigger.payload.kind == "goal_changed"
+    snapshot = first_after(run, "snapshot", trigger.seq)
+    plan = first_after(run, "plan_published", snapshot.seq).payload
+    assert plan.problem.task.goal == (12.0, 5.5)
+    path_events = [e for e in run.of_kind("path") if e.seq > snapshot.seq]
+    assert path_events[0].plugin != "given"  # planned anew, not γ_rem
+    assert run.of_kind("control_reply")[0].payload.accepted
+    data = json.loads(team.trajectory.read_text())
+    check_trajectories(data, scenario.load(open_room), final_team=ROBOTS, goal=(12.0, 5.5))
+
+
+def test_a_formation_switch_reuses_the_path_and_arrives_in_the_new_shape(team_of, open_room):
+    team = team_of(open_room)
+    team.wait_world_time(3.0)
+    team.pause_world()
+    refused = run_eflux("formation", "--team", team.team, "--connect", team.endpoint,
+                        "hexagon", "--timeout", "20")
+    assert refused.returncode == 1 and "refused" in refused.stderr and "hexagon" in refused.stderr
+    ask = eflux_process("formation", "--team", team.team, "--connect", team.endpoint, "diamond",
+                        log=team.tmp / "formation.log", stdout=subprocess.PIPE)
+    team.wait_event("trigger")
+    team.resume_world()
+    answer, _ = ask.communicate(timeout=WAIT)
+    assert ask.returncode == 0 and "switch to the diamond formation" in answer
+    code, out = team.finish()
+    assert code == 0, out + team.log()
+    run = read(team.recording)
+    assert [e.payload.accepted for e in run.of_kind("control_reply")] == [False, True]
+    trigger = run.of_kind("trigger")[0]
+    snapshot = first_after(run, "snapshot", trigger.seq)
+    assert first_after(run, "path", snapshot.seq).plugin == "given"  # γ_rem reused
+    plan = plans(run)[-1]
+    assert plan.problem.team.formation.name == "diamond" and plan.robots == ROBOTS
+    data = json.loads(team.trajectory.read_text())
+    diamond = np.array([data["nominal_offsets"][r] for r in ROBOTS])
+    assert np.allclose(diamond, plan.problem.team.formation.array)
+    check_trajectories(data, scenario.load(open_room), final_team=ROBOTS)
+
+
+# ---- trackers on their own ------------------------------------------------------------------
+
+
+def test_a_tracker_refuses_foreign_references_and_older_plans(tmp_path):
+    from eflux_core.messages import MissionState, robot_reference
+    from eflux_core.plan import TimedPlan, WaypointPlan
+    from eflux_core.tracker_node import TrackerNode
+    from eflux_plugins.mpc_tracker import make_tracker
+
+    problem = scenario.loads(OPEN_ROOM)
+    formation = problem.team.formation
+    start = formation.placed((2.5, 4.0), 0.0)
+    plan = WaypointPlan.from_array(formation.robot_ids, np.stack([start, start + [1.0, 0.0]]),
+                                   [[formation.robot_ids]] * 2, times=[0.0, 2.0])
+    timed = TimedPlan(plan=plan, duration=2.0, peak_speed=0.5, peak_turn_rate=0.0)
+    keys = Keys("unit")
+    port = free_port()
+    transport = open_transport(NetworkOptions(listen=[f"tcp/127.0.0.1:{port}"]), "test")
+    said: list[str] = []
+    try:
+        node = TrackerNode(transport, keys, "r1", make_tracker, say=said.append)
+
+        def message(plan_id):
+            return PlanMessage(team="unit", plan_id=plan_id, kind="team", t0=0.0,
+                               robots=formation.robot_ids, problem=problem, timed=timed)
+
+        node.on_plan(message(2))
+        node.on_reference(robot_reference("unit", 2, 0.0, "r2", timed))  # not r1's
+        assert node.tracker is None and "refused" in said[-1] and "'r2'" in said[-1]
+        node.on_reference(robot_reference("unit", 2, 0.0, "r1", timed))
+        assert node.tracker is not None and node.reference.plan_id == 2
+        node.on_plan(message(1))  # older
+        assert node.plan_id == 2 and "older than plan 2" in said[-1]
+        node.on_reference(robot_reference("unit", 1, 0.0, "r1", timed))
+        assert node.reference.plan_id == 2 and node.rejected == 3
+        state = RobotState(robot="r1", t=0.5, pose=(*start[0], 0.0))
+        command = node.command(state)
+        assert command.status == "ok" and command.plan_id == 2 and command.v > 0
+        node.on_mission(MissionState(team="unit", plan_id=2, mode="hold", t=0.5))
+        held = node.command(RobotState(robot="r1", t=0.6, pose=(*start[0], 0.0), v=0.5))
+        assert held.status == "hold" and held.v == pytest.approx(0.4) and held.omega == 0.0
+    finally:
+        transport.close()
+
+
+def test_a_tracker_without_a_coordinator_keeps_waiting_and_says_so(tmp_path):
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    log = tmp_path / "tracker.log"
+    tracker = eflux_process("tracker", "--team", "lonely", "--robot", "r1", "--connect",
+                            endpoint, log=log)
+    try:
+        deadline = time.monotonic() + WAIT
+        while "still waiting" not in log.read_text():
+            assert tracker.poll() is None, log.read_text()
+            assert time.monotonic() < deadline, log.read_text()
+            time.sleep(0.1)
+        text = log.read_text()
+        assert "the coordinator has not appeared" in text and endpoint in text
+        tracker.send_signal(signal.SIGTERM)
+        assert tracker.wait(timeout=20) == 0
+    finally:
+        if tracker.poll() is None:
+            tracker.kill()
+
+
+def test_bad_input_and_unreachable_coordinators_are_one_paragraph(eflux, tmp_path):
+    bad_team = eflux("tracker", "--team", "a/b", "--robot", "r1")
+    assert bad_team.returncode == 2 and "team name" in bad_team.stderr
+    bad_endpoint = eflux("sim", "corridor-1.2-square", "--connect", "127.0.0.1:7447")
+    assert bad_endpoint.returncode == 2 and "not a Zenoh endpoint" in bad_endpoint.stderr
+    missing = eflux("coordinator", "corridor-1.2-square", "--zenoh-config", tmp_path / "none.json5",
+                    "--no-record")
+    assert missing.returncode == 2 and "no such file" in missing.stderr
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    nobody = eflux("goal", "--team", "t", "--connect", endpoint, "3", "3", "--timeout", "1")
+    assert nobody.returncode == 1 and "no coordinator of team 't' answered" in nobody.stderr
+    assert endpoint in nobody.stderr
+    unknown = eflux("formation", "--team", "t", "blob")
+    assert unknown.returncode == 2 and "unknown formation 'blob'" in unknown.stderr
+    alone = eflux("coordinator", "corridor-1.2-square", "--team", "t", "--listen", endpoint,
+                  "--start-timeout", "1", "--no-record")
+    assert alone.returncode == 1 and "no tracker for r1, r2, r3, r4" in alone.stderr
+    for result in (bad_team, bad_endpoint, missing, nobody, unknown, alone):
+        assert "Traceback" not in result.stderr
+        assert len([l for l in result.stderr.splitlines() if l.startswith("eflux: error")]) == 1
+
+
+# ---- security: the example configs ----------------------------------------------------------
+
+ZENOH_DOCS = REPO / "docs" / "zenoh"
+#: The configs name their files relative to the repository root; a session opened by the
+#: test itself (whatever its working directory) gets the absolute path.
+USERS = {"transport/auth/usrpwd/dictionary_file": str(ZENOH_DOCS / "example-users.txt")}
+
+
+def example_config(name: str, **overrides):
+    import zenoh
+
+    config = zenoh.Config.from_file(str(ZENOH_DOCS / f"{name}.json5"))
+    for key, value in overrides.items():
+        config.insert_json5(key, json.dumps(value))
+    return config
+
+
+def test_every_example_config_loads_in_zenoh():
+    import zenoh
+
+    files = sorted(ZENOH_DOCS.glob("*.json5"))
+    assert {f.stem for f in files} >= {"coordinator", "sim", "operator", *[f"tracker-{r}" for r in ROBOTS]}
+    for path in files:
+        zenoh.Config.from_file(str(path))
+    users = (ZENOH_DOCS / "example-users.txt").read_text().split()
+    assert {u.split(":")[0] for u in users} >= {"coordinator", "sim", "operator", "tracker-r1"}
+
+
+def test_the_example_acl_lets_only_the_coordinator_plan_and_each_tracker_command_its_robot(tmp_path):
+    import zenoh
+
+    port = free_port()
+    router = zenoh.open(example_config("coordinator", **{"listen/endpoints": [f"tcp/127.0.0.1:{port}"]},
+                                       **USERS))
+    connect = {"connect/endpoints": [f"tcp/127.0.0.1:{port}"]}
+    received: list[str] = []
+    try:
+        # the router's own session is the coordinator: its plans reach every client
+        watcher = zenoh.open(example_config("operator", **connect))
+        tracker = zenoh.open(example_config("tracker-r1", **connect))
+        keys = Keys("default")
+        for key in (keys.plan, keys.cmd("*"), keys.reference("*"), keys.mission):
+            watcher.declare_subscriber(key, lambda s: received.append(f"{s.key_expr}={s.payload.to_string()}"))
+        router_got: list[str] = []
+        router.declare_subscriber(keys.cmd("*"), lambda s: router_got.append(str(s.key_expr)))
+        time.sleep(0.5)
+        for _ in range(3):
+            tracker.put(keys.cmd("r1"), "own")
+            tracker.put(keys.cmd("r2"), "forged")
+            tracker.put(keys.plan, "forged")
+            tracker.put(keys.reference("r1"), "forged")
+            router.put(keys.plan, "coordinator")
+            time.sleep(0.1)
+        time.sleep(0.5)
+        assert sorted(set(received)) == sorted([f"{keys.cmd('r1')}=own", f"{keys.plan}=coordinator"])
+        assert set(router_got) == {keys.cmd("r1")}
+        with pytest.raises(zenoh.ZError):
+            zenoh.open(example_config("tracker-r2", **connect, **{"transport/auth/usrpwd/password": "wrong"}))
+        tracker.close()
+        watcher.close()
+    finally:
+        router.close()
+
+
+def test_a_mission_runs_under_the_example_authentication_and_acl(team_of, open_room, tmp_path):
+    configs = {name: ZENOH_DOCS / f"{name}.json5" for name in
+               ("coordinator", "sim", *[f"tracker-{r}" for r in ROBOTS])}
+    configs["watch"] = ZENOH_DOCS / "operator.json5"
+    team = team_of(open_room, team="default", configs=configs)
+    code, out = team.finish()
+    assert code == 0, out + team.log()
+    assert "episode: success" in out
+
+
+def _openssl(*args, cwd):
+    subprocess.run(["openssl", *args], cwd=cwd, check=True, capture_output=True)
+
+
+@pytest.mark.skipif(not any((Path(p) / "openssl").exists() for p in os.environ.get("PATH", "").split(":")),
+                    reason="needs the openssl command to make test certificates")
+def test_tls_links_with_certificates_made_as_the_docs_say(tmp_path):
+    import zenoh
+
+    # the commands of docs/distributed.md, with the host name of this test
+    _openssl("req", "-x509", "-newkey", "rsa:2048", "-nodes", "-keyout", "ca-key.pem", "-out",
+             "ca.pem", "-days", "2", "-subj", "/CN=eflux-test-ca", cwd=tmp_path)
+    _openssl("req", "-newkey", "rsa:2048", "-nodes", "-keyout", "coordinator-key.pem", "-out",
+             "coordinator.csr", "-subj", "/CN=localhost", cwd=tmp_path)
+    (tmp_path / "san.ext").write_text("subjectAltName=DNS:localhost,IP:127.0.0.1\n")
+    _openssl("x509", "-req", "-in", "coordinator.csr", "-CA", "ca.pem", "-CAkey", "ca-key.pem",
+             "-CAcreateserial", "-out", "coordinator.pem", "-days", "2", "-extfile", "san.ext",
+             cwd=tmp_path)
+    port = free_port()
+    router = zenoh.open(example_config("coordinator", **{
+        "listen/endpoints": [f"tls/localhost:{port}"],
+        "transport/link/tls/listen_private_key": str(tmp_path / "coordinator-key.pem"),
+        "transport/link/tls/listen_certificate": str(tmp_path / "coordinator.pem"),
+        "transport/link/tls/root_ca_certificate": str(tmp_path / "ca.pem")}, **USERS))
+    try:
+        got: list[str] = []
+        router.declare_subscriber("eflux/default/robot/*/cmd", lambda s: got.append(s.payload.to_string()))
+        tracker = zenoh.open(example_config("tracker-r1", **{
+            "connect/endpoints": [f"tls/localhost:{port}"],
+            "transport/link/tls/root_ca_certificate": str(tmp_path / "ca.pem")}))
+        time.sleep(0.3)
+        tracker.put("eflux/default/robot/r1/cmd", "over tls")
+        deadline = time.monotonic() + 10
+        while not got and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert got == ["over tls"]
+        tracker.close()
+        with pytest.raises(zenoh.ZError):  # without the CA the coordinator is not trusted
+            zenoh.open(example_config("tracker-r1", **{
+                "connect/endpoints": [f"tls/localhost:{port}"],
+                "transport/link/tls/root_ca_certificate": str(tmp_path / "coordinator.pem")}))
+    finally:
+        router.close()
+
+
+# ---- transport ------------------------------------------------------------------------------
+
+
+def test_payloads_cross_zenoh_through_the_codec_and_malformed_ones_are_dropped(caplog):
+    port = free_port()
+    a = open_transport(NetworkOptions(listen=[f"tcp/127.0.0.1:{port}"]), "a")
+    b = open_transport(NetworkOptions(connect=[f"tcp/127.0.0.1:{port}"]), "b")
+    try:
+        got: list = []
+        gone: list = []
+        a.subscribe("x/cmd", RobotCommand, lambda m, key: got.append((m, key)))
+        a.watch("x/alive/*", lambda key, alive: gone.append((key, alive)))
+        b.token("x/alive/r9")
+        time.sleep(0.5)
+        command = RobotCommand(robot="r9", plan_id=3, t=1.5, v=0.2, omega=-0.1, status="ok")
+        b.put("x/cmd", command)
+        b.put_raw("x/cmd", b'{"robot": "r9"}')
+        b.put("x/cmd", command)
+        deadline = time.monotonic() + 10
+        while len(got) < 2 and time.monotonic() < deadline:
+            time.sleep(0.02)
+        assert got == [(command, "x/cmd"), (command, "x/cmd")]
+        assert "malformed RobotCommand" in caplog.text
+        b.close()
+        deadline = time.monotonic() + 10
+        while ("x/alive/r9", False) not in gone and time.monotonic() < deadline:
+            time.sleep(0.02)
+        assert gone == [("x/alive/r9", True), ("x/alive/r9", False)]
+    finally:
+        a.close()
+        b.close()
