@@ -134,12 +134,17 @@ def print_outcome(problem, outcome, coordinator, record_to, args) -> None:
         print(f"  replanned at {replan.line()}")
     for why in outcome.refused:
         print(f"  refused: {why}")
-    if outcome.result is not None and outcome.result.metrics:
+    if outcome.trajectory is not None and outcome.result.metrics:
         metrics = {**first.metrics(), **outcome.result.metrics}
         run_command.print_episode(SimpleNamespace(result=outcome.result), metrics,
                                   max(outcome.wall, 1e-9), record_to, args)
-    elif record_to is not None:
-        print(f"  recorded to {record_to}")
-    if ended != "success":
+    else:
+        print(f"  mission: {ended.replace('_', ' ')} at t={outcome.result.duration:.1f} s: {message}")
+        if record_to is not None:
+            print(f"  recorded to {record_to}")
+    if ended == "interrupted":
+        common.err("eflux: interrupted; the trackers hold and the recording keeps everything "
+                   "up to now")
+    elif ended != "success":
         common.err(f"eflux: the mission ended in {ended.replace('_', ' ')}: {message}. The "
                    f"recording shows where; `eflux inspect` lists what happened.")

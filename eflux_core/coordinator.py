@@ -579,27 +579,37 @@ class Coordinator:
     # ---- the episode --------------------------------------------------------------------
 
     def finish_episode(self) -> None:
+        """The episode's result, its metrics and trajectories. A mission that ended as
+        an episode does (success, contact, deadlock, time limit; no states counts as the
+        last) also gets its `episode` event; an interrupted one or one left without an
+        admissible plan only its metrics."""
         outcome, message = self.ended
+        episode = _episode_outcome(outcome)
         t0 = self.first_t0 or 0.0
         robots = sorted({r for _, poses in self.samples for r in poses})
         if not self.samples or not robots:
-            self.outcome.result = EpisodeResult(outcome=_episode_outcome(outcome), success=False,
+            self.outcome.result = EpisodeResult(outcome=episode or "time_limit", success=False,
                                                 message=message, duration=0.0, contacts=(),
                                                 metrics={})
+        else:
+            times = np.array([t for t, _ in self.samples])
+            poses = _filled(self.samples, robots)  # (T, N, 3)
+            success = outcome == "success"
+            values = self.episode_metrics(times, poses, robots, success)
+            self.outcome.result = EpisodeResult(
+                outcome=episode or "time_limit", success=success, message=message,
+                duration=float(times[-1] - t0), contacts=tuple(self.contacts), metrics=values)
+            if episode is not None:
+                self.outcome.trajectory = self.trajectory_file(times, poses, robots, values)
+        if episode is not None:
             self.emit("episode", self.outcome.result)
-            return
-        times = np.array([t for t, _ in self.samples])
-        poses = _filled(self.samples, robots)  # (T, N, 3)
-        success = outcome == "success"
-        values = self.episode_metrics(times, poses, robots, success)
-        result = EpisodeResult(outcome=_episode_outcome(outcome), success=success,
-                               message=message, duration=float(times[-1] - t0),
-                               contacts=tuple(self.contacts), metrics=values)
-        self.outcome.result = result
-        self.emit("episode", result)
+
+    def trajectory_file(self, times, poses, robots, values) -> TrajectoryFile:
+        t0 = self.first_t0 or 0.0
+        result = self.outcome.result
         final = self.team_plan.formation if self.team_plan is not None else self.problem.team.formation
-        self.outcome.trajectory = TrajectoryFile(
-            scenario=self.problem.name, success=success, outcome=result.outcome,
+        return TrajectoryFile(
+            scenario=self.problem.name, success=result.success, outcome=result.outcome,
             dt=1.0 / self.problem.params.tracking.rate,
             robots={r: tuple((float(t - t0), *map(float, poses[k, i])) for k, t in enumerate(times))
                     for i, r in enumerate(robots)},
@@ -637,8 +647,11 @@ class Coordinator:
         return values
 
 
-def _episode_outcome(outcome: str) -> str:
-    return outcome if outcome in ("success", "contact", "deadlock", "time_limit") else "time_limit"
+def _episode_outcome(outcome: str) -> str | None:
+    """The episode outcome a mission's end stands for (None: it was not an episode's end)."""
+    if outcome in ("success", "contact", "deadlock", "time_limit"):
+        return outcome
+    return "time_limit" if outcome == "no_states" else None
 
 
 def _filled(samples, robots) -> np.ndarray:

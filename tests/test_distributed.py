@@ -308,6 +308,35 @@ def test_launch_runs_the_team_as_processes_to_the_goal(tmp_path):
     assert run.last("run_finished").payload.outcome == "success"
 
 
+def test_ctrl_c_stops_a_launch_with_every_process_and_a_finished_recording(tmp_path, open_room):
+    recording = tmp_path / "run.mcap"
+    launch = subprocess.Popen(
+        [sys.executable, "-m", "eflux_cli.main", "launch", open_room, "--team", "interrupted",
+         "--real-time", "-o", recording, "--logs", tmp_path / "logs"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=REPO)
+    lines: list[str] = []
+    reader = threading.Thread(target=lambda: lines.extend(launch.stderr), daemon=True)
+    reader.start()
+    try:
+        deadline = time.monotonic() + WAIT
+        while not any("execution . t=0 s" in line for line in lines):
+            assert launch.poll() is None and time.monotonic() < deadline, "".join(lines)
+            time.sleep(0.05)
+        launch.send_signal(signal.SIGINT)
+        out, _ = launch.communicate(timeout=WAIT)
+    finally:
+        if launch.poll() is None:
+            launch.kill()
+    reader.join(timeout=10)
+    assert launch.returncode == 130, out + "".join(lines)
+    assert "mission: interrupted" in out and "interrupted" in "".join(lines)
+    assert no_processes_of("interrupted") == []
+    run = read(recording)
+    assert run.complete and run.last("run_finished").payload.outcome == "interrupted"
+    assert run.last("mission").payload.mode == "done"  # the trackers were told to hold
+    assert run.of_kind("episode") == []
+
+
 def test_a_killed_tracker_leaves_a_three_robot_team_that_replans_and_arrives(team_of, open_room):
     team = team_of(open_room)
     team.wait_world_time(3.0)

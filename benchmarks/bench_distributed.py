@@ -1,0 +1,203 @@
+"""Distributed execution over Zenoh on loopback.
+
+    python benchmarks/bench_distributed.py [--repeat 3] [--messages 200] [--save F] [--baseline F]
+
+Prints:
+- plan-to-tracker latency: from the coordinator's put of a plan (the PlanMessage of
+  corridor-1.2-square, about 11 KB of JSON) and of a robot's reference to their being
+  decoded by the codec in another process (median and p95 over --messages plans);
+- failure-to-new-plan: a team of real processes (coordinator, lock-step world, four
+  trackers) on the open room of tests/test_distributed.py; one tracker is killed with
+  SIGKILL at world time 3 s; from the kill to the coordinator noticing it (its membership
+  event; target 1 s) and to the new plan being published (target 2 s); the same with the
+  world in real time (the robots then take about a second to brake before the snapshot);
+- a hung tracker (SIGSTOP): from the stop to the coordinator noticing, with the trackers'
+  default lease of 1 s (target: the lease plus one keep-alive period, 1.25 s).
+
+Cross-process times use the system clock of this one machine (time.time() for the event
+stamps, CLOCK_MONOTONIC for the latency echo).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import statistics
+import subprocess
+import sys
+import tempfile
+import textwrap
+import time
+from pathlib import Path
+
+from benchlib import Report, arguments, percentile
+
+REPO = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(REPO / "tests"))
+
+ECHO = textwrap.dedent("""\
+    import sys, time, threading
+    from eflux_core.messages import PlanMessage, RobotReference
+    from eflux_core.transport import NetworkOptions, open_transport
+    t = open_transport(NetworkOptions(connect=[sys.argv[1]]), "echo")
+    def got(kind):
+        def handle(message, key):
+            t.put_raw("bench/ack", f"{kind} {message.plan_id} {time.monotonic_ns()}".encode())
+        return handle
+    t.subscribe("bench/plan", PlanMessage, got("plan"))
+    t.subscribe("bench/reference", RobotReference, got("reference"))
+    t.token("bench/echo")
+    threading.Event().wait()
+    """)
+
+
+def free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def plan_latency(count: int) -> dict[str, list[float]]:
+    from eflux_core import codec, scenario
+    from eflux_core.events import EventBus
+    from eflux_core.messages import PlanMessage, robot_reference
+    from eflux_core.pipeline import Planner
+    from eflux_core.registry import Registry
+    from eflux_core.transport import NetworkOptions, open_transport
+
+    problem = scenario.load("corridor-1.2-square")
+    timed = Planner(problem, Registry.load(autoload=False).select({}), EventBus(lambda e: None)).run().timed
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    transport = open_transport(NetworkOptions(listen=[endpoint]), "bench")
+    acks: dict[tuple[str, int], int] = {}
+    transport.subscribe_raw("bench/ack", lambda data, key: acks.__setitem__(
+        (data.split()[0].decode(), int(data.split()[1])), int(data.split()[2])))
+    seen: list[bool] = []
+    transport.watch("bench/echo", lambda key, alive: seen.append(alive))
+    echo = subprocess.Popen([sys.executable, "-c", ECHO, endpoint])
+    out = {"plan": [], "reference": []}
+    try:
+        while not seen:
+            time.sleep(0.01)
+        time.sleep(0.5)
+        size = len(codec.dumps(PlanMessage("bench", 1, "team", 0.0, problem.team.robot_ids, problem, timed)))
+        print(f"plan message: {size} bytes of JSON")
+        for plan_id in range(1, count + 1):
+            message = PlanMessage("bench", plan_id, "team", 0.0, problem.team.robot_ids, problem, timed)
+            reference = robot_reference("bench", plan_id, 0.0, "r1", timed)
+            for kind, key, payload in (("plan", "bench/plan", message),
+                                       ("reference", "bench/reference", reference)):
+                sent = time.monotonic_ns()
+                transport.put(key, payload)
+                deadline = time.monotonic() + 5
+                while (kind, plan_id) not in acks and time.monotonic() < deadline:
+                    time.sleep(0.0002)
+                if (kind, plan_id) in acks:
+                    out[kind].append((acks[(kind, plan_id)] - sent) / 1e9)
+    finally:
+        echo.kill()
+        echo.wait()
+        transport.close()
+    return out
+
+
+
+
+def eflux(*args, log: Path) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, "-m", "eflux_cli.main", *map(str, args)],
+                            stdout=open(log, "w"), stderr=subprocess.STDOUT, cwd=REPO)
+
+
+def failure_run(folder: Path, *, real_time: bool, how: int) -> dict[str, float]:
+    """One team; tracker r2 gets `how` (SIGKILL or SIGSTOP) at world time 3 s."""
+    from test_distributed import OPEN_ROOM as room
+
+    from eflux_core.messages import Keys, RobotState
+    from eflux_core.transport import NetworkOptions, open_transport, probe
+
+    scenario_file = folder / "open-room.toml"
+    scenario_file.write_text(room)
+    team, keys = "bench", Keys("bench")
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    coordinator = eflux("coordinator", scenario_file, "--team", team, "--listen", endpoint,
+                        "--no-record", log=folder / "coordinator.log")
+    while probe(endpoint):
+        time.sleep(0.05)
+    sim = eflux("sim", scenario_file, "--team", team, "--connect", endpoint,
+                *(["--real-time"] if real_time else []), log=folder / "sim.log")
+    trackers = {r: eflux("tracker", "--team", team, "--robot", r, "--connect", endpoint,
+                         log=folder / f"tracker-{r}.log") for r in ("r1", "r2", "r3", "r4")}
+    watch = open_transport(NetworkOptions(connect=[endpoint]), "bench")
+    world = [0.0]
+    events: list[dict] = []
+    watch.subscribe(keys.state("r1"), RobotState, lambda m, k: world.__setitem__(0, max(world[0], m.t)))
+    watch.subscribe_raw(keys.events, lambda data, key: events.append(json.loads(data)))
+    try:
+        while world[0] < 3.0:
+            if coordinator.poll() is not None:
+                raise RuntimeError((folder / "coordinator.log").read_text())
+            time.sleep(0.002)
+        acted = time.time()
+        trackers["r2"].send_signal(how)
+
+        def first(kind, where):
+            deadline = time.monotonic() + 30
+            while time.monotonic() < deadline:
+                for e in list(events):
+                    if e["kind"] == kind and where(e["payload"]):
+                        return e["time"] - acted
+                time.sleep(0.002)
+            raise RuntimeError(f"no {kind} event")
+
+        noticed = first("membership", lambda p: p["robot"] == "r2" and not p["alive"])
+        published = first("plan_published", lambda p: p["plan_id"] == 2)
+        coordinator.wait(timeout=120)
+        return {"noticed": noticed, "published": published}
+    finally:
+        watch.close()
+        for p in (coordinator, sim, *trackers.values()):
+            if p.poll() is None:
+                p.send_signal(signal.SIGCONT)
+                p.kill()
+            p.wait()
+
+
+def main() -> int:
+    parser = arguments(__doc__.splitlines()[0])
+    parser.set_defaults(repeat=3)
+    parser.add_argument("--messages", type=int, default=200, help="plans sent for the latency")
+    args = parser.parse_args()
+    report = Report("distributed execution over Zenoh (loopback)", args.baseline)
+    latency = plan_latency(args.messages)
+    for kind in ("plan", "reference"):
+        values = latency[kind]
+        report.add(f"{kind} to tracker, decoded: median", statistics.median(values))
+        report.add(f"{kind} to tracker, decoded: p95", percentile(values, 95))
+    runs = {"lock-step": [], "real time": [], "hung": []}
+    with tempfile.TemporaryDirectory() as tmp:
+        for k in range(args.repeat):
+            for name, real_time, how in (("lock-step", False, signal.SIGKILL),
+                                         ("real time", True, signal.SIGKILL),
+                                         ("hung", False, signal.SIGSTOP)):
+                folder = Path(tmp) / f"{name}-{k}".replace(" ", "-")
+                folder.mkdir()
+                runs[name].append(failure_run(folder, real_time=real_time, how=how))
+    for name in ("lock-step", "real time"):
+        noticed = [r["noticed"] for r in runs[name]]
+        published = [r["published"] for r in runs[name]]
+        report.add(f"kill -9 -> noticed ({name} world): median", statistics.median(noticed), 1.0)
+        report.add(f"kill -9 -> noticed ({name} world): max", max(noticed))
+        report.add(f"kill -9 -> new plan out ({name} world): median", statistics.median(published), 2.0)
+        report.add(f"kill -9 -> new plan out ({name} world): max", max(published))
+    hung = [r["noticed"] for r in runs["hung"]]
+    report.add("SIGSTOP -> noticed (lease 1 s): median", statistics.median(hung), 1.25)
+    report.add("SIGSTOP -> noticed (lease 1 s): max", max(hung))
+    failed = report.print()
+    report.save(args.save)
+    return 1 if failed else 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
