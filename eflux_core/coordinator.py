@@ -536,11 +536,14 @@ class Coordinator:
                                f"published on {self.keys.state(robot)}")
             return
         poses[robot] = self.states[robot].pose
+        # a robot that failed earlier and comes back is no obstacle any more
+        base = attrs.evolve(team.problem, obstacles=tuple(
+            o for o in team.problem.obstacles if o.id != f"failed-{robot}"))
         first = take_snapshot(trigger, t_plan, poses, team.path, team.timed)
         first_event = self.emit("snapshot", first, (parent,))
-        bigger = resized_team(team.problem.team, list(team.robots) + [robot])
+        bigger = resized_team(base.team, list(team.robots) + [robot])
         meet = rendezvous(bigger, first, robot)
-        sub = rendezvous_problem(team.problem, poses, robot, meet)
+        sub = rendezvous_problem(base, poses, robot, meet)
         try:
             result = self.plan(sub)
         except PlanningFailed as exc:
@@ -571,9 +574,7 @@ class Coordinator:
             return
         snapshot = take_snapshot(trigger, t_plan, poses, team.path, team.timed)
         snap_event = self.emit("snapshot", snapshot, (first_event.seq,))
-        problem = attrs.evolve(team.problem, obstacles=tuple(
-            o for o in team.problem.obstacles if o.id != f"failed-{robot}"))
-        if not self.replan(problem, snapshot, snap_event.seq, began, query):
+        if not self.replan(base, snapshot, snap_event.seq, began, query):
             self.refuse(query, f"no admissible plan for the team with {robot}; resuming without it")
 
     # ---- the episode --------------------------------------------------------------------
