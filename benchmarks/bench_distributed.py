@@ -149,7 +149,14 @@ def failure_run(folder: Path, *, real_time: bool, how: int) -> dict[str, float]:
                     if e["kind"] == kind and where(e["payload"]):
                         return e["time"] - acted
                 time.sleep(0.002)
-            raise RuntimeError(f"no {kind} event")
+            import shutil
+
+            kept = Path(tempfile.mkdtemp(prefix="eflux-bench-failure-"))
+            shutil.copytree(folder, kept, dirs_exist_ok=True)
+            (kept / "events.json").write_text(json.dumps(events))
+            raise RuntimeError(f"no {kind} event; the processes' logs are in {kept}; the "
+                               f"coordinator's ends with:\n"
+                               + (folder / "coordinator.log").read_text()[-1500:])
 
         noticed = first("membership", lambda p: p["robot"] == "r2" and not p["alive"])
         published = first("plan_published", lambda p: p["plan_id"] == 2)

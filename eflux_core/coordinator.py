@@ -287,12 +287,16 @@ class Coordinator:
     # ---- receiving ----------------------------------------------------------------------
 
     def pump(self, timeout: float) -> None:
+        """Handle what has arrived; return as soon as a trigger is queued, so the team
+        is held at once (states keep coming while the world runs)."""
         try:
             item = self.inbox.get(timeout=timeout)
         except queue.Empty:
             return
         while item is not None:
             self.handle(item)
+            if self.triggers:
+                return
             try:
                 item = self.inbox.get_nowait()
             except queue.Empty:

@@ -11,7 +11,10 @@ What it accepts: a plan newer than the one it follows (plan ids increase; an old
 repeated one is ignored) and, for that plan, a reference for its own robot id (one for
 another robot, or for another team, is refused). It holds (brakes to a stop at a_max
 and stands) when the coordinator says hold or done, when the plan in force does not move
-it, and it is idle until it has a plan at all.
+it, and, without waiting for the coordinator, as soon as the token of a robot of its plan
+disappears (the team stops where the failure happened; the coordinator's next plan moves
+it again). It is idle until it has a plan at all, and again when the coordinator's token
+disappears: a new coordinator may then start its plan ids afresh.
 """
 
 from __future__ import annotations
@@ -61,6 +64,7 @@ class TrackerNode:
         self.neighbours: dict[str, RobotState] = {}
         self.pending: dict[int, RobotReference] = {}
         self.coordinator_alive = False
+        self.halted_at: int | None = None  # plan id during which a teammate disappeared
         self.commands = 0
         self.rejected = 0
         self._answered_t = -math.inf
@@ -78,6 +82,7 @@ class TrackerNode:
         self.transport.subscribe(k.mission, MissionState, lambda m, key: put(("mission", m)))
         self.transport.subscribe(k.state("*"), RobotState, lambda m, key: put(("state", m, key)))
         self.transport.watch(k.node("coordinator"), lambda key, alive: put(("coordinator", alive)))
+        self.transport.watch(k.alive("*"), lambda key, alive: put(("member", k.robot_of(key), alive)))
         self.transport.token(k.alive(self.robot))
 
     def run(self, stop: threading.Event) -> None:
@@ -126,7 +131,22 @@ class TrackerNode:
                 self.coordinator_alive = item[1]
                 self.say(f"tracker {self.robot}: the coordinator of team {self.keys.team} "
                          f"{'is up' if item[1] else 'went away; holding'}")
+                if not item[1]:
+                    self.forget()
+        elif kind == "member":
+            robot, alive = item[1], item[2]
+            if not alive and robot != self.robot and self.plan is not None and \
+                    robot in self.plan.robots and self.halted_at != self.plan_id:
+                self.halted_at = self.plan_id
+                self.say(f"tracker {self.robot}: the tracker of {robot} disappeared; holding "
+                         f"until a new plan")
         return None
+
+    def forget(self) -> None:
+        """Without a coordinator: stop, and accept the plans of the next one from id 1."""
+        self.plan, self.reference, self.tracker, self.mission = None, None, None, None
+        self.pending.clear()
+        self.halted_at = None
 
     @property
     def plan_id(self) -> int:
@@ -184,7 +204,9 @@ class TrackerNode:
             changed = self.mission is None or mission.mode != self.mission.mode
             self.mission = mission
             if changed and mission.mode in ("hold", "done"):
-                self.say(f"tracker {self.robot}: {mission.mode} (plan {mission.plan_id})")
+                here = f", own state at t={self.own.t:.2f} s" if self.own is not None else ""
+                self.say(f"tracker {self.robot}: {mission.mode} (plan {mission.plan_id}; sent at "
+                         f"t={mission.t:.2f} s{here})")
 
     def refuse(self, why: str) -> None:
         self.rejected += 1
@@ -193,6 +215,8 @@ class TrackerNode:
     # ---- commands -----------------------------------------------------------------------
 
     def holding(self) -> bool:
+        if self.halted_at is not None and self.halted_at >= self.plan_id:
+            return True
         m = self.mission
         return m is not None and m.mode in ("hold", "done") and m.plan_id >= self.plan_id
 

@@ -507,6 +507,22 @@ def test_a_tracker_refuses_foreign_references_and_older_plans(tmp_path):
         node.on_mission(MissionState(team="unit", plan_id=2, mode="hold", t=0.5))
         held = node.command(RobotState(robot="r1", t=0.6, pose=(*start[0], 0.0), v=0.5))
         assert held.status == "hold" and held.v == pytest.approx(0.4) and held.omega == 0.0
+        # a teammate's token goes: hold at once, until a newer plan
+        node.on_plan(message(3))
+        node.on_reference(robot_reference("unit", 3, 0.0, "r1", timed))
+        node.on_mission(MissionState(team="unit", plan_id=3, mode="executing", t=0.7))
+        assert node.command(state).status == "ok"
+        node.handle(("member", "r2", False))
+        assert node.command(state).status == "hold" and "r2 disappeared" in said[-1]
+        node.on_plan(message(4))
+        node.on_reference(robot_reference("unit", 4, 0.0, "r1", timed))
+        assert node.command(state).status == "ok"
+        # the coordinator goes: stop, and take the next coordinator's plans from id 1
+        node.handle(("coordinator", True))
+        node.handle(("coordinator", False))
+        assert node.command(state).status == "idle" and node.plan_id == 0
+        node.on_plan(message(1))
+        assert node.plan_id == 1
     finally:
         transport.close()
 
