@@ -21,7 +21,6 @@ stamps, CLOCK_MONOTONIC for the latency echo).
 from __future__ import annotations
 
 import json
-import os
 import signal
 import socket
 import statistics

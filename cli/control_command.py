@@ -67,8 +67,6 @@ def _sender() -> str:
 
 
 def ask(args, kind: str, request) -> int:
-    import time
-
     from eflux_core.errors import ExecutionFailed, InputError
     from eflux_core.messages import ControlReply, Keys
     from eflux_core.transport import open_transport, probe

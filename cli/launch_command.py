@@ -74,6 +74,10 @@ class SimulatorDied(Exception):
     pass
 
 
+class _Early(Exception):
+    """The launch stops before the simulator and trackers were started."""
+
+
 class Child:
     """One process of the launch and where its output goes."""
 
@@ -119,13 +123,11 @@ class Child:
 
 def run(args) -> int:
     from eflux_core.errors import ExecutionFailed, InputError
-    from eflux_core.transport import probe
+    from eflux_core.messages import Keys
 
     problem = common.load_problem(args)  # bad input fails here, before anything starts
     team = args.team or f"launch-{os.getpid()}"
-    from eflux_core.messages import Keys
-
-    Keys(team)
+    Keys(team)  # a bad team name fails here too
     port = args.port or _free_port()
     endpoint = f"tcp/127.0.0.1:{port}"
     logs = args.logs or Path(tempfile.mkdtemp(prefix="eflux-launch-"))
@@ -141,11 +143,14 @@ def run(args) -> int:
     if args.verbose:
         coordinator_argv.append("-" + "v" * args.verbose)
     children: list[Child] = []
+    code: int | None = None
     with network.stop_on_signals() as stop:
         try:
             coordinator = Child("coordinator", coordinator_argv, None, relay_stderr=True)
             children.append(coordinator)
             _wait_listening(endpoint, coordinator, stop)
+            if coordinator.proc.poll() is not None or stop.is_set():
+                raise _Early()
             sim_argv = ["sim", args.scenario, "--team", team, "--connect", endpoint,
                         *[f"--robot={r}" for r in args.robot]]
             if args.real_time:
@@ -165,8 +170,12 @@ def run(args) -> int:
                 code = _supervise(children, stop, args)
             except SimulatorDied as exc:
                 raise ExecutionFailed(f"{exc} Logs in {logs}.") from None
+        except _Early:
+            pass  # the coordinator ended (bad input, say) or Ctrl-C came before the rest started
         finally:
             _stop_all(children)
+    if code is None and coordinator.proc.returncode is not None:
+        code = coordinator.proc.returncode
     coordinator.drain()
     sys.stdout.write("".join(coordinator.stdout))
     sys.stdout.flush()
@@ -214,7 +223,6 @@ def _recording_flags(args) -> list[str]:
 
 def _wait_listening(endpoint: str, coordinator: Child, stop) -> None:
     from eflux_core.errors import ExecutionFailed
-
     from eflux_core.transport import probe
 
     deadline = time.monotonic() + 60.0

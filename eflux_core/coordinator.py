@@ -29,7 +29,7 @@ import queue
 import threading
 import time
 from collections import deque
-from typing import Any, Callable
+from typing import Callable
 
 import attrs
 import numpy as np

@@ -30,7 +30,7 @@ import attrs
 import numpy as np
 from attrs import field, frozen
 
-from .execution import CommandStatus, Pose
+from .execution import Pose
 from .model import Point, Problem, to_point, to_points
 from .plan import TimedPlan
 from .replanning import Trigger
@@ -296,7 +296,3 @@ def robot_reference(team: str, plan_id: int, t0: float, robot: str, timed: Timed
     return RobotReference(team=team, plan_id=plan_id, robot=robot, t0=t0,
                           times=ref.times.tolist(), positions=ref.positions.tolist())
 
-
-__all__ = ["PlanMessage", "RobotReference", "RobotState", "RobotCommand", "MissionState",
-           "ControlRequest", "ControlReply", "Membership", "Keys", "message_schemas",
-           "robot_reference", "to_point", "CommandStatus"]

@@ -12,12 +12,10 @@ bodies, numpy metrics written here, not eflux_core's) as the `eflux run` tests d
 from __future__ import annotations
 
 import json
-import math
 import os
 import signal
 import subprocess
 import sys
-import textwrap
 import threading
 import time
 from pathlib import Path
