@@ -15,7 +15,8 @@ waits for a command answering t from every robot whose tracker is alive (their
 liveliness tokens), at most `step_timeout` of wall time; then it integrates one period.
 When nothing is executing (every command is hold or idle and every robot stands) the
 clock stops and the states are repeated, so planning and replanning take no simulated
-time and a run's simulated times do not depend on the machine's speed. With
+time and a run's simulated times do not depend on the machine's speed; after a tracker
+comes or goes, the clock waits a moment for every process to hear of it. With
 `real_time`, one period is integrated per period of wall time, whatever has arrived.
 """
 
@@ -38,6 +39,10 @@ from .transport import Transport
 
 #: While the clock is stopped, the states are repeated this often (wall time).
 REPEAT = 0.05
+#: Lock-step: wall time the clock waits after a tracker comes or goes, so that every
+#: process has heard of it before the world moves on (the order in which processes learn
+#: of a lost link is not fixed, and a lock-step world is faster than their reactions).
+SETTLE = 0.1
 
 
 def start_poses(problem: Problem, extra: Mapping[str, Pose] = {}) -> dict[str, Pose]:
@@ -79,6 +84,7 @@ class WorldNode:
         self.touching: set[tuple[str, str]] = set()
         self.contacts = 0
         self.k = 0
+        self.settle_until = 0.0
         self._publishers: dict[str, Callable] = {}
 
     @property
@@ -104,6 +110,7 @@ class WorldNode:
         robot = self.keys.robot_of(key)
         with self.cond:
             (self.alive.add if alive else self.alive.discard)(robot)
+            self.settle_until = time.monotonic() + SETTLE
             self.cond.notify_all()
 
     # ---- the loop -----------------------------------------------------------------------
@@ -115,6 +122,9 @@ class WorldNode:
                  f"({', '.join(self.robots)}), {clock}, {self.transport.options.describe()}")
         next_report = self.report_every
         while not stop.is_set():
+            if not self.real_time and time.monotonic() < self.settle_until:
+                stop.wait(self.settle_until - time.monotonic())
+                continue
             began = time.monotonic()
             self.publish_states()
             received = self.collect(began, stop)
