@@ -102,7 +102,10 @@ def finish(session, problem, outcome, coordinator, args) -> int:
     ended, message = coordinator.ended
     metrics = {**first.metrics(), **(outcome.result.metrics if outcome.result else {})}
     if args.trajectory_json and outcome.trajectory is not None:
-        common.write_json(args.trajectory_json, _trajectory_data(outcome.trajectory))
+        import attrs
+
+        common.write_json(args.trajectory_json, _trajectory_data(
+            attrs.evolve(outcome.trajectory, metrics=metrics)))  # with T_plan, N_att, V_1st
     if ended == "success":
         code = 0
     elif ended == "interrupted":

@@ -37,7 +37,7 @@ from attrs import define, field, frozen
 
 from . import metrics
 from .errors import ExecutionFailed, PlanningFailed
-from .execution import Contact, EpisodeResult, TeamState, TrajectoryFile
+from .execution import Contact, EpisodeResult, TeamState, TrackerCommand, TrajectoryFile
 from .formations import TEMPLATES, allowed_counts
 from .geometry import World
 from .messages import (ControlReply, ControlRequest, Keys, Membership, MissionState,
@@ -48,7 +48,8 @@ from .pipeline import Planner, PlanningResult
 from .plan import TimedPlan
 from .reference import robot_references
 from .replanning import Snapshot, Trigger, rendezvous, replanning_problems, resized_team, take_snapshot
-from .simulator import Progress, arrived, goal_slots, plan_centroid_path, plan_formation
+from .simulator import (Progress, arrived, episode_result, goal_slots, plan_centroid_path,
+                        plan_formation)
 from .transport import Transport
 
 #: A robot whose latest state is older than this (world time) is not waited for.
@@ -590,66 +591,60 @@ class Coordinator:
         admissible plan only its metrics."""
         outcome, message = self.ended
         episode = _episode_outcome(outcome)
-        t0 = self.first_t0 or 0.0
         robots = sorted({r for _, poses in self.samples for r in poses})
         if not self.samples or not robots:
             self.outcome.result = EpisodeResult(outcome=episode or "time_limit", success=False,
                                                 message=message, duration=0.0, contacts=(),
                                                 metrics={})
         else:
-            times = np.array([t for t, _ in self.samples])
+            times = np.array([t for t, _ in self.samples]) - (self.first_t0 or 0.0)
             poses = _filled(self.samples, robots)  # (T, N, 3)
-            success = outcome == "success"
-            values = self.episode_metrics(times, poses, robots, success)
-            self.outcome.result = EpisodeResult(
-                outcome=episode or "time_limit", success=success, message=message,
-                duration=float(times[-1] - t0), contacts=tuple(self.contacts), metrics=values)
+            self.outcome.result = self.episode_result(episode or "time_limit", message, times,
+                                                      poses, robots)
             if episode is not None:
-                self.outcome.trajectory = self.trajectory_file(times, poses, robots, values)
+                self.outcome.trajectory = self.trajectory_file(times, poses, robots)
         if episode is not None:
             self.emit("episode", self.outcome.result)
 
-    def trajectory_file(self, times, poses, robots, values) -> TrajectoryFile:
-        t0 = self.first_t0 or 0.0
+    def episode_result(self, outcome: str, message: str, times, poses, robots) -> EpisodeResult:
+        """The simulator's `episode_result` over every robot that was in the world, with
+        e_sim taken sample by sample against the team plan in force (its robots, its
+        nominal formation) instead of one formation for all."""
+        world = World(self.problem.workspace, tuple(self.problem.obstacles))
+        everyone = Formation.from_offsets("everyone", robots, np.zeros((len(robots), 2)))
+        executed = tuple(TrackerCommand(v=c.v, omega=c.omega, status=c.status,
+                                        solve_time=c.solve_time, iterations=c.iterations,
+                                        note=c.note) for c in self.commands if c.active)
+        result = episode_result(world, everyone, self.problem.team.robot_radius, outcome,
+                                message, times, poses, [executed], list(self.contacts))
+        values = dict(result.metrics)
+        values["e_sim"] = self.formation_error(times + (self.first_t0 or 0.0), poses[..., :2], robots)
+        values["replans"] = float(len(self.outcome.replans))
+        if self.outcome.replans:
+            values["replan_s_max"] = max(r.seconds for r in self.outcome.replans)
+        return attrs.evolve(result, metrics=values)
+
+    def formation_error(self, world_times, xy, robots) -> float:
+        """e_sim: the mean over samples of the shape error of the team plan in force."""
+        errors = []
+        starts = [p.t0 for p in self.history]
+        for k, t in enumerate(world_times):
+            plan = self.history[max(int(np.searchsorted(starts, t + 1e-9, side="right")) - 1, 0)]
+            index = [robots.index(r) for r in plan.robots]
+            errors.append(float(metrics.shape_error(xy[k, index], plan.formation.array,
+                                                    plan.formation.adjacency)))
+        return float(np.mean(errors))
+
+    def trajectory_file(self, times, poses, robots) -> TrajectoryFile:
         result = self.outcome.result
         final = self.team_plan.formation if self.team_plan is not None else self.problem.team.formation
         return TrajectoryFile(
             scenario=self.problem.name, success=result.success, outcome=result.outcome,
             dt=1.0 / self.problem.params.tracking.rate,
-            robots={r: tuple((float(t - t0), *map(float, poses[k, i])) for k, t in enumerate(times))
+            robots={r: tuple((float(t), *map(float, poses[k, i])) for k, t in enumerate(times))
                     for i, r in enumerate(robots)},
             nominal_offsets={r: tuple(map(float, final.array[j])) for j, r in enumerate(final.robot_ids)},
-            metrics=values)
-
-    def episode_metrics(self, times, poses, robots, success: bool) -> dict[str, float]:
-        """The paper's metrics; e_sim sample by sample against the team plan in force
-        (its robots, its nominal formation)."""
-        t0 = self.first_t0 or 0.0
-        xy = poses[..., :2]
-        values = metrics.episode_metrics(times - t0, xy, nominal=np.zeros((len(robots), 2)),
-                                         adjacency=np.zeros((len(robots),) * 2, dtype=bool),
-                                         success=success, contacts=len(self.contacts))
-        errors = []
-        starts = [p.t0 for p in self.history]
-        for k, t in enumerate(times):
-            plan = self.history[max(int(np.searchsorted(starts, t + 1e-9, side="right")) - 1, 0)]
-            index = [robots.index(r) for r in plan.robots]
-            errors.append(float(metrics.shape_error(xy[k, index], plan.formation.array,
-                                                    plan.formation.adjacency)))
-        values["e_sim"] = float(np.mean(errors))
-        radius = self.problem.team.robot_radius
-        world = World(self.problem.workspace, tuple(self.problem.obstacles))
-        values["min_clearance"] = metrics.min_clearance(world, xy, radius)
-        if len(robots) > 1:
-            values["min_separation"] = metrics.min_separation(xy, radius)
-        active = [c for c in self.commands if c.active]
-        values.update(metrics.solve_time_stats(np.array([c.solve_time for c in active])))
-        values["fallbacks"] = float(sum(c.status != "ok" for c in active))
-        values["robot_steps"] = float(len(active))
-        values["replans"] = float(len(self.outcome.replans))
-        if self.outcome.replans:
-            values["replan_s_max"] = max(r.seconds for r in self.outcome.replans)
-        return values
+            metrics=dict(result.metrics))
 
 
 def _episode_outcome(outcome: str) -> str | None:

@@ -6,7 +6,9 @@ The world runs lock-step, so where a trigger lands is set by simulated time: a t
 waits for a world time in open space, pauses the world process (SIGSTOP), causes the
 trigger, waits for the coordinator's `trigger` event on eflux/<team>/events, and lets
 the world go on (SIGCONT). Recorded trajectories are checked independently (shapely
-bodies, numpy metrics written here, not eflux_core's) as the `eflux run` tests do.
+bodies, numpy metrics written here, not eflux_core's): the launch test with the very
+check of `eflux run`'s tests, the replanning tests with one that allows for a team that
+changes on the way.
 """
 
 from __future__ import annotations
@@ -26,6 +28,7 @@ from shapely.geometry import Point as ShapelyPoint
 from shapely.geometry import Polygon
 
 from conftest import REPO, free_port, run_eflux
+from test_run_command import check_against_recomputation
 from eflux_core import scenario
 from eflux_core.messages import Keys, PlanMessage, RobotCommand, RobotState
 from eflux_core.transport import NetworkOptions, open_transport
@@ -287,13 +290,8 @@ def test_launch_runs_the_team_as_processes_to_the_goal(tmp_path):
     for rid in ROBOTS:
         assert "following plan 1" in (tmp_path / "logs" / f"tracker-{rid}.log").read_text()
     data = json.loads(trajectory.read_text())
-    problem = scenario.load("corridor-1.2-square")
-    assert data["success"] and data["outcome"] == "success" and data["dt"] == pytest.approx(0.1)
-    check_trajectories(data, problem, final_team=ROBOTS)
-    xy = np.stack([np.array(data["robots"][k])[:, 1:3] for k in ROBOTS], axis=1)
-    nominal = np.array([data["nominal_offsets"][k] for k in ROBOTS])
-    e_sim = np.mean([np.sum((laplacian(p) - laplacian(nominal)) ** 2) for p in xy])
-    assert data["metrics"]["e_sim"] == pytest.approx(e_sim, rel=1e-6)
+    check_against_recomputation("corridor-1.2-square", data)  # the check of `eflux run`
+    check_trajectories(data, scenario.load("corridor-1.2-square"), final_team=ROBOTS)
     run = read(recording)
     assert run.complete and run.eflux["command"] == "coordinator"
     (plan,) = plans(run)
