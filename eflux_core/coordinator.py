@@ -185,12 +185,12 @@ class Coordinator:
         self.start()
         self.set_mode("waiting")
         self.wait_for_team()
-        first = self.plan(self.problem)
+        problem = self.from_where_they_stand()
+        first = self.plan(problem)
         self.outcome = Outcome(first=first)
         if not first.admissible or first.timed is None:
             return self.outcome
-        self.publish("team", self.problem, first.timed, self.problem.team.robot_ids, None,
-                     first.path)
+        self.publish("team", problem, first.timed, problem.team.robot_ids, None, first.path)
         for robot in sorted(self.alive - set(self.problem.team.robot_ids)):
             self.triggers.append((Trigger("robot_joined", robot=robot), None))
         while self.ended is None:
@@ -234,6 +234,22 @@ class Coordinator:
                     f"({self.transport.options.describe()}).")
             self.pump(0.1)
         raise KeyboardInterrupt
+
+    def from_where_they_stand(self) -> Problem:
+        """The scenario, or, when the robots (real ones, say) are not in the start
+        formation, the scenario from where they stand: the plan must start there."""
+        problem = self.problem
+        team = problem.team.robot_ids
+        here = np.array([self.states[r].pose[:2] for r in team])
+        if np.abs(here - problem.start_positions()).max() <= problem.params.sim.slot_tolerance:
+            return problem
+        headings = [self.states[r].pose[2] for r in team]
+        heading = math.atan2(np.mean(np.sin(headings)), np.mean(np.cos(headings)))
+        self.line(f"coordinator: the robots are not in the start formation of {problem.name}; "
+                  f"planning from where they stand")
+        task = Task(start=tuple(here.mean(axis=0)), goal=problem.task.goal, heading=heading,
+                    positions={r: tuple(p) for r, p in zip(team, here)})
+        return attrs.evolve(problem, task=task)
 
     def plan(self, problem: Problem, path: CentroidPath | None = None) -> PlanningResult:
         return Planner(problem, self.stages, self.bus, options=self.planner_options,

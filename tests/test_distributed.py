@@ -74,7 +74,8 @@ class Team:
     the test's own that watches world time and the coordinator's events."""
 
     def __init__(self, tmp_path: Path, scenario_file: Path, *, team: str = "test",
-                 sim_args=(), coordinator_args=(), robots=ROBOTS, configs: dict | None = None) -> None:
+                 sim_args=(), coordinator_args=(), robots=ROBOTS, configs: dict | None = None,
+                 world_file: Path | None = None) -> None:
         self.tmp = tmp_path
         self.team = team
         self.keys = Keys(team)
@@ -90,7 +91,8 @@ class Team:
             *self._config("coordinator"), *coordinator_args,
             log=tmp_path / "coordinator.log", stdout=subprocess.PIPE)
         self._wait_listening()
-        self.sim = eflux_process("sim", scenario_file, "--team", team, "--connect", self.endpoint,
+        self.sim = eflux_process("sim", world_file or scenario_file, "--team", team,
+                                 "--connect", self.endpoint,
                                  *self._config("sim"), *sim_args, log=tmp_path / "sim.log")
         for rid in robots:
             self.start_tracker(rid)
@@ -366,6 +368,20 @@ def test_a_killed_tracker_leaves_a_three_robot_team_that_replans_and_arrives(tea
     check_trajectories(data, problem, final_team=("r1", "r3", "r4"),
                        stopped={"r2": (snapshot.payload.t, snapshot.payload.poses["r2"][:2])})
     assert run.last("run_finished").payload.outcome == "success"
+
+
+def test_robots_away_from_the_start_get_a_first_plan_from_where_they_stand(team_of, open_room,
+                                                                          write_scenario):
+    elsewhere = write_scenario(OPEN_ROOM.replace("start = [2.5, 4.0]", "start = [4.0, 3.0]"),
+                               "elsewhere.toml")
+    team = team_of(open_room, world_file=elsewhere)
+    code, out = team.finish()
+    assert code == 0, out + team.log()
+    assert "planning from where they stand" in team.log()
+    plan = plans(read(team.recording))[0]
+    assert np.allclose(plan.timed.plan.array[0], scenario.load(elsewhere).start_positions())
+    check_trajectories(json.loads(team.trajectory.read_text()), scenario.load(open_room),
+                       final_team=ROBOTS)
 
 
 def test_a_hung_tracker_is_dropped_after_its_lease(team_of, open_room):
