@@ -75,7 +75,9 @@ class Snapshot:
 def take_snapshot(trigger: Trigger, t: float, poses: Mapping[str, Sequence[float]],
                   path: CentroidPath, timed: TimedPlan) -> Snapshot:
     plan = timed.plan
-    team_ids = [r for r in plan.robots if r in poses]
+    gone = trigger.robot if trigger.kind == "robot_failed" else None
+    # γ_rem starts where the robots that carry on are, not where the failed one stopped
+    team_ids = [r for r in plan.robots if r in poses and r != gone]
     centroid = np.mean([poses[r][:2] for r in team_ids], axis=0)
     progress = float(path.project(centroid))
     times = timed.plan.times if timed.plan.times is not None else np.zeros(len(plan.stations))
