@@ -92,3 +92,15 @@ def test_a_joining_robot_gets_a_slot_and_a_rendezvous_behind_the_team(executed):
     moved = take_snapshot(Trigger("robot_joined", robot="r5"), 3.0, poses, result.path, result.timed)
     candidate, _, replanned = replan(problem, moved)
     assert candidate.team.robot_ids == ("r1", "r2", "r3", "r4", "r5") and replanned.admissible
+
+
+def test_survivors_that_drove_on_past_the_failed_robot_replan_from_where_they_are(executed):
+    problem, result, poses_at = executed
+    poses = dict(poses_at(5.0))
+    behind = poses_at(2.0)["r2"]
+    poses["r2"] = behind  # r2 died 3 s ago; the others kept going
+    snapshot = take_snapshot(Trigger("robot_failed", robot="r2"), 5.0, poses, result.path, result.timed)
+    survivors = np.mean([poses[r][:2] for r in ("r1", "r3", "r4")], axis=0)
+    assert np.allclose(snapshot.remaining_path.array[0], result.path.at(result.path.project(survivors)))
+    _, _, replanned = replan(problem, snapshot)
+    assert replanned.admissible
