@@ -267,15 +267,14 @@ class World:
     # ---- rays ---------------------------------------------------------------------------
 
     def line_hits(self, points: np.ndarray, directions: np.ndarray, max_range: float
-                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+                  ) -> tuple[np.ndarray, np.ndarray]:
         """For each point (M, 2) and each line direction (L, 2) through it: the first-hit
-        distance forward and backward (M, L), capped at max_range, and the owner index of
-        what was hit (-1 for nothing within range)."""
+        distance forward and backward (M, L), capped at max_range. (`ray_pairs` does the
+        same for one direction per point; this one shares each direction's work.)"""
         p = np.asarray(points, dtype=float).reshape(-1, 2)
         u = np.asarray(directions, dtype=float).reshape(-1, 2)
         shape = (len(p), len(u))
         forward, backward = np.full(shape, float(max_range)), np.full(shape, float(max_range))
-        hit_f, hit_b = np.full(shape, -1), np.full(shape, -1)
         sources = [(k, poly.a, poly.b) for k, poly in enumerate(self.polygons)]
         sources.append((self.boundary_index, self.boundary_a, self.boundary_b))
         near_obstacle = self._center_bound(p) < max_range if self.polygons else None
@@ -285,13 +284,9 @@ class World:
             if not rows.size:
                 continue
             tf, tb = _line_edge_hits(p[rows], u, ea, eb)
-            closer_f = tf < forward[rows]
-            closer_b = tb < backward[rows]
-            forward[rows] = np.where(closer_f, tf, forward[rows])
-            backward[rows] = np.where(closer_b, tb, backward[rows])
-            hit_f[rows] = np.where(closer_f, owner, hit_f[rows])
-            hit_b[rows] = np.where(closer_b, owner, hit_b[rows])
-        return forward, backward, hit_f, hit_b
+            forward[rows] = np.minimum(forward[rows], tf)
+            backward[rows] = np.minimum(backward[rows], tb)
+        return forward, backward
 
     def ray_pairs(self, points: np.ndarray, directions: np.ndarray, max_range: float
                   ) -> tuple[np.ndarray, np.ndarray]:

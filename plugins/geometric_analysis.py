@@ -89,7 +89,7 @@ def ray_directions(pairs: int) -> np.ndarray:
 
 def corridor_widths(world: World, points: np.ndarray, pairs: int, ray_range: float) -> np.ndarray:
     """w_m: the minimum over opposing ray pairs of the summed first-hit distances."""
-    forward, backward, _, _ = world.line_hits(points, ray_directions(pairs), ray_range)
+    forward, backward = world.line_hits(points, ray_directions(pairs), ray_range)
     return (forward + backward).min(axis=1)
 
 
