@@ -21,6 +21,8 @@ CHANNEL_TOLERANCE = 0.05  # m: a subgroup's channel must match one of B's within
 
 
 def num(x: float, digits: int = 3) -> str:
+    """The one way a number is written into a message or a prompt (the LLM stages quote
+    these checks' problems back to the model, so both must write numbers alike)."""
     text = f"{float(x):.{digits}f}".rstrip("0").rstrip(".")
     return "0" if text in ("-0", "") else text
 

@@ -49,7 +49,7 @@ from eflux_core.plan import Station, WaypointPlan
 from eflux_core.regions import EnvironmentRecords, NarrowRegion
 from eflux_core.scene import RegionContext, SceneContext, severity_of
 from eflux_core.stages import SceneRequest, StageContext, StrategyRequest, WaypointRequest
-from eflux_core.strategy_checks import check_strategy
+from eflux_core.strategy_checks import check_strategy, num
 from eflux_core.strategy import Adaptation, AdaptationStrategy
 from eflux_core.verdict import Violation
 
@@ -103,12 +103,6 @@ def preflight(problem: Problem, options: Mapping[str, Any]) -> None:
 
 
 # ---- numbers and text of the grounding ----------------------------------------------------------
-
-
-def num(x: float, digits: int = 3) -> str:
-    """The one way a number is written into a prompt."""
-    text = f"{float(x):.{digits}f}".rstrip("0").rstrip(".")
-    return "0" if text in ("-0", "") else text
 
 
 def pt(p: Sequence[float]) -> str:
