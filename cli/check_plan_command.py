@@ -47,7 +47,7 @@ def run(args) -> int:
     from eflux_core.codec import to_data
     from eflux_core.events import EventBus
     from eflux_core.pipeline import Planner
-    from eflux_core.session import merge_choices
+    from eflux_core.session import merge_choices, project_choices
     from eflux_core.stages import PathQuery
 
     problem = common.load_problem(args)
@@ -55,7 +55,8 @@ def run(args) -> int:
     if data.get("scenario") not in (None, problem.name):
         common.err(f"eflux: note: the plan was made for scenario {data['scenario']!r}, "
                    f"checking it against {problem.name!r}")
-    stages = args.registry.select(merge_choices(problem, common.parse_uses(args)))
+    stages = args.registry.select(merge_choices(problem, common.parse_uses(args),
+                                                project_choices()))
     planner = Planner(problem, stages, EventBus(lambda event: None))
     path = planner.call("path", PathQuery.for_centroid(problem))
     validator = planner.call("validation", problem, path)
