@@ -11,6 +11,9 @@
     synchronized trajectories                              time parameterization
     one MPC per robot                                      tracking
 
+    navigation: the whole of the above, or a baseline in its place (VRB, SF, DEFORM),
+    from a problem to an executed episode; what `eflux bench` compares
+
 Every stage is a *registration* hook: a plugin calls ``register(id, implementation)``
 for each implementation it provides, and configuration (`--use stage=id`, a scenario's
 `[plugins]` table, or the project's `eflux.toml`) picks exactly one id per stage. Which
@@ -236,6 +239,30 @@ def eflux_register_trackers(register: Register) -> None:
 
 
 # --------------------------------------------------------------------------------------
+# Navigation: a complete method, from the problem to an executed episode
+# --------------------------------------------------------------------------------------
+
+
+@hookspec
+def eflux_register_navigators(register: Register) -> None:
+    """Register navigators (stage ``navigation``): complete formation-navigation methods,
+    EFLUX itself (id ``eflux``: Algorithm 1, timing and tracking over the selected stages)
+    or a baseline that replaces it.
+
+    Called once when the registry is built.
+
+    :param register: ``register(id, navigator, description="")``. A navigator is called
+        once per episode as ``navigator(problem: Problem, ctx: NavigationContext) ->
+        NavigationOutcome``. It plans (or not) and executes on the simulator of
+        ``ctx.simulate``, so every method meets the same robot limits, contact and deadlock
+        judgements; it may use the other selected stages through ``ctx.stages``. A method
+        that finds no plan returns an outcome ``no_plan``; it does not raise.
+
+    Every plugin's registrations are collected; the result of the hook is ignored.
+    """
+
+
+# --------------------------------------------------------------------------------------
 # Observers and the command line
 # --------------------------------------------------------------------------------------
 
@@ -282,4 +309,5 @@ REGISTRATION_HOOKS: dict[str, str] = {
     "refine": "eflux_register_refiners",
     "timing": "eflux_register_time_parameterizers",
     "tracking": "eflux_register_trackers",
+    "navigation": "eflux_register_navigators",
 }

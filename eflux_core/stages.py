@@ -26,7 +26,7 @@ if TYPE_CHECKING:
 #: The stages in the order the pipeline runs them (Algorithm 1, then execution).
 STAGES: tuple[str, ...] = (
     "path", "analysis", "validation", "scene", "strategy", "waypoints", "refine", "timing",
-    "tracking",
+    "tracking", "navigation",
 )
 
 #: The embedded default: everything offline, with the deterministic reasoner.
@@ -40,6 +40,7 @@ DEFAULT_IDS: dict[str, str] = {
     "refine": "casadi",
     "timing": "synchronized",
     "tracking": "mpc",
+    "navigation": "eflux",
 }
 
 #: The stages an LLM can fill (`--llm anthropic` selects it for all three).

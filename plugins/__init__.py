@@ -18,4 +18,5 @@ BUILTIN_PLUGINS: tuple[str, ...] = (
     "eflux_plugins.mpc_tracker",
     "eflux_plugins.anthropic_llm",
     "eflux_plugins.recorded",
+    "eflux_plugins.eflux_navigator",
 )

@@ -1,0 +1,47 @@
+"""Navigator `eflux`: the paper's method as one navigation stage.
+
+Algorithm 1 over the selected stages (`Planner`), the selected time parameterization,
+then one tracker per robot (the selected tracking stage) on the shared simulator. This
+is what `eflux run` does, packaged so that `eflux bench` can set it beside the baselines.
+"""
+
+from __future__ import annotations
+
+from eflux_core import __version__
+from eflux_core.errors import PlanningFailed
+from eflux_core.hookspecs import hookimpl
+from eflux_core.navigation import NavigationContext, NavigationOutcome
+
+PLUGIN_ID = "eflux"
+
+
+@hookimpl
+def eflux_register_navigators(register) -> None:
+    register(PLUGIN_ID, navigate_with_eflux,
+             description="EFLUX: Algorithm 1 over the selected stages, then one tracker per robot")
+
+
+def navigate_with_eflux(problem, ctx: NavigationContext) -> NavigationOutcome:
+    from eflux_core.pipeline import Planner
+
+    planner = Planner(problem, ctx.stages, ctx.bus, options=ctx.all_options,
+                      on_progress=ctx.on_progress)
+    try:
+        result = planner.run()
+    except PlanningFailed as exc:  # no path, or a stage that gave up
+        return NavigationOutcome.no_plan(PLUGIN_ID, exc.message, planner.result.metrics())
+    if not result.admissible or result.timed is None:
+        from eflux_core.verdict import Verdict
+
+        verdict: Verdict | None = result.final.verdict if result.final else None
+        blocking = verdict.blocking if verdict is not None else 0
+        return NavigationOutcome.no_plan(
+            PLUGIN_ID, f"no admissible plan in {result.attempts} attempt(s); the best candidate "
+                       f"has {blocking} blocking violation(s)", result.metrics())
+    trajectory = ctx.bus.last("trajectory")
+    parents = (trajectory.seq,) if trajectory is not None else ()
+    episode = ctx.simulate(result.timed, parents=parents)
+    return NavigationOutcome.from_episode(PLUGIN_ID, episode.result, result.metrics())
+
+
+navigate_with_eflux.version = __version__
