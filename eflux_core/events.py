@@ -2,18 +2,29 @@
 
 A run is a sequence of events numbered from 0. Each names the stage and plugin that
 produced it and the events it was derived from, so the chain B -> C -> A -> Π -> v can
-be followed in a recording. Observers (the MCAP recorder, the terminal reporter, the
+be followed in a recording.
+
+Tamper evidence: every event carries the SHA-256 of its payload (canonical JSON), the
+digests of the events it was derived from, and the digest of the event before it; its
+own digest covers all of that and the rest of the envelope. An edited payload, a
+removed event or a reordered chain therefore no longer verifies (`eflux audit`). The
+chain proves integrity against edits, not authorship: whoever rewrites a recording can
+recompute every digest after the edit, which is why `eflux plan` and `eflux run` print
+the head digest (the last event's), to be kept or published elsewhere. Observers (the MCAP recorder, the terminal reporter, the
 Zenoh publisher) receive every event through the `eflux_event` hook; stage plugins only
 return values or call `StageContext.emit`, and never do I/O themselves.
 """
 
 from __future__ import annotations
 
+import hashlib
+import json
 import threading
 import time
 import uuid
 from typing import Any, Callable
 
+import attrs
 from attrs import field, frozen
 
 from . import __version__
@@ -52,6 +63,10 @@ class Event:
     time: float = field(metadata={"doc": "wall-clock time, seconds since the Unix epoch", "unit": "s"})
     derived_from: tuple[int, ...] = field(converter=tuple, metadata={"doc": "seq of the events it was computed from"})
     payload: Any
+    payload_hash: str = field(default="", metadata={"doc": "SHA-256 of the payload's canonical JSON (sorted keys, no spaces)"})
+    parent_hashes: tuple[str, ...] = field(default=(), converter=tuple, metadata={"doc": "digests of the events in derived_from, in the same order"})
+    prev_hash: str = field(default="", metadata={"doc": "digest of the event with seq - 1 (empty for seq 0)"})
+    digest: str = field(default="", metadata={"doc": "SHA-256 over the envelope: every field above but the payload itself, which payload_hash stands for"})
 
     @property
     def channel(self) -> str:
@@ -154,6 +169,33 @@ def event_schema(kind: EventKind) -> dict:
             "$defs": dict(sorted(builder.defs.items()))}
 
 
+# ---- the hash chain ----------------------------------------------------------------------
+
+#: envelope fields the digest covers, in this order
+DIGEST_FIELDS: tuple[str, ...] = ("run_id", "seq", "kind", "stage", "plugin", "plugin_version",
+                                  "time", "derived_from", "payload_hash", "parent_hashes",
+                                  "prev_hash")
+
+
+def canonical_json(data: Any) -> bytes:
+    """The one byte form data is hashed in: sorted keys, no spaces, UTF-8."""
+    return json.dumps(data, sort_keys=True, separators=(",", ":"), ensure_ascii=False).encode()
+
+
+def payload_hash_of(data: Any) -> str:
+    """SHA-256 of a payload's JSON data (as written to a recording)."""
+    return hashlib.sha256(canonical_json(data)).hexdigest()
+
+
+def envelope_digest(envelope: Any) -> str:
+    """The digest of an event from its envelope fields (an Event or its JSON data)."""
+    get = envelope.get if isinstance(envelope, dict) else lambda k: getattr(envelope, k)
+    fields = {k: get(k) for k in DIGEST_FIELDS}
+    fields["derived_from"] = list(fields["derived_from"])
+    fields["parent_hashes"] = list(fields["parent_hashes"])
+    return hashlib.sha256(canonical_json(fields)).hexdigest()
+
+
 def new_run_id() -> str:
     return time.strftime("%Y%m%dT%H%M%S") + "-" + uuid.uuid4().hex[:8]
 
@@ -174,11 +216,22 @@ class EventBus:
         if not isinstance(payload, spec.payload):
             raise TypeError(f"a {kind} event carries {spec.payload.__name__}, "
                             f"not {type(payload).__name__}")
+        from .codec import to_data
+
+        payload_hash = payload_hash_of(to_data(payload))
         with self._lock:
+            parents = tuple(derived_from)
+            unknown = [p for p in parents if not 0 <= p < self._seq]
+            if unknown:
+                raise ValueError(f"a {kind} event cannot derive from events {unknown} that do not "
+                                 f"precede it")
             event = Event(run_id=self.run_id, seq=self._seq, kind=kind,
                           stage=stage or spec.stage, plugin=plugin,
                           plugin_version=plugin_version, time=time.time(),
-                          derived_from=tuple(derived_from), payload=payload)
+                          derived_from=parents, payload=payload, payload_hash=payload_hash,
+                          parent_hashes=tuple(self.events[p].digest for p in parents),
+                          prev_hash=self.events[-1].digest if self.events else "")
+            event = attrs.evolve(event, digest=envelope_digest(event))
             self._seq += 1
             self.events.append(event)
             self._notify(event)
@@ -205,6 +258,8 @@ def event_from_data(data: dict) -> Event:
 
     kind = event_kind(data["kind"])
     payload = from_data(kind.payload, data["payload"])
+    chain = {k: data[k] for k in ("payload_hash", "parent_hashes", "prev_hash", "digest")
+             if k in data}  # recordings of eflux before the hash chain have none
     return Event(**{**{k: data[k] for k in ("run_id", "seq", "kind", "stage", "plugin",
                                             "plugin_version", "time")},
-                    "derived_from": tuple(data["derived_from"]), "payload": payload})
+                    "derived_from": tuple(data["derived_from"]), "payload": payload, **chain})
