@@ -71,7 +71,11 @@ def load_problem(args: argparse.Namespace):
     """The scenario with the command line's parameter overrides applied."""
     from eflux_core import scenario
 
-    problem = scenario.load(args.scenario)
+    return apply_planning_overrides(scenario.load(args.scenario), args)
+
+
+def apply_planning_overrides(problem, args: argparse.Namespace):
+    """--seed, --attempts and --no-refine applied to a problem's Θ."""
     params = problem.params
     if getattr(args, "seed", None) is not None:
         if args.seed < 0:

@@ -21,6 +21,7 @@ from . import (check_plan_command, inspect_command, plan_command, plugins_comman
 from . import render_command, run_command
 from . import (control_command, coordinator_command, launch_command, sim_command,
                tracker_command)
+from . import audit_command, replay_command
 
 DESCRIPTION = """\
 EFLUX plans and executes elastic multi-robot formation navigation: a team of disk
@@ -43,6 +44,7 @@ BUILTIN_COMMANDS = (scenario_command, plugins_command, plan_command, check_plan_
                     inspect_command, run_command, render_command)
 BUILTIN_COMMANDS += (coordinator_command, tracker_command, sim_command, launch_command,
                      control_command)
+BUILTIN_COMMANDS += (replay_command, audit_command)
 
 
 def build_parser(registry=None) -> argparse.ArgumentParser:

@@ -79,13 +79,14 @@ def _builtin_kinds() -> dict[str, EventKind]:
     from .path import CentroidPath
     from .plan import TimedPlan, WaypointPlan
     from .regions import EnvironmentRecords
-    from .run import FinalPlan, RefinedPlan, RunFinished, RunStarted, StageFailure
+    from .run import FinalPlan, RefinedPlan, ReplaySource, RunFinished, RunStarted, StageFailure
     from .scene import SceneContext
     from .strategy import AdaptationStrategy
     from .verdict import Feedback, Verdict
 
     kinds = [
         EventKind("run_started", RunStarted, "run", title="Run started"),
+        EventKind("replay_source", ReplaySource, "run", title="Parent recording of a replay"),
         EventKind("path", CentroidPath, "path", title="Centroid path γ"),
         EventKind("regions", EnvironmentRecords, "analysis", title="Narrow-region records B"),
         EventKind("scene", SceneContext, "scene", title="Scene context C"),

@@ -67,6 +67,19 @@ class PlanningResult:
 
 
 @define
+class Given:
+    """Upstream results taken as they are instead of being computed: recorded events of
+    kinds path, regions, scene and strategy (`eflux replay --from`). Each is emitted again,
+    under its original plugin, derived from the event `source` (the replay_source)."""
+
+    events: Mapping[str, Event] = field(factory=dict)
+    source: int | None = None
+
+    def get(self, kind: str) -> Event | None:
+        return self.events.get(kind)
+
+
+@define
 class _Checked:
     """A candidate after ValidateAndRefine: the plan kept, its verdict, their events, and
     the blocking count of the unrefined proposal (V_1st counts that one)."""
@@ -92,13 +105,14 @@ class Planner:
     def __init__(self, problem: Problem, stages: Mapping[str, Implementation | None],
                  bus: EventBus, *, options: Mapping[str, Mapping[str, Any]] | None = None,
                  on_progress: Callable[[str, str], None] | None = None,
-                 path: CentroidPath | None = None) -> None:
+                 path: CentroidPath | None = None, given: "Given | None" = None) -> None:
         self.problem = problem
         self.stages = stages
         self.bus = bus
         self.options = options or {}
         self.on_progress = on_progress
         self.given_path = path
+        self.given = given or Given()
         self.result = PlanningResult()
 
     # ---- running one stage ------------------------------------------------------------
@@ -181,36 +195,58 @@ class Planner:
         problem, result = self.problem, self.result
 
         # line 1: (γ, B) ← EnvironmentAnalysis(I, Θ)
-        if self.given_path is None:
+        if self.given.get("path") is not None:
+            result.path, path_event = self._reuse("path")
+        elif self.given_path is None:
             self.progress("path", "planning the centroid path γ")
             result.path = self.call("path", PathQuery.for_centroid(problem))
             path_event = self.emit("path", "path", result.path)
         else:
             result.path = self.given_path
             path_event = self.bus.emit("path", result.path, stage="path", plugin="given")
-        self.progress("analysis", "measuring corridor widths and formation margins")
-        result.records = self.call("analysis", problem, result.path, parents=(path_event.seq,))
-        records_event = self.emit("analysis", "regions", result.records, (path_event.seq,))
+        if self.given.get("regions") is not None:
+            result.records, records_event = self._reuse("regions")
+        else:
+            self.progress("analysis", "measuring corridor widths and formation margins")
+            result.records = self.call("analysis", problem, result.path,
+                                       parents=(path_event.seq,))
+            records_event = self.emit("analysis", "regions", result.records, (path_event.seq,))
 
         # line 2: M ← Validator(I, Θ)
         validator: Validator = self.call("validation", problem, result.path,
                                          parents=(path_event.seq,))
 
         # lines 3-4: C ← SceneAnalysis(B, γ, O); A ← AdaptationStrategy(C, γ, F, Θ)
-        self.progress("scene", f"interpreting {len(result.records.regions)} narrow region(s)")
-        result.scene = self.call("scene", SceneRequest(problem, result.path, result.records),
-                                 parents=(records_event.seq,))
-        scene_event = self.emit("scene", "scene", result.scene, (records_event.seq,))
-        self.progress("strategy", "choosing adaptations")
-        result.strategy = self.call(
-            "strategy", StrategyRequest(problem, result.path, result.records, result.scene),
-            parents=(scene_event.seq,))
-        strategy_event = self.emit("strategy", "strategy", result.strategy,
-                                   (records_event.seq, scene_event.seq))
+        if self.given.get("scene") is not None:
+            result.scene, scene_event = self._reuse("scene")
+        else:
+            self.progress("scene", f"interpreting {len(result.records.regions)} narrow region(s)")
+            result.scene = self.call("scene", SceneRequest(problem, result.path, result.records),
+                                     parents=(records_event.seq,))
+            scene_event = self.emit("scene", "scene", result.scene, (records_event.seq,))
+        if self.given.get("strategy") is not None:
+            result.strategy, strategy_event = self._reuse("strategy")
+        else:
+            self.progress("strategy", "choosing adaptations")
+            result.strategy = self.call(
+                "strategy", StrategyRequest(problem, result.path, result.records, result.scene),
+                parents=(scene_event.seq,))
+            strategy_event = self.emit("strategy", "strategy", result.strategy,
+                                       (records_event.seq, scene_event.seq))
 
         self._attempts(validator, (records_event.seq, scene_event.seq, strategy_event.seq))
         if result.admissible:
             self._time_parameterize()
+
+    def _reuse(self, kind: str) -> tuple[Any, Event]:
+        """A given upstream result, emitted again under the plugin that produced it."""
+        recorded = self.given.get(kind)
+        source = () if self.given.source is None else (self.given.source,)
+        self.progress(recorded.stage, f"reusing the recorded {kind} (event {recorded.seq})")
+        event = self.bus.emit(kind, recorded.payload, stage=recorded.stage,
+                              plugin=recorded.plugin, plugin_version=recorded.plugin_version,
+                              derived_from=source)
+        return recorded.payload, event
 
     def _attempts(self, validator: Validator, context_events: tuple[int, ...]) -> None:
         problem, result = self.problem, self.result

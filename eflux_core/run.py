@@ -43,6 +43,34 @@ class RunStarted:
 
 
 @frozen
+class ReusedEvent:
+    """An event of the parent recording that a replay took instead of recomputing it."""
+
+    seq: int = field(metadata={"doc": "its seq in the parent recording"})
+    kind: str
+    digest: str = field(metadata={"doc": "its digest there, so an audit can match it"})
+
+
+@frozen
+class ReplaySource:
+    """Emitted right after run_started by `eflux replay --from`: the recording this run
+    continues from, the stage it re-runs from, and the parent's events it reused (each
+    emitted again in this run, derived from this event)."""
+
+    parent: str = field(metadata={"doc": "path of the parent recording as given"})
+    parent_run_id: str
+    parent_head: str = field(metadata={"doc": "digest of the parent's last event"})
+    from_stage: str
+    reused: tuple[ReusedEvent, ...] = field(converter=tuple)
+    changed: dict[str, str] = field(metadata={"doc": "stage -> id where this run differs from the parent's choice"})
+
+    def summary(self) -> str:
+        changed = ", ".join(f"{s}={i}" for s, i in self.changed.items()) or "no stage changed"
+        return (f"replay of {self.parent} (run {self.parent_run_id}) from {self.from_stage}: "
+                f"reusing {len(self.reused)} event(s); {changed}")
+
+
+@frozen
 class StageFailure:
     """A stage that could not produce its result."""
 

@@ -8,6 +8,11 @@ stages stay pure: the command line reads the file (`eflux plan --replay RUN.mcap
 passes the Recording as the plugin's option `recording`. A replay that needs an answer
 the recording does not hold (an attempt the recorded run never made, a region it never
 saw) fails cleanly; nothing is asked of any model.
+
+Each replayed stage emits the recorded exchanges it answers from again, so the new
+recording holds the same exchanges as the old one. Stage III also replays a run that used
+no LLM: attempt k then takes the recorded candidate Π_k (`eflux replay --from validation`
+re-validates and refines the recorded candidates with the current code).
 """
 
 from __future__ import annotations
@@ -57,6 +62,27 @@ def final_exchanges(recording, stage: str) -> list:
             if e.payload.stage == stage and e.payload.final]
 
 
+def exchanges_of(recording, stage: str, attempt: int | None = None) -> list:
+    return [e.payload for e in recording.of_kind("llm_exchange")
+            if e.payload.stage == stage and (attempt is None or e.payload.attempt == attempt)]
+
+
+def _emit_exchanges(ctx: StageContext, exchanges) -> None:
+    for exchange in exchanges:
+        ctx.emit("llm_exchange", exchange)
+
+
+def recorded_candidates(recording) -> dict[int, Any]:
+    """Attempt k -> the k-th recorded candidate of the first planning round."""
+    candidates: dict[int, Any] = {}
+    for event in recording.events:
+        if event.kind == "plan":
+            break
+        if event.kind == "candidate":
+            candidates[len(candidates) + 1] = event.payload
+    return candidates
+
+
 def _recorded_regions(recording) -> int | None:
     event = recording.last("regions")
     return None if event is None else len(event.payload.regions)
@@ -66,6 +92,8 @@ def _preflight_for(stage: str, may_be_silent: bool):
     def check(problem, options: Mapping[str, Any]) -> None:
         recording = recording_of(options)
         if final_exchanges(recording, stage):
+            return
+        if stage == "waypoints" and recorded_candidates(recording):
             return
         regions = _recorded_regions(recording)
         if may_be_silent and regions == 0:
@@ -106,6 +134,7 @@ def replay_scene(request: SceneRequest, ctx: StageContext) -> SceneContext:
             contexts.append(from_data(RegionContext, answers[region.id]))
         except Exception as exc:
             raise _unreadable(recording, f"Stage I answer for {region.id}", exc) from None
+    _emit_exchanges(ctx, exchanges_of(recording, "scene"))
     ctx.progress(f"replayed {len(contexts)} region context(s) from {recording.path}")
     return SceneContext(regions=contexts, overview=scene_overview(request.path, contexts))
 
@@ -126,6 +155,7 @@ def replay_strategy(request: StrategyRequest, ctx: StageContext) -> AdaptationSt
         strategy = from_data(AdaptationStrategy, answers[-1].parsed)
     except Exception as exc:
         raise _unreadable(recording, "Stage II answer", exc) from None
+    _emit_exchanges(ctx, exchanges_of(recording, "strategy"))
     ctx.progress(f"replayed the strategy from {recording.path}")
     return strategy
 
@@ -136,6 +166,8 @@ replay_strategy.preflight = _preflight_for("strategy", may_be_silent=True)
 def replay_waypoints(request: WaypointRequest, ctx: StageContext) -> WaypointPlan:
     recording = recording_of(ctx.options)
     answers = {e.attempt: e.parsed for e in final_exchanges(recording, "waypoints")}
+    if not answers:
+        return _replay_candidate(recording, request, ctx)
     if request.attempt not in answers:
         made = sorted(answers)
         span = f"attempts {made[0]} to {made[-1]}" if len(made) > 1 else f"attempt {made[0]}"
@@ -148,8 +180,21 @@ def replay_waypoints(request: WaypointRequest, ctx: StageContext) -> WaypointPla
         plan = from_data(WaypointPlan, answers[request.attempt])
     except Exception as exc:
         raise _unreadable(recording, f"Stage III answer of attempt {request.attempt}", exc) from None
+    _emit_exchanges(ctx, exchanges_of(recording, "waypoints", request.attempt))
     ctx.progress(f"replayed attempt {request.attempt} from {recording.path}")
     return plan
+
+
+def _replay_candidate(recording, request: WaypointRequest, ctx: StageContext) -> WaypointPlan:
+    candidates = recorded_candidates(recording)
+    if request.attempt not in candidates:
+        raise PlanningFailed(
+            f"the replay of {recording.path} ran out of recorded candidates: attempt "
+            f"{request.attempt} is needed, but the recorded run made {len(candidates)}. The "
+            f"candidates fare differently now (a changed validator or refiner); replay from "
+            f"waypoints with a generator (--from waypoints) to go further.")
+    ctx.progress(f"replayed the candidate of attempt {request.attempt} from {recording.path}")
+    return candidates[request.attempt]
 
 
 replay_waypoints.preflight = _preflight_for("waypoints", may_be_silent=False)

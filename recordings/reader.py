@@ -11,10 +11,10 @@ import json
 from pathlib import Path
 from typing import Any
 
-from attrs import frozen
+from attrs import field, frozen
 
 from eflux_core.errors import RecordingError
-from eflux_core.events import Event, event_from_data
+from eflux_core.events import Event, event_from_data, payload_hash_of
 
 
 @frozen
@@ -34,6 +34,10 @@ class Recording:
     complete: bool
     damage: str  # what stopped the reading early, if anything
     undecodable: int  # event messages that could not be decoded
+    #: seq -> SHA-256 of the payload exactly as stored, for the audit's hash chain check
+    stored_payload_hashes: dict[int, str] = field(factory=dict)
+    #: the seq of every event message in the order the file holds them
+    file_order: tuple[int, ...] = field(default=(), converter=tuple)
 
     @property
     def eflux(self) -> dict[str, str]:
@@ -61,6 +65,8 @@ def read(path: str | Path) -> Recording:
     channels: dict[int, tuple[str, str]] = {}
     metadata: dict[str, dict[str, str]] = {}
     events: list[Event] = []
+    stored_hashes: dict[int, str] = {}
+    file_order: list[int] = []
     other: list[RawMessage] = []
     complete, data_end, damage, undecodable, records = False, False, "", 0, 0
     with handle:
@@ -82,9 +88,13 @@ def read(path: str | Path) -> Recording:
                         continue
                     if schema.startswith("eflux."):
                         try:
-                            events.append(event_from_data(data))
+                            event = event_from_data(data)
                         except Exception:
                             undecodable += 1
+                            continue
+                        events.append(event)
+                        file_order.append(event.seq)
+                        stored_hashes[event.seq] = payload_hash_of(data.get("payload"))
                     else:
                         other.append(RawMessage(topic, schema, record.log_time, data))
                 elif isinstance(record, DataEnd):
@@ -107,4 +117,4 @@ def read(path: str | Path) -> Recording:
         raise RecordingError(f"{path} is an MCAP file but holds no EFLUX events or metadata.")
     events.sort(key=lambda e: e.seq)
     return Recording(str(path), metadata, tuple(events), tuple(other), complete, damage,
-                     undecodable)
+                     undecodable, stored_hashes, tuple(file_order))

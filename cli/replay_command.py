@@ -1,0 +1,159 @@
+"""`eflux replay`: the decision timeline of a recorded run, or the run again from a stage."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+
+from . import common
+
+EXAMPLES = """\
+examples:
+  eflux replay RUN.mcap                          the decision timeline, stage by stage
+  eflux replay RUN.mcap --attempt 2              only what Stage III attempt 2 did
+  eflux replay RUN.mcap --stage strategy         only Stage II (with its reasoning trace)
+  eflux replay RUN.mcap --full | less -R         LLM prompts and answers unabridged
+  eflux replay RUN.mcap --from waypoints --use waypoints=anthropic -o new.mcap
+                                                 keep the recorded C and A, ask Stage III anew
+  eflux replay RUN.mcap --from validation -o new.mcap
+                                                 validate and refine the recorded candidates
+                                                 with the current code
+
+--from STAGE takes everything upstream of STAGE from the recording and runs STAGE and
+what follows with the current code. Stages keep the recorded run's plugins unless --use
+says otherwise; stages a model answered are replayed from the recorded exchanges
+(plugin `recorded`) unless you choose a model again. The new recording names its parent
+and the events it reused (`eflux inspect NEW.mcap`, `eflux audit NEW.mcap`).
+"""
+
+#: the stages --stage accepts, in timeline order
+TIMELINE_STAGES = ("path", "analysis", "scene", "strategy", "waypoints", "validation", "refine",
+                   "planning", "timing", "tracking", "simulation")
+
+
+def add_to(subparsers) -> None:
+    from eflux_core.replay import FROM_STAGES
+
+    parser = subparsers.add_parser(
+        "replay", help="show a recorded run's decisions, or re-run it from a stage",
+        description="Without --from: the decision timeline of a recorded run, stage by stage "
+                    "and attempt by attempt: B with its figures, C, A with its reasoning trace, "
+                    "each candidate Π_k with its verdict and violations, what the refiner "
+                    "changed, the feedback H sent back, and for LLM stages the prompt, the tool "
+                    "calls with their results, the raw answer, tokens and latency. With --from: "
+                    "plan again from that stage onward, reusing the recording upstream.",
+        epilog=EXAMPLES, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("recording", metavar="RUN.mcap", type=common.Path)
+    view = parser.add_argument_group("timeline")
+    view.add_argument("--stage", action="append", metavar="STAGE", choices=TIMELINE_STAGES,
+                      help=f"only this stage (repeatable): {', '.join(TIMELINE_STAGES)}")
+    view.add_argument("--attempt", type=int, action="append", metavar="K",
+                      help="only Stage III attempt K (repeatable)")
+    view.add_argument("--json", action="store_true",
+                      help="the timeline as JSON: one entry per event, payload included")
+    view.add_argument("--full", action="store_true",
+                      help="LLM prompts and answers in full (default: the first lines)")
+    view.add_argument("--color", choices=("auto", "always", "never"), default="auto",
+                      help="colour: auto (on a terminal, unless NO_COLOR is set), always, never")
+    rerun = parser.add_argument_group("re-running from a stage")
+    rerun.add_argument("--from", dest="from_stage", choices=FROM_STAGES, metavar="STAGE",
+                       help=f"re-run from this stage onward: {', '.join(FROM_STAGES)}")
+    common.add_recording_arguments(parser)
+    rerun.add_argument("--use", action="append", default=[], metavar="STAGE=ID",
+                       help="choose a stage's implementation for the re-run (repeatable)")
+    common.add_planning_arguments(parser)
+    parser.set_defaults(func=run)
+
+
+def run(args) -> int:
+    from eflux_recordings.reader import read
+
+    recording = read(args.recording)
+    if not recording.complete:
+        common.err(f"eflux: warning: {args.recording} is incomplete ({recording.damage}); "
+                   f"using the {len(recording.events)} events up to its last flush.")
+    if args.from_stage:
+        return rerun(args, recording)
+    if args.json:
+        print(json.dumps(timeline_data(recording, args), indent=1, ensure_ascii=False))
+        return 0
+    from .timeline import Style, render
+
+    color = args.color == "always" or (args.color == "auto" and sys.stdout.isatty()
+                                       and not os.environ.get("NO_COLOR"))
+    for line in render(recording, stages=args.stage, attempts=args.attempt, full=args.full,
+                       style=Style(color)):
+        print(line)
+    return 0
+
+
+def timeline_data(recording, args) -> list[dict]:
+    from eflux_core.events import event_to_data
+
+    from .timeline import attempt_of, selected
+
+    return [{"attempt": attempt_of(e, k), **event_to_data(e)}
+            for e, k in selected(recording, args.stage, args.attempt)]
+
+
+# ---- --from ---------------------------------------------------------------------------------
+
+
+def rerun(args, recording) -> int:
+    from eflux_core.audit import recorded_problem
+    from eflux_core.errors import PlanningFailed
+    from eflux_core.events import new_run_id
+    from eflux_core.pipeline import Planner
+    from eflux_core.replay import (given_events, given_for, replay_choices, replay_source,
+                                   run_started)
+    from eflux_core.session import Run, run_metadata
+
+    from . import plan_command
+    from .reporter import TerminalReporter
+
+    started = run_started(recording)
+    problem = common.apply_planning_overrides(recorded_problem(started.payload), args)
+    given = given_events(recording, args.from_stage)
+    choices = replay_choices(recording, args.from_stage, common.parse_uses(args))
+    stages = args.registry.select(choices)
+    source = replay_source(recording, args.from_stage, given, choices)
+    run_id = new_run_id()
+    reporter = TerminalReporter(verbose=args.verbose, quiet=args.quiet)
+    observers: list = [reporter]
+    record_to = common.recording_path(args, problem)
+    if record_to is not None:
+        from eflux_recordings.foxglove import FoxgloveScene
+        from eflux_recordings.writer import McapRecorder
+
+        metadata = {**run_metadata(problem, stages, "replay", run_id),
+                    "parent_recording": source.parent, "parent_run_id": source.parent_run_id,
+                    "parent_head": source.parent_head, "from_stage": source.from_stage,
+                    "reused": json.dumps([e.seq for e in source.reused])}
+        recorder = McapRecorder(record_to, metadata)
+        observers += [recorder, FoxgloveScene(recorder)]
+    options = {"recorded": {"recording": recording}}
+    with Run(args.registry, problem, command="replay", stages=stages, observers=observers,
+             run_id=run_id) as session:
+        source_event = session.bus.emit("replay_source", source)
+        planner = Planner(problem, stages, session.bus, options=options,
+                          on_progress=reporter.progress,
+                          given=given_for(given, source_event.seq))
+        try:
+            result = planner.run()
+        except PlanningFailed:
+            if record_to is not None:
+                common.err(f"recorded to {record_to}")
+            raise
+        code = 0 if result.admissible else 1
+        message = "" if result.admissible else plan_command.no_plan_message(result)
+        session.finish("admissible" if result.admissible else "no_admissible_plan", code,
+                       message, stage_times=result.stage_times, metrics=result.metrics())
+    print(f"replayed {args.recording} from {args.from_stage}: reused "
+          f"{', '.join(f'{e.kind} ({e.seq})' for e in source.reused)}; "
+          f"{', '.join(f'{s}={i}' for s, i in source.changed.items()) or 'same plugins'}")
+    plan_command.print_summary(problem, result, record_to, args)
+    if not result.admissible:
+        common.err(f"eflux: {message}")
+    return code
