@@ -18,5 +18,6 @@ BUILTIN_PLUGINS: tuple[str, ...] = (
     "eflux_plugins.mpc_tracker",
     "eflux_plugins.anthropic_llm",
     "eflux_plugins.recorded",
+    "eflux_plugins.ablation_stages",
     "eflux_plugins.eflux_navigator",
 )
