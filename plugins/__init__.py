@@ -20,4 +20,7 @@ BUILTIN_PLUGINS: tuple[str, ...] = (
     "eflux_plugins.recorded",
     "eflux_plugins.ablation_stages",
     "eflux_plugins.eflux_navigator",
+    "eflux_plugins.vrb_navigator",
+    "eflux_plugins.sf_navigator",
+    "eflux_plugins.deform_navigator",
 )

@@ -1,0 +1,215 @@
+"""Navigator `deform`: the template-switching baseline with distributed MPC.
+
+The paper's DEFORM baseline (Li et al. 2025, its reference [li2025deform]): the team
+estimates the traversable width ahead and switches among formation templates by it, the
+nominal formation, a laterally compressed one, or a single-file line, and every robot
+tracks its slot of the current template with its own MPC (the selected tracking stage,
+default `mpc`, with its short-range avoidance of obstacles and neighbours).
+
+What a DEFORM robot knows and decides, each control step, from its own pose, its
+neighbours' broadcast positions and the map: the team centroid and its arc length on
+γ; the free width on each side of γ over the stretch the team occupies and
+`lookahead` metres beyond (vectorized ray queries of `World`); the widest template whose
+footprint, centred on γ, fits that width with the clearance r + δ and `margin` on each
+side. The template's virtual leader moves along γ at the nominal timing, slowed by
+formation feedback while robots lag (as VRB's body is). Every robot runs the same
+decision on the same broadcast positions, so all choose the same template.
+
+A switch moves every slot at once; the robots converge on the new template under their
+MPCs' own avoidance, and where converging conflicts with avoiding the walls or each
+other the team can stall: the simulator's deadlock, which the paper reports for DEFORM.
+Nothing here knows the scenario.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from attrs import field, frozen
+
+from eflux_core import __version__
+from eflux_core.baselines import (VirtualClock, arc_samples, formation_width, lateral_widths,
+                                  options_into, rigid_plan, rigid_stations, smoothed_headings,
+                                  team_positions)
+from eflux_core.errors import NoPathFound
+from eflux_core.geometry import World
+from eflux_core.hookspecs import hookimpl
+from eflux_core.navigation import NavigationContext, NavigationOutcome
+
+PLUGIN_ID = "deform"
+
+TEMPLATES = ("nominal", "compressed", "line")
+
+
+@frozen
+class DeformParams:
+    """Template switching of the DEFORM baseline (chosen by the sweep in docs/baselines.md)."""
+
+    lookahead: float = field(default=2.0, metadata={"doc": "how far beyond the team the width is estimated", "unit": "m"})
+    width_step: float = field(default=0.1, metadata={"doc": "arc-length spacing of the width samples", "unit": "m"})
+    margin: float = field(default=0.05, metadata={"doc": "room kept beyond r + δ on each side of a template", "unit": "m"})
+    compress_levels: tuple[float, ...] = field(default=(0.75, 0.5, 0.35), converter=tuple,
+                                               metadata={"doc": "lateral scale factors of the compressed template, widest first"})
+    line_spacing: float = field(default=0.6, metadata={"doc": "distance between consecutive robots of the line template", "unit": "m"})
+    feedback_gain: float = field(default=2.0, metadata={"doc": "k_F of the leader's formation feedback", "unit": "1/m^2"})
+    station_spacing: float = field(default=0.4, metadata={"doc": "arc length between the leader's stations", "unit": "m"})
+    turn_window: float = field(default=1.5, metadata={"doc": "arc length over which the leader's heading is averaged", "unit": "m"})
+
+
+@hookimpl
+def eflux_register_navigators(register) -> None:
+    register(PLUGIN_ID, navigate_with_deform,
+             description="baseline DEFORM: templates (nominal, compressed, line) switched by "
+                         "the width ahead, one MPC per robot")
+
+
+def navigate_with_deform(problem, ctx: NavigationContext) -> NavigationOutcome:
+    params = options_into(DeformParams, ctx.options)
+    try:
+        path = ctx.centroid_path()
+    except NoPathFound as exc:
+        return NavigationOutcome.no_plan(PLUGIN_ID, exc.message)
+    timed = rigid_plan(problem, path, ctx, spacing=params.station_spacing,
+                       turn_window=params.turn_window,
+                       note="DEFORM: the nominal formation along γ; templates switch online")
+    event = ctx.emit("trajectory", timed)
+    _, arcs = rigid_stations(problem, path, params.station_spacing, params.turn_window)
+    leader = Leader(path, timed.plan.times, arcs, params.turn_window)
+    templates = Templates.of(problem, params)
+    world = World(problem.workspace, tuple(problem.obstacles))
+    inner = ctx.trackers(timed.plan.robots, parents=(event.seq,))
+    trackers = {rid: DeformTracker(rid, problem, timed.plan.robots, inner[rid], leader,
+                                   templates, world, path, params)
+                for rid in timed.plan.robots}
+    episode = ctx.simulate(timed, trackers, parents=(event.seq,))
+    return NavigationOutcome.from_episode(PLUGIN_ID, episode.result, {"T_plan": path.solve_time})
+
+
+navigate_with_deform.version = __version__
+
+
+@frozen(eq=False)
+class Leader:
+    """The templates' virtual leader on γ: arc length and heading at the nominal time τ."""
+
+    path: object
+    times: np.ndarray
+    arcs: np.ndarray
+    turn_window: float
+
+    def arc(self, tau: np.ndarray) -> np.ndarray:
+        return np.interp(tau, self.times, self.arcs)
+
+    def poses(self, tau: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        s = self.arc(np.asarray(tau, dtype=float))
+        return self.path.at(s), smoothed_headings(self.path, s, self.turn_window)
+
+
+@frozen(eq=False)
+class Templates:
+    """The template family in the team's robot order: offsets (N, 2) per template, and the
+    free width (centred on γ) each needs."""
+
+    offsets: dict[str, np.ndarray]
+    widths: dict[str, float]
+    extent: float  # the longest template's length along the direction of travel
+
+    @classmethod
+    def of(cls, problem, params: DeformParams) -> "Templates":
+        nominal = problem.team.formation.array
+        clearance = problem.team.clearance + params.margin
+        separation = problem.team.separation
+        offsets = {"nominal": nominal}
+        for scale in params.compress_levels:
+            squeezed = nominal * np.array([1.0, scale])
+            if _min_pair_distance(squeezed) >= separation:
+                offsets[f"compressed-{scale:g}"] = squeezed
+        offsets["line"] = line_template(nominal, params.line_spacing)
+        widths = {name: formation_width(o, clearance) for name, o in offsets.items()}
+        extent = max(float(np.ptp(o[:, 0])) for o in offsets.values())
+        return cls(offsets=offsets, widths=widths, extent=extent)
+
+    def choose(self, width: float) -> str:
+        """The widest template that fits (the line when none does)."""
+        for name in self.offsets:
+            if self.widths[name] <= width:
+                return name
+        return "line"
+
+
+def line_template(nominal: np.ndarray, spacing: float) -> np.ndarray:
+    """Single file along the direction of travel; robots keep the order of their nominal
+    forward coordinate (the left one first on a tie), so the front stays in front."""
+    n = len(nominal)
+    order = np.lexsort((-nominal[:, 1], -nominal[:, 0]))
+    x = spacing * ((n - 1) / 2 - np.arange(n))
+    out = np.zeros_like(nominal)
+    out[order, 0] = x
+    return out
+
+
+def _min_pair_distance(offsets: np.ndarray) -> float:
+    d = np.linalg.norm(offsets[:, None] - offsets[None], axis=-1)
+    return float(np.min(d + np.where(np.eye(len(offsets), dtype=bool), np.inf, 0.0)))
+
+
+class DeformTracker:
+    """One robot: the template decision, its slot, and its own MPC."""
+
+    def __init__(self, robot_id: str, problem, robots, inner, leader: Leader,
+                 templates: Templates, world: World, path, params: DeformParams) -> None:
+        self.index = tuple(robots).index(robot_id)
+        self.inner, self.leader, self.templates = inner, leader, templates
+        self.world, self.path, self.params = world, path, params
+        self.dt = 1.0 / problem.params.tracking.rate
+        self.horizon = problem.params.tracking.horizon
+        self.clock = VirtualClock(params.feedback_gain)
+        self.template = "nominal"
+        self.switches = 0
+
+    def set_reference(self, times, positions) -> None:
+        self.inner.set_reference(times, positions)
+        self.clock = VirtualClock(self.params.feedback_gain)
+
+    def step(self, t: float, state, neighbours):
+        team = team_positions(self.index, state, neighbours)
+        tau = self.clock.tick(t)
+        chosen = self.templates.choose(self.width_ahead(team))
+        if chosen != self.template:
+            self.template, self.switches = chosen, self.switches + 1
+        slots_now = self.slots(np.array([tau]))[0]
+        rate = self.clock.feedback(float(np.sum((team - slots_now) ** 2)))
+        ahead = tau + rate * self.dt * np.arange(self.horizon + 1)
+        own = self.slots(ahead)[:, self.index]
+        retarget(self.inner, t + self.dt * np.arange(self.horizon + 1), own)
+        return self.inner.step(t, state, neighbours)
+
+    def width_ahead(self, team: np.ndarray) -> float:
+        """Twice the smaller side room of γ over the stretch the team occupies and the
+        lookahead beyond it: the widest template centred on γ that fits there."""
+        s_c = float(self.path.project(team.mean(axis=0)))
+        reach = self.templates.extent / 2 + self.params.lookahead
+        s = arc_samples(s_c - self.templates.extent / 2, s_c + reach, self.params.width_step,
+                        self.path.length)
+        _, left, right = lateral_widths(self.world, self.path, s,
+                                        max(self.templates.widths.values()))
+        return float(2.0 * np.minimum(left, right).min())
+
+    def slots(self, tau: np.ndarray) -> np.ndarray:
+        """Every robot's slot (T, N, 2) of the current template at leader times tau (T,)."""
+        centre, heading = self.leader.poses(tau)
+        offsets = self.templates.offsets[self.template]
+        c, s = np.cos(heading)[:, None], np.sin(heading)[:, None]
+        return centre[:, None, :] + np.stack([c * offsets[:, 0] - s * offsets[:, 1],
+                                              s * offsets[:, 0] + c * offsets[:, 1]], axis=-1)
+
+
+def retarget(tracker, times: np.ndarray, positions: np.ndarray) -> None:
+    """Give a tracker a new reference. The `mpc` tracker takes the new `reference` as it
+    is and keeps its warm start (its `set_reference` would drop it, and a moving template
+    gives a new reference every step); other trackers get `set_reference`."""
+    from eflux_core.reference import Reference
+
+    if hasattr(tracker, "reference") and hasattr(tracker, "_warm"):
+        tracker.reference = Reference.from_stations(times, positions)
+    else:
+        tracker.set_reference(times, positions)
