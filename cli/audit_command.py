@@ -56,7 +56,7 @@ def run(args) -> int:
         except EfluxError as exc:
             unreadable.append((str(path), exc.message))
             continue
-        reports.append(audit(recording, validator_for))
+        reports.append(audit(recording, validator_for, _parent_reader(path)))
     if args.json:
         out = [{**to_data(r), "status": r.status} for r in reports]
         out += [{"path": p, "status": "unreadable", "message": m} for p, m in unreadable]
@@ -83,6 +83,23 @@ def _validator_factory(registry):
     return validator_for
 
 
+def _parent_reader(path):
+    """Reads a replay's parent as it was named (relative to where the replay ran, usually
+    the working directory), else next to the replay."""
+    from eflux_core.errors import EfluxError
+    from eflux_recordings.reader import read
+
+    def read_parent(name: str):
+        for candidate in (common.Path(name), path.parent / common.Path(name).name):
+            if candidate.is_file():
+                try:
+                    return read(candidate)
+                except EfluxError:
+                    return None
+        return None
+    return read_parent
+
+
 STATUS_WORDS = {"clean": "clean", "truncated": "TRUNCATED", "findings": "FINDINGS",
                 "tampered": "TAMPERED"}
 
@@ -97,8 +114,10 @@ def print_table(reports, unreadable) -> None:
     for row in rows:
         print("  ".join(c.ljust(w) for c, w in zip(row, widths)) + "  " + row[-1])
     for report in reports:
-        if report.findings:
+        if report.findings or report.notes:
             print(f"\n{report.path} (run {report.run_id}, head {report.head[:16]}):")
+            for note in report.notes:
+                print(f"  note: {note}")
             for finding in report.findings:
                 print(f"  {finding.line()}")
 

@@ -21,7 +21,8 @@ from . import (check_plan_command, inspect_command, plan_command, plugins_comman
 from . import render_command, run_command
 from . import (control_command, coordinator_command, launch_command, sim_command,
                tracker_command)
-from . import audit_command, replay_command
+from . import audit_command, diff_command, replay_command
+from . import bench_command
 
 DESCRIPTION = """\
 EFLUX plans and executes elastic multi-robot formation navigation: a team of disk
@@ -44,7 +45,8 @@ BUILTIN_COMMANDS = (scenario_command, plugins_command, plan_command, check_plan_
                     inspect_command, run_command, render_command)
 BUILTIN_COMMANDS += (coordinator_command, tracker_command, sim_command, launch_command,
                      control_command)
-BUILTIN_COMMANDS += (replay_command, audit_command)
+BUILTIN_COMMANDS += (replay_command, audit_command, diff_command)
+BUILTIN_COMMANDS += (bench_command,)
 
 
 def build_parser(registry=None) -> argparse.ArgumentParser:

@@ -28,6 +28,7 @@ FindingKind = Literal[
     "undecodable",   # messages that could not be read as events
     "algorithm",     # the final plan is not what Algorithm 1 returns from the verdicts
     "revalidation",  # the current validator disagrees with a recorded verdict
+    "parent",        # a replay's parent recording no longer holds what the replay reused
 ]
 
 #: findings that mean the recording was changed after it was written
@@ -61,6 +62,7 @@ class AuditReport:
     plans_checked: int
     rounds: int = field(metadata={"doc": "planning rounds (Algorithm 1 runs) found"})
     findings: tuple[Finding, ...] = field(converter=tuple)
+    notes: tuple[str, ...] = field(default=(), converter=tuple)
 
     @property
     def status(self) -> Literal["clean", "truncated", "tampered", "findings"]:
@@ -343,15 +345,61 @@ def _disagreement(what: str, recorded, fresh) -> str:
             f"violation(s); the first: {first}")
 
 
+# ---- a replay and its parent -----------------------------------------------------------------
+
+
+def check_parent(events: Sequence[Event], parent) -> list[Finding]:
+    """A replay (`eflux replay --from`) against its parent recording: every event it reused
+    is still there with the digest the replay saw, and was copied with the same payload."""
+    source = next((e for e in events if e.kind == "replay_source"), None)
+    if source is None:
+        return []
+    by_seq = {e.seq: e for e in parent.events}
+    copies = {e.kind: e for e in events if source.seq in e.derived_from}
+    out = []
+    for reused in source.payload.reused:
+        original = by_seq.get(reused.seq)
+        if original is None or original.digest != reused.digest:
+            out.append(Finding("parent", source.seq, "replay_source",
+                               f"the parent {source.payload.parent} no longer holds the "
+                               f"{reused.kind} event {reused.seq} this replay reused"))
+            continue
+        copy = copies.get(reused.kind)
+        stored = parent.stored_payload_hashes.get(reused.seq, original.payload_hash)
+        if copy is not None and stored != copy.payload_hash:
+            out.append(Finding("parent", copy.seq, reused.kind,
+                               f"the parent's {reused.kind} event {reused.seq} was edited after "
+                               f"this replay reused it"))
+        elif copy is None or copy.payload_hash != original.payload_hash:
+            out.append(Finding("parent", copy.seq if copy else source.seq, reused.kind,
+                               f"the reused {reused.kind} is not the parent's event {reused.seq}"))
+    return out
+
+
 # ---- one recording ---------------------------------------------------------------------------
 
 
-def audit(recording, validator_for) -> AuditReport:
+def audit(recording, validator_for, read_parent=None) -> AuditReport:
     """Audit a read recording. `validator_for(problem, path)` builds the current validator;
-    the problem comes from the recording's run_started (scenario text and Θ)."""
+    the problem comes from the recording's run_started (scenario text and Θ).
+    `read_parent(path)` reads a replay's parent recording, or returns None when it cannot."""
     events = list(recording.events)
     findings = check_chain(events, recording.stored_payload_hashes, recording.file_order,
                            recording.complete, recording.damage, recording.undecodable)
+    notes = []
+    source = next((e for e in events if e.kind == "replay_source"), None)
+    if source is not None and read_parent is not None:
+        parent = read_parent(source.payload.parent)
+        if parent is None:
+            notes.append(f"a replay of {source.payload.parent}, which cannot be read here: the "
+                         f"reused events were not compared with it")
+        else:
+            mismatches = check_parent(events, parent)
+            findings += mismatches
+            if not mismatches:
+                notes.append(f"a replay of {source.payload.parent} from "
+                             f"{source.payload.from_stage}; its {len(source.payload.reused)} "
+                             f"reused events match the parent")
     started = next((e for e in events if e.kind == "run_started"), None)
     rounds = planning_rounds(events)
     checked = 0
@@ -371,7 +419,7 @@ def audit(recording, validator_for) -> AuditReport:
         command=started.payload.command if started else meta.get("command", ""),
         events=len(events), complete=recording.complete,
         head=events[-1].digest if events else "", plans_checked=checked, rounds=len(rounds),
-        findings=sorted(findings, key=lambda f: (-1 if f.seq is None else f.seq)))
+        findings=sorted(findings, key=lambda f: (-1 if f.seq is None else f.seq)), notes=notes)
 
 
 def recorded_problem(started):

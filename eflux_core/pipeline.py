@@ -187,8 +187,10 @@ class Planner:
             self._run()
         finally:
             self.result.total_time = time.perf_counter() - start
+            # exchanges replayed from a recording (plugin `recorded`) spent no tokens now
             self.result.tokens = sum(e.payload.input_tokens + e.payload.output_tokens
-                                     for e in self.bus.events if e.kind == "llm_exchange")
+                                     for e in self.bus.events
+                                     if e.kind == "llm_exchange" and e.plugin != "recorded")
         return self.result
 
     def _run(self) -> None:

@@ -54,7 +54,10 @@ def test_a_replay_gives_the_same_final_plan(corridor, tmp_path):
     assert "N_att 2, V_1st" in again.stdout and "N_tok" not in again.stdout
     assert json.loads(replay_plan.read_text()) == json.loads(plan_file.read_text())
     original, replayed = read(run), read(replay)
-    assert not replayed.of_kind("llm_exchange")
+    # the same exchanges, emitted again by `recorded`, and no model asked
+    assert [e.payload for e in replayed.of_kind("llm_exchange")] == \
+           [e.payload for e in original.of_kind("llm_exchange")]
+    assert {e.plugin for e in replayed.of_kind("llm_exchange")} == {"recorded"}
     assert {c.stage: c.id for c in replayed.events[0].payload.stages}["scene"] == "recorded"
     for kind in ("scene", "strategy", "candidate", "verdict", "plan"):
         assert [e.payload for e in replayed.of_kind(kind)] == \
