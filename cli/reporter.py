@@ -30,6 +30,11 @@ class TerminalReporter:
 
     @hookimpl
     def eflux_event(self, event) -> None:
+        if event.kind == "run_finished" and event.digest:
+            # the head of the hash chain: kept elsewhere, it shows any later rewrite
+            self.line(f"{'run':>10} | {event.payload.outcome}; head of the event chain "
+                      f"{event.digest[:16]} (`eflux audit` prints it too)")
+            return
         if event.kind in QUIET_KINDS and not (self.verbose and event.kind == "llm_exchange"):
             return
         summary = event.payload.summary() if hasattr(event.payload, "summary") else event.kind
