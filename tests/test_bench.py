@@ -1,0 +1,168 @@
+"""`eflux bench`: its tables, cache, reproducibility and input errors, through the real
+command in subprocesses (each episode runs a real navigator in a process of its own)."""
+
+from __future__ import annotations
+
+import csv
+import json
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from eflux_core import benchmark as b
+from conftest import run_eflux
+
+pytestmark = pytest.mark.slow
+
+
+def rows(path):
+    with open(path, newline="", encoding="utf-8") as handle:
+        return list(csv.DictReader(handle))
+
+
+def bench(out, *args, **kwargs):
+    return run_eflux("bench", "-o", out, "--no-plots", *args, cwd=out.parent, **kwargs)
+
+
+def test_quick_main_comparison_fills_every_cell_and_writes_every_file(tmp_path):
+    out = tmp_path / "bench"
+    result = run_eflux("bench", "--suite", "main", "--quick", "--methods", "eflux",
+                       "--scenarios", "corridor-1.2,dense", "-o", out, "-j", "2", cwd=tmp_path)
+    assert result.returncode == 0, result.stderr
+    cells = rows(out / "main.csv")
+    assert {(c["scenario"], c["formation"]) for c in cells} == {
+        (s, f) for s in ("corridor-1.2", "dense-field") for f in ("triangle", "square")}
+    for c in cells:
+        assert c["method"] == "eflux" and c["trials"] == "1" and c["SR"] != ""
+        assert (c["T_tr"] != "") == (c["successes"] == "1")
+        assert c["paper_SR"] != ""  # the paper's figure beside ours
+    table = result.stdout
+    assert "Narrow corridor (gap 1.2 m)" in table and "Obstacle environment (dense)" in table
+    assert "paper" in table and "*" in table  # best marked without a terminal
+    for name in ("bench.md", "bench.json", "plots/main-corridor-1.2.png",
+                 "plots/main-dense-field.png"):
+        assert (out / name).stat().st_size > 0, name
+    data = json.loads((out / "bench.json").read_text())
+    assert data["episodes"] == {"total": 4, "run": 4, "cached": 0, "errors": 0}
+    assert {r["spec"]["scenario"] for r in data["records"]} >= {"dense-field-1-square"}
+    assert "| Narrow corridor (gap 1.2 m) | EFLUX |" in (out / "bench.md").read_text()
+
+
+def test_every_installed_navigator_gets_its_row(tmp_path):
+    from eflux_core.registry import Registry
+
+    methods = Registry.load().ids("navigation")
+    out = tmp_path / "bench"
+    result = bench(out, "--suite", "main", "--quick", "--methods", ",".join(methods),
+                   "--scenarios", "corridor-1.2", "--formations", "triangle")
+    assert result.returncode == 0, result.stderr
+    assert sorted(c["method"] for c in rows(out / "main.csv")) == sorted(methods)
+    for method in methods:
+        assert b.METHOD_LABELS.get(method, method) in result.stdout
+
+
+def test_a_second_run_takes_finished_episodes_from_the_cache(tmp_path):
+    out = tmp_path / "bench"
+    args = ("--suite", "main", "--methods", "eflux", "--scenarios", "corridor-0.7",
+            "--formations", "square")
+    first = bench(out, *args, "--trials", "1")
+    assert first.returncode == 0, first.stderr
+    assert "1 episodes: 1 run, 0 from cache" in first.stderr
+    again = bench(out, *args, "--trials", "2")
+    assert again.returncode == 0, again.stderr
+    assert "2 episodes: 1 run, 1 from cache" in again.stderr
+    fresh = bench(out, *args, "--trials", "1", "--fresh")
+    assert "1 episodes: 1 run, 0 from cache" in fresh.stderr
+
+
+def test_an_interrupted_run_says_how_to_resume_and_continues_from_its_cache(tmp_path):
+    out = tmp_path / "bench"
+    args = ["bench", "-o", str(out), "--no-plots", "--suite", "main", "--methods", "eflux",
+            "--scenarios", "corridor-1.2", "--formations", "triangle", "--trials", "6", "-j", "1"]
+    process = subprocess.Popen([sys.executable, "-m", "eflux_cli.main", *args], cwd=tmp_path,
+                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and len(list((out / "cache").glob("*.json"))) < 1:
+        time.sleep(0.1)
+    process.send_signal(signal.SIGINT)
+    _, err = process.communicate(timeout=60)
+    done = len(list((out / "cache").glob("*.json")))
+    assert process.returncode == 130, err
+    assert "run the same command again to continue" in err
+    assert not list((out / "cache").glob("*.tmp*"))  # no half-written entries
+    assert 1 <= done < 6
+    resumed = run_eflux(*args[:-2], "-j", "2", cwd=tmp_path)
+    assert resumed.returncode == 0, resumed.stderr
+    assert f"6 episodes: {6 - done} run, {done} from cache" in resumed.stderr
+
+
+def test_the_same_seed_gives_the_same_numbers_whatever_the_parallelism(tmp_path):
+    args = ("--suite", "main", "--methods", "eflux", "--scenarios", "corridor-0.7,sparse",
+            "--formations", "triangle")
+    one = bench(tmp_path / "one", *args, "--trials", "2", "--seed", "3", "-j", "2")
+    two = bench(tmp_path / "two", *args, "--trials", "1", "--seed", "4", "-j", "1")
+    assert one.returncode == 0 and two.returncode == 0, one.stderr + two.stderr
+
+    def outcomes(name):
+        data = json.loads((tmp_path / name / "bench.json").read_text())
+        return {(r["spec"]["cell"], r["spec"]["seed"]): r["outcome"] for r in data["records"]}
+
+    first, second = outcomes("one"), outcomes("two")
+    for cell in ("corridor-0.7", "sparse-field"):
+        a, c = first[(cell, 4)], second[(cell, 4)]
+        assert a["status"] == c["status"]
+        for key in ("e_sim", "L_total", "T_tr", "N_att", "V_1st"):
+            assert a["metrics"].get(key) == c["metrics"].get(key), (cell, key)
+        # and another seed is another episode
+        assert first[(cell, 3)]["metrics"]["L_total"] != a["metrics"]["L_total"]
+
+
+def test_ablation_and_scalability_tables(tmp_path):
+    out = tmp_path / "bench"
+    result = bench(out, "--suite", "ablation,scalability", "--quick",
+                   "--variants", "full,open-loop,no-scene-strategy", "--robots", "4,16")
+    assert result.returncode == 0, result.stderr
+    ablation = {r["cell"]: r for r in rows(out / "ablation.csv")}
+    assert set(ablation) == {"full", "open-loop", "no-scene-strategy"}
+    assert ablation["open-loop"]["N_att"] in ("", "1.0")
+    assert all(r["N_tok"] == "" for r in ablation.values())  # no LLM, no tokens
+    scalability = {r["cell"]: r for r in rows(out / "scalability.csv")}
+    assert set(scalability) == {"4", "16"}
+    assert "Full pipeline" in result.stdout and "w/o Stage I & II" in result.stdout
+    assert "N=16" in result.stdout and "429.88" in result.stdout  # the paper's T_plan beside ours
+
+
+@pytest.mark.parametrize("args, words", [
+    (["--scenarios", "corridor-9"], ["unknown scenario 'corridor-9'", "corridor-0.7"]),
+    (["--methods", "rrt"], ["unknown navigator 'rrt'", "eflux"]),
+    (["--formations", "hexagon"], ["unknown formation 'hexagon'", "triangle, square"]),
+    (["--suite", "mian"], ["unknown suite 'mian'", "Did you mean 'main'"]),
+    (["-j", "0"], ["-j/--jobs must be at least 1"]),
+    (["--trials", "0"], ["--trials must be at least 1"]),
+    (["--robots", "40"], ["40 robots do not fit"]),
+])
+def test_bad_input_is_one_paragraph_and_exit_2(tmp_path, args, words):
+    result = run_eflux("bench", "-o", tmp_path / "bench", *args, cwd=tmp_path)
+    assert result.returncode == 2, result.stderr
+    assert result.stderr.startswith("eflux: error: ") and result.stderr.count("\n") == 1
+    for word in words:
+        assert word in result.stderr
+    assert not (tmp_path / "bench" / "cache").exists() or not list((tmp_path / "bench" / "cache").iterdir())
+
+
+def test_team_sizes_on_the_square_footprint_and_a_jittered_start_that_fits():
+    for n in b.ROBOT_COUNTS:
+        formation = b.square_footprint(n, 1.5, 0.5)
+        assert formation.count == n
+        assert np.allclose(np.ptp(formation.array, axis=0), 1.5)
+    spec = b.EpisodeSpec("main", "dense-field", "square", "eflux", 2, 7, "dense-field-3-square")
+    settings = b.Settings(jitter=0.5)
+    problem = b.episode_problem(spec, settings)
+    assert problem == b.episode_problem(spec, settings)
+    assert b.start_is_clear(problem)
+    assert problem.task.start != b.base_scenario("dense-field-3-square").task.start
+    assert problem.params.path.seed == problem.params.sim.seed == 7
