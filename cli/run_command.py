@@ -1,5 +1,6 @@
 """`eflux run`: plan a scenario with Algorithm 1, then execute the synchronized plan in the
-kinematic simulator with one tracker per robot."""
+kinematic simulator with one tracker per robot; or, with `--use navigation=ID`, run a
+baseline navigator (vrb, sf, deform) on the same simulator instead."""
 
 from __future__ import annotations
 
@@ -18,6 +19,8 @@ def add_to(subparsers) -> None:
                     "tracker per robot (default: the `mpc` tracker). The recording holds the "
                     "planning events, robot states and tracker commands at the control rate, "
                     "the episode result, and a Foxglove scene. Prints the paper's metrics. "
+                    "With --use navigation=vrb (or sf, deform) a baseline navigator plans and "
+                    "executes instead, on the same simulator, and is recorded the same way. "
                     "Exit 0 when the episode succeeds, 1 when it ends in contact, deadlock or "
                     "time-out or no admissible plan is found, 2 on bad input.",
         formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -38,6 +41,9 @@ def run(args) -> int:
 
     options = common.plugin_options(args)  # before the recorder opens its file
     prep = plan_command.prepare(args, "run")
+    navigator = prep.stages.get("navigation")
+    if navigator is not None and navigator.id != "eflux":
+        return run_baseline(args, prep, options)
     problem, record_to = prep.problem, prep.record_to
     with Run(args.registry, problem, command="run", stages=prep.stages,
              observers=prep.observers, run_id=prep.run_id) as session:
@@ -69,6 +75,46 @@ def run(args) -> int:
     print_episode(episode, metrics, wall, record_to, args)
     if not outcome.success:
         common.err(f"eflux: the episode ended in {outcome.outcome.replace('_', ' ')}: "
+                   f"{outcome.message}. The recording shows where; `eflux render` draws it.")
+    return code
+
+
+def run_baseline(args, prep, options) -> int:
+    """One episode of a navigator other than `eflux`, through `navigation.navigate`'s
+    contract; the output, recording and exit codes are those of the eflux path."""
+    from eflux_core.navigation import navigation_context, run_navigator
+    from eflux_core.session import Run
+
+    problem, record_to = prep.problem, prep.record_to
+    navigator = prep.stages["navigation"]
+    with Run(args.registry, problem, command="run", stages=prep.stages,
+             observers=prep.observers, run_id=prep.run_id) as session:
+        ctx = navigation_context(problem, prep.stages, session.bus, options=options,
+                                 on_progress=prep.reporter.progress)
+        prep.reporter.line(f"{'navigation':>10} . navigator {navigator.id}: "
+                           f"{navigator.description}")
+        outcome = run_navigator(ctx)
+        wall = outcome.metrics.get("T_wall", 0.0)
+        if outcome.status == "no_plan" or not ctx.episodes:
+            session.finish("no_admissible_plan", 1, outcome.message,
+                           stage_times={"navigation": wall}, metrics=outcome.metrics)
+            print(f"{problem.name}: navigator {navigator.id} found no plan", file=sys.stdout)
+            common.err(f"eflux: {outcome.message}")
+            return 1
+        episode = ctx.episodes[-1]
+        metrics = dict(outcome.metrics)
+        if args.trajectory_json:
+            write_trajectory_json(args.trajectory_json, problem, episode, metrics)
+        code = 0 if outcome.success else 1
+        session.finish(outcome.status, code, "" if outcome.success else outcome.message,
+                       stage_times={"navigation": wall}, metrics=metrics)
+    trajectory = session.bus.last("trajectory")
+    print(f"{problem.name}: navigator {navigator.id}", file=sys.stdout)
+    if trajectory is not None:
+        print(f"  trajectory: {trajectory.payload.summary()}", file=sys.stdout)
+    print_episode(episode, metrics, wall, record_to, args)
+    if not outcome.success:
+        common.err(f"eflux: the episode ended in {outcome.status.replace('_', ' ')}: "
                    f"{outcome.message}. The recording shows where; `eflux render` draws it.")
     return code
 

@@ -64,6 +64,7 @@ class NavigationContext(StageContext):
 
     stages: Mapping[str, Implementation | None] = field(factory=dict)
     all_options: Mapping[str, Mapping[str, Any]] = field(factory=dict)
+    episodes: list = field(factory=list)  # every Episode `simulate` ran, for `eflux run`
 
     def implementation(self, name: str) -> Implementation:
         impl = self.stages.get(name)
@@ -109,9 +110,10 @@ class NavigationContext(StageContext):
         states, commands and the episode as events. Returns the simulator's Episode."""
         from .simulator import Simulator
 
+        # commands are credited to the tracking stage only when its trackers run as they are
+        tracking = self.stages.get("tracking") if trackers is None else None
         trackers = dict(trackers) if trackers is not None else self.trackers(
             timed.plan.robots, parents=parents)
-        tracking = self.stages.get("tracking")
 
         def emit(kind: str, payload) -> None:
             plugin = self.plugin_id if tracking is None or kind != "team_command" else tracking.id
@@ -121,7 +123,9 @@ class NavigationContext(StageContext):
         def progress(t: float, message: str) -> None:
             self.progress(message)
 
-        return Simulator(self.problem, timed, trackers, emit=emit, on_progress=progress).run()
+        episode = Simulator(self.problem, timed, trackers, emit=emit, on_progress=progress).run()
+        self.episodes.append(episode)
+        return episode
 
 
 def navigation_context(problem: Problem, stages: Mapping[str, Implementation | None],
@@ -140,16 +144,22 @@ def navigate(problem: Problem, stages: Mapping[str, Implementation | None], bus:
              on_progress: Callable[[str, str], None] | None = None) -> NavigationOutcome:
     """One episode of the selected navigator (`stages["navigation"]`) on `problem`.
     The outcome's metrics gain `T_wall`, the wall time of the whole episode."""
-    from attrs import evolve
-
-    impl = stages.get("navigation")
-    if impl is None:
+    if stages.get("navigation") is None:
         from .errors import StageMissing
 
         raise StageMissing("no navigator is registered; reinstall eflux (the `eflux` navigator "
                            "is built in).")
     ctx = navigation_context(problem, stages, bus, options=options, on_progress=on_progress)
+    return run_navigator(ctx)
+
+
+def run_navigator(ctx: NavigationContext) -> NavigationOutcome:
+    """One episode of the context's navigator; the outcome's metrics gain `T_wall`. The
+    simulated episodes stay in `ctx.episodes` (what `eflux run` writes and prints)."""
+    from attrs import evolve
+
+    impl = ctx.implementation("navigation")
     start = time.perf_counter()
-    outcome = impl.function(problem, ctx)
+    outcome = impl.function(ctx.problem, ctx)
     wall = time.perf_counter() - start
     return evolve(outcome, metrics={**outcome.metrics, "T_wall": wall})

@@ -109,7 +109,7 @@ def timed_from_knots(problem, knots: np.ndarray, h: float, note: str) -> TimedPl
     step = np.diff(knots, axis=0)
     speed = np.linalg.norm(step, axis=-1) / h
     heading = np.unwrap(np.arctan2(step[..., 1], step[..., 0]), axis=0)
-    moving = np.linalg.norm(step, axis=-1) > 1e-6
+    moving = np.linalg.norm(step, axis=-1) > 0.02 * h  # a heading exists above 2 cm/s
     turn = np.abs(np.diff(heading, axis=0)) * (moving[1:] & moving[:-1]) / h
     return TimedPlan(plan=plan, duration=float(times[-1]),
                      peak_speed=float(speed.max(initial=0.0)),

@@ -43,9 +43,9 @@ class VrbParams:
     """Gains of the VRB baseline (chosen by the sweep in docs/baselines.md)."""
 
     attraction: float = field(default=1.5, metadata={"doc": "k_p, pull towards the slot", "unit": "1/s"})
-    obstacle_gain: float = field(default=0.01, metadata={"doc": "η of the obstacle repulsion", "unit": "m^3/s"})
-    obstacle_range: float = field(default=0.4, metadata={"doc": "ρ0: body gap below which obstacles repel", "unit": "m"})
-    neighbour_gain: float = field(default=0.02, metadata={"doc": "η of the inter-robot repulsion", "unit": "m^3/s"})
+    obstacle_gain: float = field(default=0.2, metadata={"doc": "η of the obstacle repulsion", "unit": "m^3/s"})
+    obstacle_range: float = field(default=1.0, metadata={"doc": "ρ0: body gap below which obstacles repel", "unit": "m"})
+    neighbour_gain: float = field(default=0.05, metadata={"doc": "η of the inter-robot repulsion", "unit": "m^3/s"})
     neighbour_range: float = field(default=0.3, metadata={"doc": "body gap below which neighbours repel", "unit": "m"})
     feedback_gain: float = field(default=2.0, metadata={"doc": "k_F of the formation feedback", "unit": "1/m^2"})
     heading_gain: float = field(default=3.0, metadata={"doc": "turn-rate gain on the heading error", "unit": "1/s"})

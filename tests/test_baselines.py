@@ -1,0 +1,128 @@
+"""The paper's baseline navigators (vrb, sf, deform) on the shared simulator: each
+succeeds on an easy scenario, VRB fails in the 0.7 m corridor the way the paper says
+(deadlock or contact, judged by the simulator), episodes are reproducible, and
+`eflux run --use navigation=ID` runs and records a baseline. Real OMPL, CasADi and
+simulator throughout."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from conftest import run_eflux
+from eflux_core import metrics, scenario
+from eflux_core.events import EventBus
+from eflux_core.navigation import navigate
+from eflux_core.registry import Registry
+
+
+def run_baseline(method: str, name: str, **sim):
+    problem = scenario.load(name)
+    if sim:
+        problem = problem.with_params(problem.params.override("sim", **sim))
+    bus = EventBus(lambda event: None)
+    outcome = navigate(problem, Registry.load(autoload=False).select({"navigation": method}), bus)
+    return problem, outcome, bus
+
+
+def assert_recorded_episode(outcome, bus):
+    episode = bus.last("episode").payload
+    assert outcome.episode == episode and outcome.status == episode.outcome
+    trajectory = bus.last("trajectory")
+    assert trajectory is not None and bus.last("path") is not None
+    states = [e for e in bus.events if e.kind == "team_state"]
+    assert states and all(e.derived_from == (trajectory.seq,) for e in states)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("method, name", [("vrb", "sparse-field-triangle"),
+                                          ("sf", "corridor-1.2-square"),
+                                          ("deform", "corridor-1.2-triangle")])
+def test_each_baseline_reaches_the_goal_of_an_easy_scenario(method, name):
+    problem, outcome, bus = run_baseline(method, name)
+    assert outcome.success, outcome.message
+    assert_recorded_episode(outcome, bus)
+    assert outcome.metrics["T_tr"] > 0 and outcome.metrics["contacts"] == 0
+    # the simulator's own judgement, recomputed: the team ends in its nominal shape at the goal
+    final = np.array(bus.last("team_state").payload.poses)[:, :2]
+    assert np.linalg.norm(final.mean(axis=0) - np.array(problem.task.goal)) <= 0.3
+    formation = problem.team.formation
+    assert metrics.shape_error(final, formation.array, formation.adjacency) < 0.05
+
+
+@pytest.mark.slow
+def test_vrb_cannot_take_its_rigid_formation_through_the_07_m_corridor():
+    _, outcome, bus = run_baseline("vrb", "corridor-0.7-square")
+    assert outcome.status in ("deadlock", "contact"), outcome.message
+    assert_recorded_episode(outcome, bus)
+    assert "T_tr" not in outcome.metrics
+
+
+@pytest.mark.slow
+def test_the_sf_plan_keeps_the_formation_similar_where_the_space_allows():
+    problem, outcome, bus = run_baseline("sf", "sparse-field-triangle")
+    assert outcome.success, outcome.message
+    plan = bus.last("trajectory").payload.plan
+    formation = problem.team.formation
+    errors = metrics.shape_error(plan.array, formation.array, formation.adjacency)
+    assert float(np.median(errors)) < 0.02  # the similarity cost holds the shape in the open
+    assert plan.times[0] == 0 and np.all(np.diff(plan.times) > 0)
+
+
+@pytest.mark.slow
+def test_the_same_seed_gives_the_same_numbers(tmp_path):
+    """OMPL seeds once per process, so each episode runs in a process of its own (as the
+    benchmark runs them), with actuation noise from Θ.sim.seed; the path planner's time
+    cap is raised so that its iteration budget, not the machine's load, ends it."""
+    from conftest import REPO
+
+    noisy = tmp_path / "noisy.toml"
+    noisy.write_text((REPO / "scenarios" / "sparse-field-triangle.toml").read_text()
+                     + "\n[params.sim]\nactuation_noise = 0.02\n"
+                     + "\n[params.path]\ntime_budget = 30.0\n", encoding="utf-8")
+
+    def episode(seed: int) -> dict:
+        out = tmp_path / f"{seed}-{len(list(tmp_path.iterdir()))}.json"
+        run_eflux("run", noisy, "--use", "navigation=vrb", "--seed", seed, "--no-record",
+                  "--trajectory-json", out)
+        return json.loads(out.read_text())
+
+    drop = {"T_wall", "T_plan", "solve_ms_median", "solve_ms_p95", "solve_ms_max"}
+    first, again, other = episode(3), episode(3), episode(4)
+    assert first["robots"] == again["robots"]
+    assert ({k: v for k, v in first["metrics"].items() if k not in drop}
+            == {k: v for k, v in again["metrics"].items() if k not in drop})
+    assert first["robots"] != other["robots"]
+
+
+def test_a_baseline_takes_its_parameters_from_the_navigator_options():
+    from eflux_core.baselines import options_into
+    from eflux_core.errors import InputError
+    from eflux_plugins.sf_navigator import SfParams
+
+    assert options_into(SfParams, {"formation_weight": 7.0}).formation_weight == 7.0
+    with pytest.raises(InputError, match="formation_wieght"):
+        options_into(SfParams, {"formation_wieght": 7.0})
+
+
+@pytest.mark.slow
+def test_eflux_run_executes_and_records_a_baseline(tmp_path):
+    from eflux_recordings.reader import read
+
+    out, traj = tmp_path / "vrb.mcap", tmp_path / "vrb.json"
+    done = run_eflux("run", "corridor-0.7-square", "--use", "navigation=vrb", "-o", out,
+                     "--trajectory-json", traj)
+    assert done.returncode == 1, done.stderr
+    assert "navigator vrb" in done.stdout and "episode:" in done.stdout
+    recording = read(out)
+    episode = recording.last("episode").payload
+    assert episode.outcome in ("deadlock", "contact")
+    assert recording.last("trajectory").plugin == "vrb"
+    finished = recording.last("run_finished").payload
+    assert finished.exit_code == 1 and finished.outcome == episode.outcome
+    data = json.loads(traj.read_text())
+    assert data["outcome"] == episode.outcome and set(data["robots"]) == {"r1", "r2", "r3", "r4"}
+    drawn = run_eflux("render", out, "-o", tmp_path / "vrb.png")
+    assert drawn.returncode == 0, drawn.stderr
