@@ -9,13 +9,15 @@ model unless told to (`--use waypoints=anthropic`).
 
 from __future__ import annotations
 
-from typing import Mapping
+from typing import TYPE_CHECKING, Mapping
 
 from .errors import InputError
-from .events import Event
-from .pipeline import Given
-from .run import ReplaySource, ReusedEvent
 from .stages import REASONING_STAGES
+
+if TYPE_CHECKING:  # the command line imports this module for --help: keep it light
+    from .events import Event
+    from .pipeline import Given
+    from .run import ReplaySource
 
 #: --from STAGE -> the recorded event kinds reused
 REUSED_KINDS: dict[str, tuple[str, ...]] = {
@@ -34,7 +36,7 @@ def recorded_choices(recording) -> dict[str, str]:
     return {choice.stage: choice.id for choice in started.payload.stages}
 
 
-def run_started(recording) -> Event:
+def run_started(recording) -> "Event":
     event = next((e for e in recording.events if e.kind == "run_started"), None)
     if event is None:
         raise InputError(f"{recording.path} has no run_started event, so the run it holds "
@@ -57,12 +59,12 @@ def replay_choices(recording, from_stage: str, uses: Mapping[str, str]) -> dict[
     return choices
 
 
-def given_events(recording, from_stage: str) -> dict[str, Event]:
+def given_events(recording, from_stage: str) -> dict[str, "Event"]:
     """The recorded events the replay reuses, from the recording's first planning round."""
     if from_stage not in REUSED_KINDS:
         raise InputError(f"--from {from_stage!r}: a replay starts from one of "
                          f"{', '.join(FROM_STAGES)}.")
-    given: dict[str, Event] = {}
+    given: dict[str, "Event"] = {}
     for kind in REUSED_KINDS[from_stage]:
         event = next((e for e in recording.events if e.kind == kind), None)
         if event is None:
@@ -83,8 +85,10 @@ def _earliest_with(recording) -> str | None:
     return None
 
 
-def replay_source(recording, from_stage: str, given: Mapping[str, Event],
-                  choices: Mapping[str, str]) -> ReplaySource:
+def replay_source(recording, from_stage: str, given: Mapping[str, "Event"],
+                  choices: Mapping[str, str]) -> "ReplaySource":
+    from .run import ReplaySource, ReusedEvent
+
     recorded = recorded_choices(recording)
     changed = {s: i for s, i in choices.items() if recorded.get(s) != i}
     last = recording.events[-1] if recording.events else None
@@ -94,5 +98,7 @@ def replay_source(recording, from_stage: str, given: Mapping[str, Event],
                         changed=changed)
 
 
-def given_for(given: Mapping[str, Event], source_seq: int) -> Given:
+def given_for(given: Mapping[str, "Event"], source_seq: int) -> "Given":
+    from .pipeline import Given
+
     return Given(events=dict(given), source=source_seq)
