@@ -103,3 +103,23 @@ def test_an_unreadable_replay_file_is_bad_input(corridor, tmp_path):
     junk.write_bytes(b"not an mcap file")
     result = run_eflux("plan", corridor["file"], "--replay", junk, "--no-record", env=OFFLINE)
     assert result.returncode == 2 and "not an MCAP recording" in result.stderr
+
+
+def test_the_timeline_of_an_llm_run_shows_every_exchange(corridor, tmp_path):
+    """`eflux replay` on a fake-server LLM run: Stages I-III, each exchange with its prompt,
+    its tool calls and the raw answer, tokens and latency, and the unusable reply of
+    attempt 1 with the feedback that followed."""
+    result, run, _ = record(corridor, tmp_path, reply_text("{not json"),
+                            reply_tool_use("submit_plan", corridor["plan"]))
+    assert result.returncode == 0, result.stderr
+    timeline = run_eflux("replay", run, env=OFFLINE)
+    assert timeline.returncode == 0, timeline.stderr
+    out = timeline.stdout
+    for needle in ("LLM scene attempt 0 round 1", "LLM strategy attempt 0 round 1",
+                   "LLM waypoints attempt 1 round 1", "LLM waypoints attempt 2 round 1",
+                   "tool call submit_region_context(", "tool call submit_strategy(",
+                   "answer:", "{not json", "unusable:", "prompt:", "tokens", "feedback for attempt 2"):
+        assert needle in out, needle
+    exchanges = [e for e in json.loads(run_eflux("replay", run, "--json", env=OFFLINE).stdout)
+                 if e["kind"] == "llm_exchange"]
+    assert len(exchanges) == len(read(run).of_kind("llm_exchange")) >= 4
