@@ -286,14 +286,42 @@ class EpisodeRecord:
 
 def episode_key(spec: EpisodeSpec, problem, stages: Mapping[str, Any]) -> str:
     """A hash of everything the episode's result depends on: the problem (scenario text,
-    team, jittered start, Θ with the seeds), the selected implementations and versions."""
+    team, jittered start, Θ with the seeds), the selected implementations and versions,
+    and the source code they come from (so an edited navigator is not served stale)."""
     from .codec import to_data
 
+    selected = [impl for _, impl in sorted(stages.items()) if impl is not None]
+    packages = sorted({"eflux_core"} | {_top_package(impl.function) for impl in selected})
     data = {"eflux": __version__, "problem": to_data(problem), "seed": spec.seed,
-            "stages": {s: [impl.id, impl.version] for s, impl in sorted(stages.items())
-                       if impl is not None}}
+            "stages": {impl.stage: [impl.id, impl.version] for impl in selected},
+            "code": [source_digest(name) for name in packages]}
     text = json.dumps(data, sort_keys=True, separators=(",", ":"), allow_nan=False)
     return hashlib.sha256(text.encode()).hexdigest()[:32]
+
+
+def _top_package(function) -> str:
+    module = getattr(function, "__module__", None) or ""
+    return module.split(".")[0] or "eflux_core"
+
+
+@lru_cache(maxsize=None)
+def source_digest(package: str) -> str:
+    """A hash of the Python (and prompt) sources of an importable top-level package."""
+    import importlib.util
+
+    found = importlib.util.find_spec(package)
+    if found is None or not found.origin:
+        return f"{package}:unknown"
+    origin = Path(found.origin)
+    root = origin.parent if origin.name == "__init__.py" else None
+    files = sorted(root.rglob("*.py")) + sorted(root.rglob("*.md")) if root else [origin]
+    digest = hashlib.sha256()
+    for path in files:
+        if "__pycache__" in path.parts:
+            continue
+        digest.update(str(path.relative_to(root) if root else path.name).encode())
+        digest.update(path.read_bytes())
+    return f"{package}:{digest.hexdigest()[:16]}"
 
 
 class Cache:
@@ -378,21 +406,18 @@ class Runner:
     def run(self, specs: Sequence[EpisodeSpec]) -> list[EpisodeRecord]:
         self.progress = Progress(total=len(specs))
         records: dict[int, EpisodeRecord] = {}
-        pending: deque[tuple[int, EpisodeSpec, str]] = deque()
+        pending: deque[tuple[int, EpisodeSpec, Any, str]] = deque()
         for k, spec in enumerate(specs):
-            key = self.key(spec)
+            problem = episode_problem(spec, self.settings)
+            key = episode_key(spec, problem, self.registry.select(stage_choices(spec)))
             hit = self.cache.get(key)
             if hit is None:
-                pending.append((k, spec, key))
+                pending.append((k, spec, problem, key))
             else:
                 self._done(records, k, EpisodeRecord(spec, key, hit, cached=True))
         if pending:
             self._execute(pending, records)
         return [records[k] for k in sorted(records)]
-
-    def key(self, spec: EpisodeSpec) -> str:
-        problem = episode_problem(spec, self.settings)
-        return episode_key(spec, problem, self.registry.select(stage_choices(spec)))
 
     def _done(self, records: dict, k: int, record: EpisodeRecord) -> None:
         records[k] = record
@@ -409,16 +434,18 @@ class Runner:
 
         for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
             os.environ.setdefault(var, "1")  # one core per episode; -j says how many
+        from eflux_plugins import BUILTIN_PLUGINS
+
         ctx = multiprocessing.get_context("forkserver")
-        ctx.set_forkserver_preload(list(PRELOAD))
+        ctx.set_forkserver_preload(list(PRELOAD + BUILTIN_PLUGINS))
         running: dict[Any, tuple[Any, int, EpisodeSpec, str, float]] = {}
         self.progress.ran_since = time.monotonic()
         try:
             while pending or running:
                 while pending and len(running) < self.jobs:
-                    k, spec, key = pending.popleft()
+                    k, spec, problem, key = pending.popleft()
                     receive, send = ctx.Pipe(duplex=False)
-                    process = ctx.Process(target=episode_process, args=(spec, self.settings, send),
+                    process = ctx.Process(target=episode_process, args=(spec, problem, send),
                                           daemon=True, name=f"eflux-bench-{k}")
                     process.start()
                     send.close()
@@ -465,15 +492,15 @@ class Runner:
             self._done(records, k, EpisodeRecord(spec, key, Outcome("error", message)))
 
 
-def episode_process(spec: EpisodeSpec, settings: Settings, conn) -> None:
-    """The body of one episode's process: build the problem, navigate, send the outcome."""
+def episode_process(spec: EpisodeSpec, problem, conn) -> None:
+    """The body of one episode's process: navigate `problem` (the spec's), send the outcome."""
     import signal
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent handles Ctrl-C and stops us
     from .codec import to_data
 
     try:
-        outcome = run_episode(spec, settings)
+        outcome = run_episode(spec, problem)
         conn.send({"outcome": to_data(outcome)})
     except BaseException as exc:  # a navigator's bug is the benchmark's result, not its crash
         import traceback
@@ -485,14 +512,14 @@ def episode_process(spec: EpisodeSpec, settings: Settings, conn) -> None:
         conn.close()
 
 
-def run_episode(spec: EpisodeSpec, settings: Settings) -> Outcome:
-    """One episode in this process (OMPL's seed is this process's first)."""
+def run_episode(spec: EpisodeSpec, problem) -> Outcome:
+    """One episode of `problem` (built by `episode_problem(spec, settings)`) in this
+    process; reproducible when it is the process's first (OMPL's seed)."""
     from .errors import PlanningFailed
     from .events import EventBus
     from .navigation import navigate
     from .registry import Registry
 
-    problem = episode_problem(spec, settings)
     stages = Registry.load().select(stage_choices(spec))
     try:
         result = navigate(problem, stages, EventBus(lambda event: None))
