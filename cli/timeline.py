@@ -15,6 +15,10 @@ from attrs import frozen
 #: how many lines of an LLM prompt or answer are shown without --full
 ABRIDGED_LINES = 6
 
+#: per-control-step events: the executed states belong to `eflux render`, not to the decisions
+STEP_KINDS = frozenset({"team_state", "team_command", "robot_state", "robot_command",
+                        "reference", "mission"})
+
 
 @frozen
 class Style:
@@ -50,8 +54,8 @@ def selected(recording, stages: Sequence[str] | None, attempts: Sequence[int] | 
     """(event, attempt) pairs of the timeline, narrowed to the stages and attempts asked."""
     current = 0
     for event in recording.events:
-        if event.kind in ("team_state", "team_command"):
-            continue  # the executed states belong to `eflux render`, not to the decisions
+        if event.kind in STEP_KINDS:
+            continue
         if event.kind == "candidate":
             current += 1
         elif event.kind in ("plan", "path"):
