@@ -41,9 +41,13 @@ from .errors import InputError
 SUITES: tuple[str, ...] = ("main", "ablation", "scalability")
 
 #: Wall-clock guards raised so that results depend on the seed, not on the machine's load:
-#: a simulated MPC solve is never late in simulated time, and OMPL stops by iterations.
+#: a simulated MPC solve is never late in simulated time, OMPL's planner stops by
+#: iterations, and its path simplification (which stops at convergence, in well under
+#: 0.2 s on the built-in maps, or at its time limit) gets time to converge even on a
+#: loaded machine; with the default 0.05 s it is cut short on the dense maps.
 LATE_AFTER = 10.0     # s, Θ.tracking.late_after
 PATH_TIME_CAP = 30.0  # s, Θ.path.time_budget
+SIMPLIFY_CAP = 5.0    # s, Θ.path.simplify_time (when simplification is on)
 JITTER_DRAWS = 20     # start jitters tried before keeping the scenario's own start
 EPISODE_TIMEOUT = 900.0  # s of wall time before an episode is stopped and reported as an error
 
@@ -189,7 +193,8 @@ def episode_problem(spec: EpisodeSpec, settings: Settings):
     if spec.robots:
         problem = with_team_size(problem, spec.robots, FOOTPRINT)
     params = problem.params
-    params = params.override("path", seed=spec.seed,
+    simplify = params.path.simplify_time and max(params.path.simplify_time, SIMPLIFY_CAP)
+    params = params.override("path", seed=spec.seed, simplify_time=simplify,
                              time_budget=max(params.path.time_budget, PATH_TIME_CAP))
     params = params.override("sim", seed=spec.seed, actuation_noise=settings.noise)
     params = params.override("tracking", late_after=max(params.tracking.late_after, LATE_AFTER))
