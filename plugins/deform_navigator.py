@@ -37,8 +37,6 @@ from eflux_core.navigation import NavigationContext, NavigationOutcome
 
 PLUGIN_ID = "deform"
 
-TEMPLATES = ("nominal", "compressed", "line")
-
 
 @frozen
 class DeformParams:
@@ -46,7 +44,7 @@ class DeformParams:
 
     lookahead: float = field(default=2.0, metadata={"doc": "how far beyond the team the width is estimated", "unit": "m"})
     width_step: float = field(default=0.1, metadata={"doc": "arc-length spacing of the width samples", "unit": "m"})
-    margin: float = field(default=0.05, metadata={"doc": "room kept beyond r + δ on each side of a template", "unit": "m"})
+    margin: float = field(default=0.0, metadata={"doc": "room kept beyond r + δ on each side of a template", "unit": "m"})
     compress_levels: tuple[float, ...] = field(default=(0.75, 0.5, 0.35), converter=tuple,
                                                metadata={"doc": "lateral scale factors of the compressed template, widest first"})
     line_spacing: float = field(default=0.6, metadata={"doc": "distance between consecutive robots of the line template", "unit": "m"})

@@ -67,7 +67,7 @@ class SfParams:
     trust_region: float = field(default=0.5, metadata={"doc": "largest move of a knot coordinate per subproblem", "unit": "m"})
     time_weight: float = field(default=1.0, metadata={"doc": "pull of the centroid towards the moving target on γ", "unit": "1/m^2"})
     smoothness_weight: float = field(default=10.0, metadata={"doc": "weight of the squared second differences of the knots", "unit": "1/m^2"})
-    formation_weight: float = field(default=3.0, metadata={"doc": "weight of ||L^(p) - L^_des||_F^2"})
+    formation_weight: float = field(default=10.0, metadata={"doc": "weight of ||L^(p) - L^_des||_F^2"})
     clearance_weight: float = field(default=1.0e3, metadata={"doc": "weight of the squared clearance slacks", "unit": "1/m^2"})
     goal_weight: float = field(default=10.0, metadata={"doc": "pull of each robot to its goal slot once the target reaches the goal", "unit": "1/m^2"})
     activation: float = field(default=1.0, metadata={"doc": "obstacles farther than this beyond the clearance are not linearized", "unit": "m"})
