@@ -75,13 +75,14 @@ def test_the_sf_plan_keeps_the_formation_similar_where_the_space_allows():
 def test_the_same_seed_gives_the_same_numbers(tmp_path):
     """OMPL seeds once per process, so each episode runs in a process of its own (as the
     benchmark runs them), with actuation noise from Θ.sim.seed; the path planner's time
-    cap is raised so that its iteration budget, not the machine's load, ends it."""
+    caps are raised so that its iteration budget and the simplification's convergence, not
+    the machine's load, end them."""
     from conftest import REPO
 
     noisy = tmp_path / "noisy.toml"
     noisy.write_text((REPO / "scenarios" / "sparse-field-triangle.toml").read_text()
                      + "\n[params.sim]\nactuation_noise = 0.02\n"
-                     + "\n[params.path]\ntime_budget = 30.0\n", encoding="utf-8")
+                     + "\n[params.path]\ntime_budget = 30.0\nsimplify_time = 5.0\n", encoding="utf-8")
 
     def episode(seed: int) -> dict:
         out = tmp_path / f"{seed}-{len(list(tmp_path.iterdir()))}.json"
