@@ -44,6 +44,10 @@ def add_planning_arguments(parser: argparse.ArgumentParser) -> None:
                        help="Stage III attempt budget K (Θ.planning.attempts; 1 = open loop)")
     group.add_argument("--no-refine", action="store_true",
                        help="skip the local refiner (ablation)")
+    group.add_argument("--param", action="append", default=[], metavar="SECTION.KEY=VALUE",
+                       help="override any planner parameter Θ (repeatable), e.g. --param "
+                            "validation.clearance_tolerance=0.01; values are TOML (numbers, "
+                            "true/false, quoted strings). docs/parameters.md lists them all.")
 
 
 def add_recording_arguments(parser: argparse.ArgumentParser) -> None:
@@ -87,7 +91,46 @@ def apply_planning_overrides(problem, args: argparse.Namespace):
         params = params.override("planning", attempts=args.attempts)
     if getattr(args, "no_refine", False):
         params = params.override("planning", refine=False)
+    if getattr(args, "param", None):
+        params = override_params(params, args.param)
     return attrs.evolve(problem, params=params)
+
+
+def override_params(params, items: list[str]):
+    """Θ with `SECTION.KEY=VALUE` overrides applied; every mistake is an input error that
+    names the known sections or keys."""
+    import difflib
+    import tomllib
+
+    from eflux_core.codec import describe_error, from_data, to_data
+
+    data = to_data(params)
+    for item in items:
+        match = re.fullmatch(r"\s*([a-z_]+)\.([a-z_0-9]+)\s*=\s*(.+?)\s*", item)
+        if not match:
+            raise InputError(f"--param {item!r}: expected SECTION.KEY=VALUE, e.g. "
+                             f"--param planning.attempts=3")
+        section, key, text = match.groups()
+        if section not in data:
+            near = difflib.get_close_matches(section, list(data), n=1)
+            hint = f" Did you mean {near[0]!r}?" if near else ""
+            raise InputError(f"--param {item!r}: Θ has no section {section!r}; the sections are "
+                             f"{', '.join(data)}.{hint}")
+        if key not in data[section]:
+            near = difflib.get_close_matches(key, list(data[section]), n=1)
+            hint = f" Did you mean {near[0]!r}?" if near else ""
+            raise InputError(f"--param {item!r}: Θ.{section} has no parameter {key!r}; it has "
+                             f"{', '.join(data[section])}.{hint}")
+        try:
+            value = tomllib.loads(f"v = {text}")["v"]
+        except tomllib.TOMLDecodeError:
+            value = text  # a bare word: a string
+        data[section][key] = value
+    try:
+        return from_data(type(params), data)
+    except Exception as exc:
+        raise InputError(f"--param: {describe_error(exc)}. docs/parameters.md gives every "
+                         f"parameter's type and unit.") from exc
 
 
 def recording_path(args: argparse.Namespace, problem) -> Path | None:

@@ -17,6 +17,7 @@ Every intermediate is emitted as an event, derived from the events it was comput
 
 from __future__ import annotations
 
+import logging
 import time
 from typing import Any, Callable, Mapping
 
@@ -35,6 +36,8 @@ from .stages import (PathQuery, RefineRequest, SceneRequest, StageContext, Strat
                      Validator, WaypointRequest)
 from .strategy import AdaptationStrategy
 from .verdict import Feedback, RepairMode, Verdict
+
+log = logging.getLogger("eflux.pipeline")
 
 
 @define
@@ -199,6 +202,7 @@ class Planner:
         # line 1: (γ, B) ← EnvironmentAnalysis(I, Θ)
         if self.given.get("path") is not None:
             result.path, path_event = self._reuse("path")
+            self._replan_reused_path(result.path)
         elif self.given_path is None:
             self.progress("path", "planning the centroid path γ")
             result.path = self.call("path", PathQuery.for_centroid(problem))
@@ -249,6 +253,29 @@ class Planner:
                               plugin=recorded.plugin, plugin_version=recorded.plugin_version,
                               derived_from=source)
         return recorded.payload, event
+
+    def _replan_reused_path(self, recorded: CentroidPath) -> None:
+        """Plan γ once more, as the recorded run did first, and compare. Besides telling
+        whether the planner still gives the recorded γ, this puts OMPL's random stream (one
+        seed per process) where the recorded run had it, so the subgroup routes Stage III
+        plans come out as they did."""
+        impl = self.stages.get("path")
+        if impl is None:
+            return
+        import numpy as np
+
+        from .errors import EfluxError
+
+        try:
+            fresh = impl.function(PathQuery.for_centroid(self.problem), self.context("path"))
+        except EfluxError:
+            fresh = None
+        same = fresh is not None and fresh.array.shape == recorded.array.shape and \
+            bool(np.allclose(fresh.array, recorded.array, atol=1e-9))
+        if not same:
+            log.warning("the path planner no longer gives the recorded γ (another seed, planner "
+                        "or version); the replay keeps the recorded one, but subgroup routes "
+                        "may differ from the recorded run's")
 
     def _attempts(self, validator: Validator, context_events: tuple[int, ...]) -> None:
         problem, result = self.problem, self.result

@@ -144,6 +144,16 @@ def test_rerunning_validation_onward_reuses_the_recording_and_names_its_parent(p
     assert any(f["kind"] == "parent" and "regions" in f["message"] for f in report["findings"])
 
 
+def test_a_replay_with_nothing_changed_reproduces_the_run(planned, tmp_path):
+    """Stage III plans subgroup routes with OMPL, whose random stream the recorded run had
+    advanced by planning γ first; the replay plans γ again to stand where it stood."""
+    again = tmp_path / "again.mcap"
+    result = run_eflux("replay", planned, "--from", "waypoints", "-o", again, "-q")
+    assert result.returncode == 0 and "N_att 2" in result.stdout, result.stderr
+    same = run_eflux("diff", planned, again)
+    assert same.returncode == 0 and "no stage differs" in same.stdout, same.stdout
+
+
 def test_rerunning_stage_iii_with_an_llm_keeps_c_and_a_and_the_timeline_shows_it(planned, tmp_path):
     """Keep the recorded (deterministic) C and A and ask Stage III of a model: the fake
     Messages API answers with the recorded final plan, which is admissible at once."""
