@@ -1,9 +1,8 @@
 """Pieces shared by the paper's baseline navigators (VRB, SF, DEFORM).
 
 - `rigid_plan`: the nominal formation carried rigidly along γ (the virtual rigid body of
-  VRB, the reference DEFORM deforms, the initial guess of SF), time-parameterized by the
-  selected timing stage. It is also what the simulator measures progress and the goal
-  slots on, so every baseline is judged against the same nominal motion.
+  VRB, the initial guess of SF), time-parameterized by the selected timing stage;
+  `station_frames` and `placed` put any templates along γ the same way (DEFORM).
 - `VirtualClock`: formation feedback (Ren and Beard): the virtual structure's time
   advances at 1 / (1 + k_F E), E the team's summed squared slot error, so the structure
   waits for robots that lag instead of running away from them.
@@ -64,22 +63,34 @@ def smoothed_headings(path: CentroidPath, s: np.ndarray, window: float) -> np.nd
     return np.interp(s, fine, smooth)
 
 
+def station_frames(problem: Problem, path: CentroidPath, spacing: float,
+                   turn_window: float) -> tuple[np.ndarray, np.ndarray]:
+    """Arc lengths (S,) of stations `spacing` apart along γ and the team's heading (S,) at
+    each: γ's, averaged over `turn_window`, eased from the start heading over the first
+    `turn_window` metres."""
+    s = np.unique(np.concatenate([np.arange(0.0, path.length, spacing), [path.length]]))
+    heading = smoothed_headings(path, s, turn_window)
+    start_heading = problem.task.initial_heading()
+    ease = np.clip(s / max(turn_window, 1e-9), 0.0, 1.0)
+    delta = np.angle(np.exp(1j * (heading - start_heading)))
+    return s, start_heading + ease * delta
+
+
+def placed(centres: np.ndarray, headings: np.ndarray, offsets: np.ndarray) -> np.ndarray:
+    """Positions (S, N, 2) of team-frame offsets, (N, 2) or (S, N, 2), around centres
+    (S, 2) facing headings (S,)."""
+    c, s = np.cos(headings)[:, None], np.sin(headings)[:, None]
+    offsets = np.broadcast_to(offsets, (len(centres),) + np.shape(offsets)[-2:])
+    return centres[:, None, :] + np.stack([c * offsets[..., 0] - s * offsets[..., 1],
+                                           s * offsets[..., 0] + c * offsets[..., 1]], axis=-1)
+
+
 def rigid_stations(problem: Problem, path: CentroidPath, spacing: float,
                    turn_window: float) -> tuple[np.ndarray, np.ndarray]:
     """Stations (S, N, 2) of the nominal formation centred on γ, facing along it, from the
     start positions to the goal, and the arc length (S,) of each."""
-    s = np.unique(np.concatenate([np.arange(0.0, path.length, spacing), [path.length]]))
-    heading = smoothed_headings(path, s, turn_window)
-    start_heading = problem.task.initial_heading()
-    # ease from the start heading onto γ's over the first turn window
-    ease = np.clip(s / max(turn_window, 1e-9), 0.0, 1.0)
-    delta = np.angle(np.exp(1j * (heading - start_heading)))
-    heading = start_heading + ease * delta
-    offsets = problem.team.formation.array
-    c, si = np.cos(heading)[:, None], np.sin(heading)[:, None]
-    x = path.at(s)[:, None, :]
-    stations = x + np.stack([c * offsets[:, 0] - si * offsets[:, 1],
-                             si * offsets[:, 0] + c * offsets[:, 1]], axis=-1)
+    s, heading = station_frames(problem, path, spacing, turn_window)
+    stations = placed(path.at(s), heading, problem.team.formation.array)
     stations[0] = problem.start_positions()
     return stations, s
 
@@ -215,11 +226,6 @@ def lateral_widths(world: World, path: CentroidPath, s: np.ndarray, max_range: f
     normal = np.column_stack([-tangent[:, 1], tangent[:, 0]])
     left, right = world.ray_pairs(points, normal, max_range)
     return left + right, left, right
-
-
-def arc_samples(start: float, stop: float, step: float, length: float) -> np.ndarray:
-    s = np.arange(start, stop + 1e-9, step)
-    return np.clip(s, 0.0, length)
 
 
 def formation_width(offsets: np.ndarray, clearance: float) -> float:

@@ -11,9 +11,14 @@ neighbours' broadcast positions and the map: the team centroid and its arc lengt
 γ; the free width on each side of γ over the stretch the team occupies and
 `lookahead` metres beyond (vectorized ray queries of `World`); the widest template whose
 footprint, centred on γ, fits that width with the clearance r + δ and `margin` on each
-side. The template's virtual leader moves along γ at the nominal timing, slowed by
-formation feedback while robots lag (as VRB's body is). Every robot runs the same
-decision on the same broadcast positions, so all choose the same template.
+side. The template's virtual leader moves along γ, slowed by formation feedback while
+robots lag (as VRB's body is). Every robot runs the same decision on the same broadcast
+positions, so all choose the same template.
+
+Before the episode the navigator works out the schedule of templates a team on its slots
+would choose along γ and has the selected timing stage time it (so a switch gets the time
+the robots need to move to their new slots at the cruise speed): that is the recorded
+`trajectory`, and its timing is the leader's. The robots still choose online.
 
 A switch moves every slot at once; the robots converge on the new template under their
 MPCs' own avoidance, and where converging conflicts with avoiding the walls or each
@@ -27,13 +32,13 @@ import numpy as np
 from attrs import field, frozen
 
 from eflux_core import __version__
-from eflux_core.baselines import (VirtualClock, arc_samples, formation_width, lateral_widths,
-                                  options_into, rigid_plan, rigid_stations, smoothed_headings,
-                                  team_positions)
+from eflux_core.baselines import (VirtualClock, formation_width, lateral_widths, options_into,
+                                  placed, station_frames, team_positions, time_parameterize)
 from eflux_core.errors import NoPathFound
 from eflux_core.geometry import World
 from eflux_core.hookspecs import hookimpl
 from eflux_core.navigation import NavigationContext, NavigationOutcome
+from eflux_core.plan import WaypointPlan
 
 PLUGIN_ID = "deform"
 
@@ -47,7 +52,7 @@ class DeformParams:
     margin: float = field(default=0.0, metadata={"doc": "room kept beyond r + δ on each side of a template", "unit": "m"})
     compress_levels: tuple[float, ...] = field(default=(0.75, 0.5, 0.35), converter=tuple,
                                                metadata={"doc": "lateral scale factors of the compressed template, widest first"})
-    line_spacing: float = field(default=0.6, metadata={"doc": "distance between consecutive robots of the line template", "unit": "m"})
+    line_spacing: float = field(default=0.5, metadata={"doc": "distance between consecutive robots of the line template", "unit": "m"})
     feedback_gain: float = field(default=2.0, metadata={"doc": "k_F of the leader's formation feedback", "unit": "1/m^2"})
     station_spacing: float = field(default=0.4, metadata={"doc": "arc length between the leader's stations", "unit": "m"})
     turn_window: float = field(default=1.5, metadata={"doc": "arc length over which the leader's heading is averaged", "unit": "m"})
@@ -66,14 +71,10 @@ def navigate_with_deform(problem, ctx: NavigationContext) -> NavigationOutcome:
         path = ctx.centroid_path()
     except NoPathFound as exc:
         return NavigationOutcome.no_plan(PLUGIN_ID, exc.message)
-    timed = rigid_plan(problem, path, ctx, spacing=params.station_spacing,
-                       turn_window=params.turn_window,
-                       note="DEFORM: the nominal formation along γ; templates switch online")
-    event = ctx.emit("trajectory", timed)
-    _, arcs = rigid_stations(problem, path, params.station_spacing, params.turn_window)
-    leader = Leader(path, timed.plan.times, arcs, params.turn_window)
-    templates = Templates.of(problem, params)
     world = World(problem.workspace, tuple(problem.obstacles))
+    templates = Templates.of(problem, params)
+    timed, leader = planned_templates(problem, path, world, templates, params, ctx)
+    event = ctx.emit("trajectory", timed)
     inner = ctx.trackers(timed.plan.robots, parents=(event.seq,))
     trackers = {rid: DeformTracker(rid, problem, timed.plan.robots, inner[rid], leader,
                                    templates, world, path, params)
@@ -85,6 +86,38 @@ def navigate_with_deform(problem, ctx: NavigationContext) -> NavigationOutcome:
 navigate_with_deform.version = __version__
 
 
+def planned_templates(problem, path, world: World, templates: "Templates",
+                      params: DeformParams, ctx) -> tuple:
+    """The template schedule DEFORM expects along γ (what a team on its slots would
+    choose at each station), time-parameterized by the selected timing stage: the
+    `trajectory` it records, and the timing of its virtual leader. The robots still
+    decide online, from where they are."""
+    arcs, headings = station_frames(problem, path, params.station_spacing, params.turn_window)
+    chosen = templates.choose_all(free_width(world, path, arcs, templates, params))
+    names = list(templates.offsets)
+    offsets = np.stack([templates.offsets[names[k]] for k in chosen])
+    stations = placed(path.at(arcs), headings, offsets)
+    stations[0] = problem.start_positions()
+    robots = problem.team.robot_ids
+    changes = [names[chosen[0]]] + [names[b] for a, b in zip(chosen[:-1], chosen[1:]) if a != b]
+    plan = WaypointPlan.from_array(robots, stations, [(robots,)] * len(stations),
+                                   note="DEFORM templates along γ: " + " → ".join(changes))
+    timed = time_parameterize(problem, plan, ctx)
+    return timed, Leader(path, timed.plan.times, arcs, np.unwrap(headings))
+
+
+def free_width(world: World, path, arcs: np.ndarray, templates: "Templates",
+               params: DeformParams) -> np.ndarray:
+    """For a team centred at each arc length (S,) of γ: twice the smaller side room of γ
+    over the stretch the team occupies and `lookahead` beyond it (S,), the widest
+    template centred on γ that fits there."""
+    extent = templates.extent
+    offsets = np.arange(-extent / 2, extent / 2 + params.lookahead + 1e-9, params.width_step)
+    s = np.clip(np.asarray(arcs, dtype=float)[:, None] + offsets, 0.0, path.length)
+    _, left, right = lateral_widths(world, path, s.reshape(-1), max(templates.widths.values()))
+    return 2.0 * np.minimum(left, right).reshape(s.shape).min(axis=1)
+
+
 @frozen(eq=False)
 class Leader:
     """The templates' virtual leader on γ: arc length and heading at the nominal time τ."""
@@ -92,14 +125,12 @@ class Leader:
     path: object
     times: np.ndarray
     arcs: np.ndarray
-    turn_window: float
-
-    def arc(self, tau: np.ndarray) -> np.ndarray:
-        return np.interp(tau, self.times, self.arcs)
+    headings: np.ndarray
 
     def poses(self, tau: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        s = self.arc(np.asarray(tau, dtype=float))
-        return self.path.at(s), smoothed_headings(self.path, s, self.turn_window)
+        tau = np.asarray(tau, dtype=float)
+        return (self.path.at(np.interp(tau, self.times, self.arcs)),
+                np.interp(tau, self.times, self.headings))
 
 
 @frozen(eq=False)
@@ -128,10 +159,14 @@ class Templates:
 
     def choose(self, width: float) -> str:
         """The widest template that fits (the line when none does)."""
-        for name in self.offsets:
-            if self.widths[name] <= width:
-                return name
-        return "line"
+        return list(self.offsets)[int(self.choose_all(np.array([width]))[0])]
+
+    def choose_all(self, widths: np.ndarray) -> np.ndarray:
+        """Index (S,) into `offsets` of the widest template that fits each width (S,)."""
+        need = np.array(list(self.widths.values()))
+        fits = need[None, :] <= np.asarray(widths, dtype=float)[:, None]
+        line = len(need) - 1
+        return np.where(fits.any(axis=1), np.argmax(fits, axis=1), line)
 
 
 def line_template(nominal: np.ndarray, spacing: float) -> np.ndarray:
@@ -182,23 +217,15 @@ class DeformTracker:
         return self.inner.step(t, state, neighbours)
 
     def width_ahead(self, team: np.ndarray) -> float:
-        """Twice the smaller side room of γ over the stretch the team occupies and the
-        lookahead beyond it: the widest template centred on γ that fits there."""
+        """The free width ahead of the team's centroid, projected on γ."""
         s_c = float(self.path.project(team.mean(axis=0)))
-        reach = self.templates.extent / 2 + self.params.lookahead
-        s = arc_samples(s_c - self.templates.extent / 2, s_c + reach, self.params.width_step,
-                        self.path.length)
-        _, left, right = lateral_widths(self.world, self.path, s,
-                                        max(self.templates.widths.values()))
-        return float(2.0 * np.minimum(left, right).min())
+        return float(free_width(self.world, self.path, np.array([s_c]), self.templates,
+                                self.params)[0])
 
     def slots(self, tau: np.ndarray) -> np.ndarray:
         """Every robot's slot (T, N, 2) of the current template at leader times tau (T,)."""
         centre, heading = self.leader.poses(tau)
-        offsets = self.templates.offsets[self.template]
-        c, s = np.cos(heading)[:, None], np.sin(heading)[:, None]
-        return centre[:, None, :] + np.stack([c * offsets[:, 0] - s * offsets[:, 1],
-                                              s * offsets[:, 0] + c * offsets[:, 1]], axis=-1)
+        return placed(centre, heading, self.templates.offsets[self.template])
 
 
 def retarget(tracker, times: np.ndarray, positions: np.ndarray) -> None:
