@@ -451,7 +451,9 @@ class Report:
         header = [first, ""] + [label_ for _, label_, _, _ in PLANNING_COLUMNS]
         cells = {c.cell: c for c in (self.ablation if suite == "ablation" else self.scalability)}
         rows = [cells.get(k) for k in order]
-        marks = {attr: b.best_marks(_rounded([getattr(r, attr) if r else None for r in rows], d), up)
+        # the costs of a row that never planned are not a best: it failed fast
+        marks = {attr: b.best_marks(_rounded([getattr(r, attr) if r and (attr.startswith("SR")
+                                              or r.SR > 0) else None for r in rows], d), up)
                  for attr, _, d, up in PLANNING_COLUMNS}
         table = Table(title, header, self._planning_notes(suite))
         for i, k in enumerate(order):
@@ -538,8 +540,10 @@ class Report:
         m = self.machine()
         argv = " ".join(["eflux"] + sys.argv[1:]) if sys.argv else "eflux bench"
         p = self.runner.progress
+        from eflux_core import __version__
+
         return [f"- command: `{argv}`",
-                f"- eflux {__import__('eflux_core').__version__}, "
+                f"- eflux {__version__}, "
                 f"{time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}",
                 f"- machine: {m['cpu']}, {m['cores']} cores, {m['platform']}, Python {m['python']}",
                 f"- {p.total} episodes ({p.ran} run, {p.cached} from cache, {p.errors} errors) "
