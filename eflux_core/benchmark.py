@@ -32,7 +32,6 @@ from pathlib import Path
 from typing import Any, Callable, Iterable, Mapping, Sequence
 
 import attrs
-import numpy as np
 from attrs import define, field, frozen
 
 from . import __version__
@@ -214,6 +213,8 @@ def stage_choices(spec: EpisodeSpec) -> dict[str, str]:
 def square_footprint(count: int, size: float, separation: float):
     """`count` robots on a size x size square: evenly on its perimeter while they stay
     `separation` apart there, otherwise filling it as a grid."""
+    import numpy as np
+
     from .formations import from_template
     from .metrics import min_pairwise_distance
 
@@ -247,6 +248,8 @@ def start_is_clear(problem) -> bool:
 def jittered(problem, radius: float, seed: int):
     """The start moved uniformly within `radius` (drawn from the seed and the scenario's
     name, so every method of a trial starts alike), redrawn until the formation fits."""
+    import numpy as np
+
     if radius <= 0:
         return problem
     rng = np.random.default_rng([seed, zlib.crc32(problem.name.encode())])
@@ -538,6 +541,8 @@ def run_episode(spec: EpisodeSpec, problem) -> Outcome:
 
 
 def _mean(values: Iterable[float]) -> float | None:
+    import numpy as np
+
     v = np.asarray(list(values), dtype=float)
     return float(v.mean()) if v.size else None
 
