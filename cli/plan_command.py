@@ -45,12 +45,20 @@ class Prepared:
 
 def prepare(args, command: str) -> Prepared:
     """Load the scenario, choose the stages, and set up the reporter and recorder."""
-    from eflux_core.events import new_run_id
-    from eflux_core.session import merge_choices, project_choices, run_metadata
+    from eflux_core.session import merge_choices, project_choices
 
     problem = common.load_problem(args)
     stages = args.registry.select(merge_choices(problem, common.parse_uses(args),
                                                 project_choices()))
+    return prepare_run(args, command, problem, stages)
+
+
+def prepare_run(args, command: str, problem, stages, metadata: dict | None = None) -> Prepared:
+    """The reporter and, unless --no-record, the recorder (with the run's metadata and
+    any `metadata` added) for a run of `problem` over `stages`."""
+    from eflux_core.events import new_run_id
+    from eflux_core.session import run_metadata
+
     run_id = new_run_id()
     reporter = TerminalReporter(verbose=args.verbose, quiet=args.quiet)
     observers: list = [reporter]
@@ -59,7 +67,8 @@ def prepare(args, command: str) -> Prepared:
         from eflux_recordings.foxglove import FoxgloveScene
         from eflux_recordings.writer import McapRecorder
 
-        recorder = McapRecorder(record_to, run_metadata(problem, stages, command, run_id))
+        recorder = McapRecorder(record_to, {**run_metadata(problem, stages, command, run_id),
+                                            **(metadata or {})})
         observers += [recorder, FoxgloveScene(recorder)]
     return Prepared(problem, stages, run_id, reporter, observers, record_to)
 

@@ -104,14 +104,12 @@ def timeline_data(recording, args) -> list[dict]:
 def rerun(args, recording) -> int:
     from eflux_core.audit import recorded_problem
     from eflux_core.errors import PlanningFailed
-    from eflux_core.events import new_run_id
     from eflux_core.pipeline import Planner
     from eflux_core.replay import (given_events, given_for, replay_choices, replay_source,
                                    run_started)
-    from eflux_core.session import Run, run_metadata
+    from eflux_core.session import Run
 
     from . import plan_command
-    from .reporter import TerminalReporter
 
     started = run_started(recording)
     problem = common.apply_planning_overrides(recorded_problem(started.payload), args)
@@ -119,32 +117,22 @@ def rerun(args, recording) -> int:
     choices = replay_choices(recording, args.from_stage, common.parse_uses(args))
     stages = args.registry.select(choices)
     source = replay_source(recording, args.from_stage, given, choices)
-    run_id = new_run_id()
-    reporter = TerminalReporter(verbose=args.verbose, quiet=args.quiet)
-    observers: list = [reporter]
-    record_to = common.recording_path(args, problem)
-    if record_to is not None:
-        from eflux_recordings.foxglove import FoxgloveScene
-        from eflux_recordings.writer import McapRecorder
-
-        metadata = {**run_metadata(problem, stages, "replay", run_id),
-                    "parent_recording": source.parent, "parent_run_id": source.parent_run_id,
-                    "parent_head": source.parent_head, "from_stage": source.from_stage,
-                    "reused": json.dumps([e.seq for e in source.reused])}
-        recorder = McapRecorder(record_to, metadata)
-        observers += [recorder, FoxgloveScene(recorder)]
+    prep = plan_command.prepare_run(args, "replay", problem, stages, {
+        "parent_recording": source.parent, "parent_run_id": source.parent_run_id,
+        "parent_head": source.parent_head, "from_stage": source.from_stage,
+        "reused": json.dumps([e.seq for e in source.reused])})
     options = {"recorded": {"recording": recording}}
-    with Run(args.registry, problem, command="replay", stages=stages, observers=observers,
-             run_id=run_id) as session:
+    with Run(args.registry, problem, command="replay", stages=stages, observers=prep.observers,
+             run_id=prep.run_id) as session:
         source_event = session.bus.emit("replay_source", source)
         planner = Planner(problem, stages, session.bus, options=options,
-                          on_progress=reporter.progress,
+                          on_progress=prep.reporter.progress,
                           given=given_for(given, source_event.seq))
         try:
             result = planner.run()
         except PlanningFailed:
-            if record_to is not None:
-                common.err(f"recorded to {record_to}")
+            if prep.record_to is not None:
+                common.err(f"recorded to {prep.record_to}")
             raise
         code = 0 if result.admissible else 1
         message = "" if result.admissible else plan_command.no_plan_message(result)
@@ -153,7 +141,7 @@ def rerun(args, recording) -> int:
     print(f"replayed {args.recording} from {args.from_stage}: reused "
           f"{', '.join(f'{e.kind} ({e.seq})' for e in source.reused)}; "
           f"{', '.join(f'{s}={i}' for s, i in source.changed.items()) or 'same plugins'}")
-    plan_command.print_summary(problem, result, record_to, args)
+    plan_command.print_summary(problem, result, prep.record_to, args)
     if not result.admissible:
         common.err(f"eflux: {message}")
     return code
