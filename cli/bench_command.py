@@ -644,9 +644,10 @@ def plot_main(selection, cells, directory: Path) -> list[Path]:
                         mfc="none", mec="k", label="paper" if fi == 0 else None)
             ax.set_xticks(x, [b.METHOD_LABELS.get(m, m) for m in methods])
             ax.set_title(label)
-        axes[0].legend(fontsize=7)
+        handles, labels = axes[0].get_legend_handles_labels()
+        fig.legend(handles, labels, loc="lower center", ncol=len(labels), fontsize=8)
         fig.suptitle(f"{b.family(key).label}: ours (bars) and the paper's (diamonds)")
-        fig.tight_layout()
+        fig.tight_layout(rect=(0, 0.05, 1, 1))
         path = directory / f"main-{key}.png"
         fig.savefig(path, dpi=110)
         plt.close(fig)
