@@ -214,7 +214,8 @@ def run(args) -> int:
         return 130
     bar.close()
     wall = time.monotonic() - started
-    report = Report(selection, records, wall, jobs, runner, tty=sys.stdout.isatty())
+    styled = sys.stdout.isatty() and not os.environ.get("NO_COLOR")
+    report = Report(selection, records, wall, jobs, runner, tty=styled)
     print(report.text())
     report.write(args.output, plots=not args.no_plots)
     p = runner.progress
@@ -258,8 +259,9 @@ class ProgressBar:
                  f"{100 * fraction:3.0f}%", f"{p.cached} cached"]
         if rate:
             parts.append(f"{rate:.2f} episodes/s")
-        if p.done < p.total:
-            parts.append(f"ETA {_duration(p.eta())}")
+        eta = p.eta()
+        if p.done < p.total and eta is not None:
+            parts.append(f"ETA {_duration(eta)}")
         if p.errors:
             parts.append(f"{p.errors} error(s)")
         return "bench " + "  ".join(parts)
