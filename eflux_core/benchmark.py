@@ -377,7 +377,6 @@ class Progress:
     done: int = 0
     cached: int = 0
     errors: int = 0
-    started: float = field(factory=time.monotonic)
     ran_since: float | None = None  # when the first episode that was not cached started
 
     @property
@@ -476,7 +475,10 @@ class Runner:
         except (EOFError, OSError):
             data = None
         conn.close()
-        process.join()
+        process.join(30)
+        if process.is_alive():  # sent its outcome but hangs on the way out
+            process.terminate()
+            process.join(5)
         if data is None:
             message = f"the episode's process died (exit code {process.exitcode})"
             self.errors.append((spec, message))
