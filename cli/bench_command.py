@@ -87,6 +87,15 @@ def add_to(subparsers) -> None:
     how.add_argument("--episode-timeout", type=float, default=b.EPISODE_TIMEOUT, metavar="S",
                      help="wall seconds after which an episode is stopped and reported as an "
                           "error (default %(default)g)")
+    how.add_argument("--use", action="append", default=[], metavar="STAGE=ID",
+                     help="choose a stage implementation for every episode (repeatable), e.g. "
+                          "--use path=ompl; the navigators come from --methods, and the "
+                          "ablation's own choices (scene/strategy none) win over these")
+    how.add_argument("--llm", metavar="ID",
+                     help="EFLUX's reasoning stages (scene, strategy, waypoints) by this "
+                          "implementation, e.g. --llm anthropic (needs ANTHROPIC_API_KEY; "
+                          "N_tok then counts its tokens; LLM answers make trials differ run "
+                          "to run)")
     out = parser.add_argument_group("output")
     out.add_argument("-o", "--output", type=Path, default=DEFAULT_OUTPUT, metavar="DIR",
                      help="directory for the tables (CSV, JSON, markdown), the plots and the "
@@ -155,10 +164,28 @@ def selection_from(args, registry):
         if missing and "main" in suites:
             common.err(f"eflux bench: the navigators {', '.join(missing)} are not installed; "
                        f"the main comparison runs {', '.join(methods)}.")
+    uses = stage_uses(args, registry, b.base_scenario(b.ABLATION_SCENARIO))
     return b.Selection(
         suites=suites, methods=methods, scenarios=scenarios, formations=formations,
         variants=variants, robots=robots,
-        settings=b.Settings(trials=trials, seed=args.seed, jitter=args.jitter, noise=args.noise))
+        settings=b.Settings(trials=trials, seed=args.seed, jitter=args.jitter, noise=args.noise,
+                            uses=uses))
+
+
+def stage_uses(args, registry, problem) -> dict[str, str]:
+    """--use and --llm, checked here (unknown ids, a missing API key) rather than in
+    every episode's process."""
+    from eflux_core.errors import InputError
+
+    uses = common.parse_uses(args)
+    if "navigation" in uses:
+        raise InputError("--use navigation=...: eflux bench runs the navigators of --methods "
+                         "(e.g. --methods vrb,eflux); drop the --use.")
+    for impl in registry.select(uses).values():
+        check = getattr(impl.function, "preflight", None) if impl is not None else None
+        if check is not None and impl.id in uses.values():
+            check(problem, {})
+    return uses
 
 
 def _robots(text: str | None) -> list[int] | None:

@@ -126,6 +126,9 @@ class Settings:
     seed: int = field(default=1, metadata={"doc": "seed of trial 0; trial k uses seed + k"})
     jitter: float = field(default=0.2, metadata={"doc": "start jitter radius", "unit": "m"})
     noise: float = field(default=0.02, metadata={"doc": "Θ.sim.actuation_noise"})
+    uses: tuple[tuple[str, str], ...] = field(
+        default=(), converter=lambda v: tuple(sorted(dict(v).items())),
+        metadata={"doc": "stage implementations chosen for every episode (--use, --llm)"})
 
 
 @frozen
@@ -203,8 +206,9 @@ def episode_problem(spec: EpisodeSpec, settings: Settings):
     return jittered(problem, settings.jitter, spec.seed)
 
 
-def stage_choices(spec: EpisodeSpec) -> dict[str, str]:
-    choices = {"navigation": spec.method}
+def stage_choices(spec: EpisodeSpec, settings: Settings) -> dict[str, str]:
+    """The stage ids of an episode: the settings' choices, its navigator, its ablation's."""
+    choices = {**dict(settings.uses), "navigation": spec.method}
     if spec.suite == "ablation":
         choices.update(dict(variant(spec.cell).stages))
     return choices
@@ -416,10 +420,11 @@ class Runner:
         pending: deque[tuple[int, EpisodeSpec, Any, str]] = deque()
         for k, spec in enumerate(specs):
             problem = episode_problem(spec, self.settings)
-            key = episode_key(spec, problem, self.registry.select(stage_choices(spec)))
+            choices = stage_choices(spec, self.settings)
+            key = episode_key(spec, problem, self.registry.select(choices))
             hit = self.cache.get(key)
             if hit is None:
-                pending.append((k, spec, problem, key))
+                pending.append((k, spec, (problem, choices), key))
             else:
                 self._done(records, k, EpisodeRecord(spec, key, hit, cached=True))
         if pending:
@@ -450,9 +455,10 @@ class Runner:
         try:
             while pending or running:
                 while pending and len(running) < self.jobs:
-                    k, spec, problem, key = pending.popleft()
+                    k, spec, (problem, choices), key = pending.popleft()
                     receive, send = ctx.Pipe(duplex=False)
-                    process = ctx.Process(target=episode_process, args=(spec, problem, send),
+                    process = ctx.Process(target=episode_process,
+                                          args=(spec, problem, choices, send),
                                           daemon=True, name=f"eflux-bench-{k}")
                     process.start()
                     send.close()
@@ -502,15 +508,16 @@ class Runner:
             self._done(records, k, EpisodeRecord(spec, key, Outcome("error", message)))
 
 
-def episode_process(spec: EpisodeSpec, problem, conn) -> None:
-    """The body of one episode's process: navigate `problem` (the spec's), send the outcome."""
+def episode_process(spec: EpisodeSpec, problem, choices: Mapping[str, str], conn) -> None:
+    """The body of one episode's process: navigate `problem` (the spec's) with the stage
+    `choices`, send the outcome."""
     import signal
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent handles Ctrl-C and stops us
     from .codec import to_data
 
     try:
-        outcome = run_episode(spec, problem)
+        outcome = run_episode(problem, choices)
         conn.send({"outcome": to_data(outcome)})
     except BaseException as exc:  # a navigator's bug is the benchmark's result, not its crash
         import traceback
@@ -522,15 +529,16 @@ def episode_process(spec: EpisodeSpec, problem, conn) -> None:
         conn.close()
 
 
-def run_episode(spec: EpisodeSpec, problem) -> Outcome:
-    """One episode of `problem` (built by `episode_problem(spec, settings)`) in this
-    process; reproducible when it is the process's first (OMPL's seed)."""
+def run_episode(problem, choices: Mapping[str, str]) -> Outcome:
+    """One episode of `problem` (built by `episode_problem`) with the stage `choices`
+    (`stage_choices`) in this process; reproducible when it is the process's first
+    (OMPL's seed)."""
     from .errors import PlanningFailed
     from .events import EventBus
     from .navigation import navigate
     from .registry import Registry
 
-    stages = Registry.load().select(stage_choices(spec))
+    stages = Registry.load().select(choices)
     try:
         result = navigate(problem, stages, EventBus(lambda event: None))
     except PlanningFailed as exc:  # a navigator may raise instead of returning no_plan

@@ -123,7 +123,7 @@ def test_the_same_seed_gives_the_same_numbers_whatever_the_parallelism(tmp_path)
 
 def test_ablation_and_scalability_tables(tmp_path):
     out = tmp_path / "bench"
-    result = bench(out, "--suite", "ablation,scalability", "--quick",
+    result = bench(out, "--suite", "ablation,scalability", "--quick", "--use", "refine=casadi",
                    "--variants", "full,open-loop,no-scene-strategy", "--robots", "4,16")
     assert result.returncode == 0, result.stderr
     ablation = {r["cell"]: r for r in rows(out / "ablation.csv")}
@@ -144,6 +144,8 @@ def test_ablation_and_scalability_tables(tmp_path):
     (["-j", "0"], ["-j/--jobs must be at least 1"]),
     (["--trials", "0"], ["--trials must be at least 1"]),
     (["--robots", "40"], ["40 robots do not fit"]),
+    (["--use", "scene=nope"], ["unknown scene implementation 'nope'"]),
+    (["--use", "navigation=vrb"], ["--methods"]),
 ])
 def test_bad_input_is_one_paragraph_and_exit_2(tmp_path, args, words):
     result = run_eflux("bench", "-o", tmp_path / "bench", *args, cwd=tmp_path)
