@@ -42,7 +42,10 @@ class PathParams:
                             minimum=1)
     time_budget: float = param(1.0, "hard cap on planning time; a plan stopped by it depends on "
                                "the machine's speed", unit="s", exclusive_minimum=0)
-    simplify_time: float = param(0.05, "time for OMPL's path simplification", unit="s", minimum=0)
+    simplify_time: float = param(1.0, "cap on OMPL's path simplification, which stops when it "
+                                 "converges (within tens of ms on the built-in maps); a cap it "
+                                 "reaches, as a short one can on a loaded machine, makes γ "
+                                 "depend on the load", unit="s", minimum=0)
     cost_threshold: float = param(1.02, "stop early once the path is at most this factor "
                                   "longer than the straight line", minimum=1)
     seed: int = param(1, "seed of OMPL's random number generator; the same seed gives the same path",
