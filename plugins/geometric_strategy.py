@@ -87,8 +87,7 @@ def adapt(request: StrategyRequest, ctx: StageContext) -> AdaptationStrategy:
     if any(len(c.regions) > 1 for c in clusters):
         trace.append("grouping: " + "; ".join("+".join(c.ids) for c in clusters if len(c.regions) > 1)
                      + " are continuous and adapt once")
-    adaptations = [plan_cluster(k, cluster, problem, params, request.path.length, trace)
-                   for k, cluster in enumerate(clusters)]
+    clusters, adaptations = plan_clusters(clusters, problem, params, request.path.length, trace)
     adaptations = chain_progressive(adaptations, clusters)
     strategy = AdaptationStrategy(adaptations=adaptations, trace=trace, checks=())
     problems, checks = check_strategy(strategy, records, problem.team, request.path.length)
@@ -106,6 +105,28 @@ def cluster_regions(regions, contexts) -> list[Cluster]:
         else:
             clusters.append([k])
     return [Cluster(tuple(regions[i] for i in c), tuple(contexts[i] for i in c)) for c in clusters]
+
+
+def plan_clusters(clusters: list[Cluster], problem, params, length: float,
+                  trace: list[str]) -> tuple[list[Cluster], list[Adaptation]]:
+    """One adaptation per cluster; where a team longer than the gap between two regions
+    would have to hold both shapes at once (their holds overlap), the two clusters merge
+    and adapt once, to the tighter region's shape."""
+    while True:
+        notes: list[str] = []
+        adaptations = [plan_cluster(k, c, problem, params, length, notes)
+                       for k, c in enumerate(clusters)]
+        k = next((k for k in range(len(adaptations) - 1)
+                  if adaptations[k + 1].s_hold < adaptations[k].s_release), None)
+        if k is None:
+            trace.extend(notes)
+            return clusters, adaptations
+        first, second = clusters[k], clusters[k + 1]
+        trace.append(f"grouping: {'+'.join(first.ids + second.ids)}: the team is longer than the "
+                     f"{second.start - first.end:.2f} m between them, so it would hold both shapes "
+                     f"at once; they adapt once")
+        clusters = clusters[:k] + [Cluster(first.regions + second.regions,
+                                           first.contexts + second.contexts)] + clusters[k + 2:]
 
 
 # ---- one adaptation ---------------------------------------------------------------------------

@@ -249,3 +249,22 @@ def test_a_sequential_split_from_another_strategist_is_planned():
     assert np.all(front[..., 0].min(axis=1) - back[..., 0].max(axis=1) >= problem.team.separation)
     for pair in (front, back):
         assert np.all(np.ptp(pair[..., 1], axis=1) <= 0.95 - 2 * 0.15 + 1e-6)
+
+
+def test_regions_whose_holds_would_overlap_for_a_long_team_adapt_once():
+    """Twelve robots on the challenge map: in single file the team is longer than the gap
+    between the 1.2 m and 0.7 m corridors, so it would hold both shapes at once; Stage II
+    merges the two adaptations instead of failing its own consistency check."""
+    from eflux_core.benchmark import with_team_size
+    from eflux_core.stages import PathQuery, SceneRequest, StrategyRequest
+
+    problem = with_team_size(scenario.load("challenge-square"), 12, 1.5)
+    planner = Planner(problem, Registry.load(autoload=False).select({}), EventBus(lambda e: None))
+    path = planner.call("path", PathQuery.for_centroid(problem))
+    records = planner.call("analysis", problem, path)
+    scene = planner.call("scene", SceneRequest(problem, path, records))
+    strategy = planner.call("strategy", StrategyRequest(problem, path, records, scene))
+    assert [a.regions for a in strategy.adaptations] == [("NR1",), ("NR2", "NR3")]
+    merged = strategy.adaptations[1]
+    assert merged.deformation.mode == "line" and merged.s_hold <= records.regions[1].arc_range[0]
+    assert any("adapt once" in step for step in strategy.trace)
