@@ -22,6 +22,10 @@ from .model import Obstacle, Workspace
 
 BOUNDARY = "boundary"
 
+#: metres by which a clearance or separation may fall short of its requirement by
+#: rounding alone (robots placed exactly 2(r+δ) apart): the loader and the validator agree
+GEOMETRIC_TOLERANCE = 1e-9
+
 
 # ---- predicates used when loading scenarios ------------------------------------------------
 

@@ -318,13 +318,15 @@ class _Loader:
     def check_spacing(self, team: Team) -> None:
         import numpy as np
 
+        from . import geometry
+
         xy = team.formation.array
         if len(xy) < 2:
             return
         d = np.linalg.norm(xy[:, None] - xy[None], axis=-1)
         d[np.diag_indices(len(xy))] = np.inf
         i, j = np.unravel_index(np.argmin(d), d.shape)
-        if d[i, j] < team.separation - 1e-9:
+        if d[i, j] < team.separation - geometry.GEOMETRIC_TOLERANCE:
             a, b = team.robot_ids[i], team.robot_ids[j]
             raise self.fail(["team"], f"robots {a} and {b} of the nominal formation are "
                             f"{d[i, j]:.3f} m apart, but robots of radius r={team.robot_radius} "
@@ -360,7 +362,7 @@ class _Loader:
                                                         problem.obstacles)
         need = problem.team.clearance
         worst = int(clearance.argmin())
-        if clearance[worst] < need - 1e-9:
+        if clearance[worst] < need - geometry.GEOMETRIC_TOLERANCE:
             rid = problem.team.robot_ids[worst]
             what = "the boundary" if owner[worst] == "boundary" else f"obstacle {owner[worst]!r}"
             if clearance[worst] < 0:

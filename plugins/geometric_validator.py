@@ -24,7 +24,7 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 
 from eflux_core.codec import describe_error, from_data
-from eflux_core.geometry import World
+from eflux_core.geometry import GEOMETRIC_TOLERANCE, World
 from eflux_core.hookspecs import hookimpl
 from eflux_core.metrics import algebraic_connectivity, normalized_laplacian, shape_error
 from eflux_core.model import Problem
@@ -60,6 +60,10 @@ class GeometricValidator:
         self.robots = team.robot_ids
         self.clearance = team.clearance
         self.separation = team.separation
+        # what the comparisons use: the scenario loader's tolerance, so that a formation it
+        # accepts with robots exactly 2(r+δ) apart is not rejected by rounding here
+        self._clearance_limit = team.clearance - GEOMETRIC_TOLERANCE
+        self._separation_limit = team.separation - GEOMETRIC_TOLERANCE
         self.nominal = team.formation.array
         self.adjacency = team.formation.adjacency
         self.start = problem.start_positions()
@@ -72,7 +76,7 @@ class GeometricValidator:
         obstacle = self.world.obstacle_distances(p[None], self.reach)[0]
         boundary = float(self.world.boundary_distances(p[None])[0])
         clearance, owner = self.world.clearance(p[None], self.reach)
-        return {"point": p.round(4).tolist(), "ok": bool(clearance[0] >= self.clearance),
+        return {"point": p.round(4).tolist(), "ok": bool(clearance[0] >= self._clearance_limit),
                 "clearance": round(float(clearance[0]), 4), "required": self.clearance,
                 "nearest": self.world.owner_id(int(owner[0])),
                 "obstacle_clearance": round(float(obstacle.min()), 4) if obstacle.size else None,
@@ -83,7 +87,7 @@ class GeometricValidator:
         if len(p) < 2:
             raise ValueError("a path needs at least two points")
         clearance, owner = self.world.segment_clearance(p[:-1], p[1:], self.reach)
-        bad = np.flatnonzero(clearance < self.clearance)
+        bad = np.flatnonzero(clearance < self._clearance_limit)
         worst = int(np.argmin(clearance))
         return {"ok": not bad.size, "min_clearance": round(float(clearance[worst]), 4),
                 "required": self.clearance, "worst_segment": worst,
@@ -103,7 +107,7 @@ class GeometricValidator:
         d = np.linalg.norm(p[:, None] - p[None], axis=-1)
         i, j = np.triu_indices(len(ids), 1)
         close = [{"robots": [ids[a], ids[b]], "distance": round(float(d[a, b]), 4)}
-                 for a, b in zip(i, j) if d[a, b] < self.separation]
+                 for a, b in zip(i, j) if d[a, b] < self._separation_limit]
         out: dict[str, Any] = {
             "ok": not close, "min_separation": round(float(d[i, j].min()), 4) if len(i) else None,
             "required": self.separation, "too_close": close,
@@ -225,7 +229,7 @@ class GeometricValidator:
         i, j = np.triu_indices(x.shape[1], 1)
         d = np.linalg.norm(x[:, i] - x[:, j], axis=-1) if len(i) else np.full((len(x), 0), np.inf)
         records = []
-        for col, first, last in _runs(d < self.separation):
+        for col, first, last in _runs(d < self._separation_limit):
             worst = float(d[first:last + 1, col].min())
             a, b = self.robots[i[col]], self.robots[j[col]]
             records.append(_record("separation", (a, b), None, (first, last), None,
@@ -241,9 +245,9 @@ class GeometricValidator:
         i, j = np.triu_indices(x.shape[1], 1)
         swept = _swept_pairs(x, i, j)                                # (S-1, P)
         ends = np.linalg.norm(x[:, i] - x[:, j], axis=-1)
-        only_between = (ends[:-1] >= self.separation) & (ends[1:] >= self.separation)
+        only_between = (ends[:-1] >= self._separation_limit) & (ends[1:] >= self._separation_limit)
         records = []
-        for col, first, last in _runs((swept < self.separation) & only_between):
+        for col, first, last in _runs((swept < self._separation_limit) & only_between):
             worst = float(swept[first:last + 1, col].min())
             a, b = self.robots[i[col]], self.robots[j[col]]
             records.append(_record("swept_separation", (a, b), None, None, (first, last),
@@ -257,7 +261,7 @@ class GeometricValidator:
         s, n = x.shape[:2]
         clearance, owner = self.world.clearance(x.reshape(-1, 2), self.reach)
         clearance, owner = clearance.reshape(s, n), owner.reshape(s, n)
-        ok = clearance >= self.clearance
+        ok = clearance >= self._clearance_limit
         records = []
         for robot in range(n):
             for first, last, who in _owner_runs(~ok[:, robot], owner[:, robot]):
@@ -286,7 +290,7 @@ class GeometricValidator:
         between = station_ok[:-1] & station_ok[1:]
         records = []
         for robot in range(n):
-            bad = (clearance[:, robot] < self.clearance) & between[:, robot]
+            bad = (clearance[:, robot] < self._clearance_limit) & between[:, robot]
             for first, last, who in _owner_runs(bad, owner[:, robot]):
                 worst = float(clearance[first:last + 1, robot].min())
                 what = self.world.owner_id(who)

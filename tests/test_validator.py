@@ -299,3 +299,26 @@ def test_check_plan_agrees_with_the_planner(eflux, tmp_path):
     plan.write_text("{not json")
     garbage = eflux("check-plan", "large-obstacle-square", plan)
     assert garbage.returncode == 2 and "is not JSON" in garbage.stderr
+
+
+def test_robots_exactly_two_r_plus_delta_apart_are_not_rejected_by_rounding():
+    """Twelve robots on a 1.5 m square's 6 m perimeter are 2(r+δ) = 0.5 m apart; turned
+    along γ some pairs are 0.4999999999999964 m apart in floating point. The scenario
+    loader accepts that formation, so the validator must too; a micrometre closer is not
+    rounding."""
+    from eflux_core.benchmark import with_team_size
+
+    problem = with_team_size(scenario.load("challenge-square"), 12, 1.5)
+    turned = problem.team.formation.placed(problem.task.goal, 0.3)
+    d = np.linalg.norm(turned[:, None] - turned[None], axis=-1)[np.triu_indices(12, 1)]
+    assert d.min() < problem.team.separation  # the rounding case this test is about
+    planner = Planner(problem, Registry.load(autoload=False).select({}), EventBus(lambda e: None))
+    path = planner.call("path", PathQuery.for_centroid(problem))
+    validator = planner.call("validation", problem, path)
+    ids = problem.team.robot_ids
+    assert validator.check_snapshot(dict(zip(ids, turned.tolist())))["ok"]
+    pair = np.unravel_index(np.argmin(np.linalg.norm(turned[:, None] - turned[None], axis=-1)
+                                      + np.eye(12) * 9), (12, 12))
+    closer = turned.copy()
+    closer[pair[1]] += 1e-6 * (turned[pair[0]] - turned[pair[1]]) / d.min()
+    assert not validator.check_snapshot(dict(zip(ids, closer.tolist())))["ok"]
