@@ -121,7 +121,7 @@ def run_baseline(args, prep, options) -> int:
 
 def execute(planner, bus, reporter):
     """Run one episode of the planner's synchronized plan; (episode, wall seconds)."""
-    from eflux_core.simulator import Simulator
+    from eflux_core.navigation import run_episode
 
     tracker_impl = planner.require("tracking")
     trajectory = bus.last("trajectory")
@@ -130,18 +130,14 @@ def execute(planner, bus, reporter):
     problem, timed = planner.problem, planner.result.timed
     trackers = {rid: tracker_impl.function(rid, problem, ctx) for rid in timed.plan.robots}
 
-    def emit(kind: str, payload) -> None:
-        plugin = (tracker_impl.id, tracker_impl.version) if kind == "team_command" else \
-            ("simulator", tracker_impl.version)
-        bus.emit(kind, payload, plugin=plugin[0], plugin_version=plugin[1], derived_from=parents)
-
     def progress(t: float, message: str) -> None:
         reporter.line(f"{'simulation':>10} . {message}")
 
     start = time.perf_counter()
     reporter.line(f"{'simulation':>10} . executing {timed.duration:.1f} s of synchronized "
                   f"trajectories with {len(trackers)} {tracker_impl.id} trackers")
-    episode = Simulator(problem, timed, trackers, emit=emit, on_progress=progress).run()
+    episode = run_episode(problem, timed, trackers, bus, parents=parents,
+                          commander=(tracker_impl.id, tracker_impl.version), on_progress=progress)
     return episode, time.perf_counter() - start
 
 

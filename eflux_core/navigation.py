@@ -76,19 +76,15 @@ class NavigationContext(StageContext):
         return impl
 
     def stage_context(self, name: str, parents: tuple[int, ...] = ()) -> StageContext:
-        impl = self.implementation(name)
-        return StageContext(problem=self.problem, stage=name, plugin_id=impl.id,
-                            plugin_version=impl.version, bus=self.bus,
-                            options=self.all_options.get(impl.id, {}),
-                            path_planner=self._plan_with_selected if self.stages.get("path") else None,
-                            on_progress=self.on_progress, parents=parents)
-
-    def _plan_with_selected(self, query: PathQuery):
-        return self.implementation("path").function(query, self.stage_context("path"))
+        self.implementation(name)
+        return StageContext.for_stage(self.problem, self.stages, self.bus, name,
+                                      options=self.all_options, on_progress=self.on_progress,
+                                      parents=parents)
 
     def centroid_path(self):
         """γ from the selected path planner, emitted as a `path` event; raises NoPathFound."""
-        path = self._plan_with_selected(PathQuery.for_centroid(self.problem))
+        path = self.implementation("path").function(PathQuery.for_centroid(self.problem),
+                                                    self.stage_context("path"))
         self.emit("path", path)
         return path
 
@@ -108,24 +104,33 @@ class NavigationContext(StageContext):
         """Execute `timed` (a TimedPlan: the reference every robot follows) on the shared
         simulator, with `trackers` (default: the selected tracking stage), recording team
         states, commands and the episode as events. Returns the simulator's Episode."""
-        from .simulator import Simulator
-
         # commands are credited to the tracking stage only when its trackers run as they are
         tracking = self.stages.get("tracking") if trackers is None else None
         trackers = dict(trackers) if trackers is not None else self.trackers(
             timed.plan.robots, parents=parents)
-
-        def emit(kind: str, payload) -> None:
-            plugin = self.plugin_id if tracking is None or kind != "team_command" else tracking.id
-            self.bus.emit(kind, payload, plugin=plugin, plugin_version=self.plugin_version,
-                          derived_from=parents)
-
-        def progress(t: float, message: str) -> None:
-            self.progress(message)
-
-        episode = Simulator(self.problem, timed, trackers, emit=emit, on_progress=progress).run()
+        commander = (tracking.id, tracking.version) if tracking is not None else \
+            (self.plugin_id, self.plugin_version)
+        episode = run_episode(self.problem, timed, trackers, self.bus, parents=parents,
+                              commander=commander,
+                              on_progress=lambda t, message: self.progress(message))
         self.episodes.append(episode)
         return episode
+
+
+def run_episode(problem: Problem, timed, trackers: Mapping[str, Any], bus: EventBus, *,
+                parents: tuple[int, ...], commander: tuple[str, str],
+                on_progress: Callable[[float, str], None] | None = None):
+    """One episode of `timed` on the simulator with `trackers`, every team state, command
+    and the episode emitted on `bus` derived from `parents`: the commands under
+    `commander` (plugin id, version), the rest under the simulator's name."""
+    from . import __version__
+    from .simulator import Simulator
+
+    def emit(kind: str, payload) -> None:
+        plugin, version = commander if kind == "team_command" else ("simulator", __version__)
+        bus.emit(kind, payload, plugin=plugin, plugin_version=version, derived_from=parents)
+
+    return Simulator(problem, timed, trackers, emit=emit, on_progress=on_progress).run()
 
 
 def navigation_context(problem: Problem, stages: Mapping[str, Implementation | None],

@@ -121,12 +121,10 @@ class Planner:
     # ---- running one stage ------------------------------------------------------------
 
     def context(self, stage: str, parents: tuple[int, ...] = ()) -> StageContext:
-        impl = self.require(stage)
-        return StageContext(problem=self.problem, stage=stage, plugin_id=impl.id,
-                            plugin_version=impl.version, bus=self.bus,
-                            options=self.options.get(impl.id, {}),
-                            path_planner=self._sub_path if self.stages.get("path") else None,
-                            on_progress=self.on_progress, parents=parents)
+        self.require(stage)
+        return StageContext.for_stage(self.problem, self.stages, self.bus, stage,
+                                      options=self.options, on_progress=self.on_progress,
+                                      parents=parents)
 
     def require(self, stage: str) -> Implementation:
         impl = self.stages.get(stage)
@@ -167,10 +165,6 @@ class Planner:
     def progress(self, stage: str, message: str) -> None:
         if self.on_progress is not None:
             self.on_progress(stage, message)
-
-    def _sub_path(self, query: PathQuery) -> CentroidPath:
-        impl = self.require("path")
-        return impl.function(query, self.context("path"))
 
     # ---- Algorithm 1 --------------------------------------------------------------------
 

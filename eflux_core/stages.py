@@ -162,6 +162,26 @@ class StageContext:
     on_progress: Callable[[str, str], None] | None = None
     parents: tuple[int, ...] = ()
 
+    @classmethod
+    def for_stage(cls, problem: "Problem", stages: Mapping[str, Any], bus: "EventBus",
+                  stage: str, *, options: Mapping[str, Mapping[str, Any]],
+                  on_progress: Callable[[str, str], None] | None = None,
+                  parents: tuple[int, ...] = ()) -> "StageContext":
+        """The context of the selected implementation of `stage` (`stages[stage]`, which
+        must be set): its own options, and γ's path planner for sub-queries, itself run in
+        a context made the same way."""
+        impl = stages[stage]
+
+        def plan_path(query: PathQuery) -> "CentroidPath":
+            path_ctx = cls.for_stage(problem, stages, bus, "path", options=options,
+                                     on_progress=on_progress)
+            return stages["path"].function(query, path_ctx)
+
+        return cls(problem=problem, stage=stage, plugin_id=impl.id,
+                   plugin_version=impl.version, bus=bus, options=options.get(impl.id, {}),
+                   path_planner=plan_path if stages.get("path") else None,
+                   on_progress=on_progress, parents=parents)
+
     @property
     def params(self):
         return self.problem.params
