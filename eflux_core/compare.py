@@ -86,12 +86,9 @@ def _path(a, b, pa, pb) -> list[str]:
 
 def _polyline_distance(points: np.ndarray, polyline: np.ndarray) -> np.ndarray:
     """Distance of every point (P, 2) to a polyline (M, 2)."""
-    start, end = polyline[:-1], polyline[1:]
-    seg = end - start
-    length2 = np.maximum(np.sum(seg ** 2, axis=1), 1e-18)
-    t = np.clip(np.einsum("pmk,mk->pm", points[:, None, :] - start[None], seg) / length2, 0, 1)
-    nearest = start[None] + t[..., None] * seg[None]
-    return np.linalg.norm(points[:, None, :] - nearest, axis=-1).min(axis=1)
+    from .geometry import point_segment_distance
+
+    return point_segment_distance(points, polyline[:-1], polyline[1:]).min(axis=1)
 
 
 def _regions(a, b, pa, pb) -> list[str]:
@@ -197,11 +194,11 @@ def plan_deviation(pa, pb) -> list[str]:
 
 def _resample(positions: np.ndarray, samples: int = 200) -> np.ndarray:
     """(S, N, 2) -> (samples, N, 2), linear in the station index."""
-    s = np.linspace(0, len(positions) - 1, samples)
-    i = np.minimum(np.floor(s).astype(int), len(positions) - 2) if len(positions) > 1 else np.zeros(samples, int)
-    f = (s - i)[:, None, None]
     if len(positions) == 1:
         return np.repeat(positions, samples, axis=0)
+    s = np.linspace(0, len(positions) - 1, samples)
+    i = np.minimum(s.astype(int), len(positions) - 2)
+    f = (s - i)[:, None, None]
     return positions[i] * (1 - f) + positions[i + 1] * f
 
 
