@@ -73,14 +73,12 @@ def _emit_exchanges(ctx: StageContext, exchanges) -> None:
 
 
 def recorded_candidates(recording) -> dict[int, Any]:
-    """Attempt k -> the k-th recorded candidate of the first planning round."""
-    candidates: dict[int, Any] = {}
-    for event in recording.events:
-        if event.kind == "plan":
-            break
-        if event.kind == "candidate":
-            candidates[len(candidates) + 1] = event.payload
-    return candidates
+    """Attempt k -> the recorded candidate of attempt k of the first planning round."""
+    from eflux_core.audit import planning_rounds
+
+    rounds = planning_rounds(recording.events)
+    attempts = rounds[0].attempts if rounds else []
+    return {k: attempt.candidate.payload for k, attempt in enumerate(attempts, start=1)}
 
 
 def _recorded_regions(recording) -> int | None:
