@@ -9,10 +9,12 @@ digests of the events it was derived from, and the digest of the event before it
 own digest covers all of that and the rest of the envelope. An edited payload, a
 removed event or a reordered chain therefore no longer verifies (`eflux audit`). The
 chain proves integrity against edits, not authorship: whoever rewrites a recording can
-recompute every digest after the edit, which is why `eflux plan` and `eflux run` print
-the head digest (the last event's), to be kept or published elsewhere. Observers (the MCAP recorder, the terminal reporter, the
-Zenoh publisher) receive every event through the `eflux_event` hook; stage plugins only
-return values or call `StageContext.emit`, and never do I/O themselves.
+recompute every digest after the edit, which is why the end of every run prints the head
+digest (the last event's), to be kept or published elsewhere.
+
+Observers (the MCAP recorder, the terminal reporter, the Zenoh publisher) receive every
+event through the `eflux_event` hook; stage plugins only return values or call
+`StageContext.emit`, and never do I/O themselves.
 """
 
 from __future__ import annotations
@@ -188,12 +190,9 @@ def payload_hash_of(data: Any) -> str:
     return hashlib.sha256(canonical_json(data)).hexdigest()
 
 
-def envelope_digest(envelope: Any) -> str:
-    """The digest of an event from its envelope fields (an Event or its JSON data)."""
-    get = envelope.get if isinstance(envelope, dict) else lambda k: getattr(envelope, k)
-    fields = {k: get(k) for k in DIGEST_FIELDS}
-    fields["derived_from"] = list(fields["derived_from"])
-    fields["parent_hashes"] = list(fields["parent_hashes"])
+def envelope_digest(event: Event) -> str:
+    """The digest of an event from its envelope fields (DIGEST_FIELDS)."""
+    fields = {k: getattr(event, k) for k in DIGEST_FIELDS}
     return hashlib.sha256(canonical_json(fields)).hexdigest()
 
 
