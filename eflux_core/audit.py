@@ -100,7 +100,7 @@ def check_chain(events: Sequence[Event], stored_hashes: Mapping[int, str],
                                     f"({by_seq[event.seq].kind} is the first)"))
             continue
         by_seq[event.seq] = event
-    findings += _gaps(by_seq, complete)
+    findings += _gaps(by_seq)
     for seq, event in sorted(by_seq.items()):
         findings += _event_links(event, by_seq, stored_hashes.get(seq))
     findings += _order(file_order, by_seq)
@@ -119,7 +119,7 @@ def check_chain(events: Sequence[Event], stored_hashes: Mapping[int, str],
     return findings
 
 
-def _gaps(by_seq: Mapping[int, Event], complete: bool) -> list[Finding]:
+def _gaps(by_seq: Mapping[int, Event]) -> list[Finding]:
     present = sorted(by_seq)
     out = []
     for seq in sorted(set(range(present[-1] + 1)) - set(present)):
@@ -386,20 +386,8 @@ def audit(recording, validator_for, read_parent=None) -> AuditReport:
     events = list(recording.events)
     findings = check_chain(events, recording.stored_payload_hashes, recording.file_order,
                            recording.complete, recording.damage, recording.undecodable)
-    notes = []
-    source = next((e for e in events if e.kind == "replay_source"), None)
-    if source is not None and read_parent is not None:
-        parent = read_parent(source.payload.parent)
-        if parent is None:
-            notes.append(f"a replay of {source.payload.parent}, which cannot be read here: the "
-                         f"reused events were not compared with it")
-        else:
-            mismatches = check_parent(events, parent)
-            findings += mismatches
-            if not mismatches:
-                notes.append(f"a replay of {source.payload.parent} from "
-                             f"{source.payload.from_stage}; its {len(source.payload.reused)} "
-                             f"reused events match the parent")
+    parent_findings, notes = _against_parent(events, read_parent)
+    findings += parent_findings
     started = next((e for e in events if e.kind == "run_started"), None)
     rounds = planning_rounds(events)
     checked = 0
@@ -420,6 +408,22 @@ def audit(recording, validator_for, read_parent=None) -> AuditReport:
         events=len(events), complete=recording.complete,
         head=events[-1].digest if events else "", plans_checked=checked, rounds=len(rounds),
         findings=sorted(findings, key=lambda f: (-1 if f.seq is None else f.seq)), notes=notes)
+
+
+def _against_parent(events: Sequence[Event], read_parent) -> tuple[list[Finding], list[str]]:
+    """A replay's findings against its parent recording, and a note on what was compared."""
+    source = next((e for e in events if e.kind == "replay_source"), None)
+    if source is None or read_parent is None:
+        return [], []
+    parent = read_parent(source.payload.parent)
+    if parent is None:
+        return [], [f"a replay of {source.payload.parent}, which cannot be read here: the "
+                    f"reused events were not compared with it"]
+    mismatches = check_parent(events, parent)
+    if mismatches:
+        return mismatches, []
+    return [], [f"a replay of {source.payload.parent} from {source.payload.from_stage}; its "
+                f"{len(source.payload.reused)} reused events match the parent"]
 
 
 def recorded_problem(started):
