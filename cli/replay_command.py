@@ -92,9 +92,9 @@ def run(args) -> int:
 def timeline_data(recording, args) -> list[dict]:
     from eflux_core.events import event_to_data
 
-    from .timeline import attempt_of, selected
+    from .timeline import selected
 
-    return [{"attempt": attempt_of(e, k), **event_to_data(e)}
+    return [{"attempt": k, **event_to_data(e)}
             for e, k in selected(recording, args.stage, args.attempt)]
 
 

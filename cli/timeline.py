@@ -60,7 +60,7 @@ def selected(recording, stages: Sequence[str] | None, attempts: Sequence[int] | 
             current += 1
         elif event.kind in ("plan", "path"):
             current = 0
-        attempt = attempt_of(event, current if event.kind != "plan" else 0)
+        attempt = attempt_of(event, current)
         if stages and event.stage not in stages and not (
                 event.kind == "llm_exchange" and event.payload.stage in stages):
             continue
