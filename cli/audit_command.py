@@ -75,9 +75,9 @@ def _validator_factory(registry):
     from eflux_core.pipeline import Planner
     from eflux_core.session import project_choices
 
+    stages = registry.select({k: v for k, v in project_choices().items() if k == "validation"})
+
     def validator_for(problem, path):
-        choices = {k: v for k, v in project_choices().items() if k == "validation"}
-        stages = registry.select(choices)
         return Planner(problem, stages, EventBus(lambda event: None)).call(
             "validation", problem, path)
     return validator_for
