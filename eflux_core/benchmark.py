@@ -242,11 +242,9 @@ def with_team_size(problem, count: int, size: float):
 def start_is_clear(problem) -> bool:
     """The nominal formation at the start keeps r+δ from every obstacle and the boundary
     (the check the scenario loader makes)."""
-    from . import geometry
+    from .scenario import start_shortfall
 
-    positions = problem.start_positions()
-    clearance, _ = geometry.clearance_and_owner(positions, problem.workspace, problem.obstacles)
-    return bool(clearance.min() >= problem.team.clearance - 1e-9)
+    return start_shortfall(problem) is None
 
 
 def jittered(problem, radius: float, seed: int):

@@ -355,25 +355,33 @@ class _Loader:
             raise self.fail(["params"], describe_error(exc)) from exc
 
     def check_start_clear(self, problem: Problem) -> None:
-        from . import geometry
-
-        positions = problem.start_positions()
-        clearance, owner = geometry.clearance_and_owner(positions, problem.workspace,
-                                                        problem.obstacles)
-        need = problem.team.clearance
-        worst = int(clearance.argmin())
-        if clearance[worst] < need - geometry.GEOMETRIC_TOLERANCE:
-            rid = problem.team.robot_ids[worst]
-            what = "the boundary" if owner[worst] == "boundary" else f"obstacle {owner[worst]!r}"
-            if clearance[worst] < 0:
-                where = ("outside the workspace" if owner[worst] == "boundary"
-                         else f"inside obstacle {owner[worst]!r}")
-                placed = f"robot {rid} would be {where} (by {-clearance[worst]:.3f} m)"
+        shortfall = start_shortfall(problem)
+        if shortfall is not None:
+            rid, clearance, owner = shortfall
+            need = problem.team.clearance
+            what = "the boundary" if owner == "boundary" else f"obstacle {owner!r}"
+            if clearance < 0:
+                where = ("outside the workspace" if owner == "boundary"
+                         else f"inside obstacle {owner!r}")
+                placed = f"robot {rid} would be {where} (by {-clearance:.3f} m)"
             else:
-                placed = f"robot {rid} would be {clearance[worst]:.3f} m from {what}"
+                placed = f"robot {rid} would be {clearance:.3f} m from {what}"
             raise self.fail(["task", "start"], f"the nominal formation does not fit at the start: "
                             f"{placed}, but needs a clearance of r+δ = {need:.3f} m. Move the "
                             f"start or the obstacle, or shrink the formation.")
+
+
+def start_shortfall(problem: Problem) -> tuple[str, float, str] | None:
+    """The robot of the nominal formation at the start that keeps least clearance, with
+    that clearance and what it is to, when that is less than r+δ; None when all fit."""
+    from . import geometry
+
+    clearance, owner = geometry.clearance_and_owner(problem.start_positions(),
+                                                    problem.workspace, problem.obstacles)
+    worst = int(clearance.argmin())
+    if clearance[worst] >= problem.team.clearance - geometry.GEOMETRIC_TOLERANCE:
+        return None
+    return problem.team.robot_ids[worst], float(clearance[worst]), str(owner[worst])
 
 
 def _a(expected: Any) -> str:
