@@ -220,13 +220,15 @@ def square_footprint(count: int, size: float, separation: float):
     import numpy as np
 
     from .formations import from_template
+    from .geometry import GEOMETRIC_TOLERANCE
     from .metrics import min_pairwise_distance
 
     for name in ("square", "grid"):
         formation = from_template(name, size, count)
         extent = np.ptp(formation.array, axis=0)
         square = bool(np.allclose(extent, size, atol=1e-9))
-        if square and float(min_pairwise_distance(formation.array)) >= separation - 1e-9:
+        spacing = float(min_pairwise_distance(formation.array))
+        if square and spacing >= separation - GEOMETRIC_TOLERANCE:
             return formation
     raise InputError(f"{count} robots do not fit on a {size:g} m x {size:g} m square footprint "
                      f"{separation:g} m apart (2(r+δ)), neither on its perimeter nor as a grid; "
