@@ -228,12 +228,6 @@ def lateral_widths(world: World, path: CentroidPath, s: np.ndarray, max_range: f
     return left + right, left, right
 
 
-def formation_width(offsets: np.ndarray, clearance: float) -> float:
-    """The free width a template needs across its direction of travel: its lateral spread
-    plus the clearance r + δ on each side."""
-    return float(np.ptp(offsets[:, 1]) + 2.0 * clearance) if len(offsets) else 0.0
-
-
 def stations_at(times: np.ndarray, stations: np.ndarray, tau) -> np.ndarray:
     """Every robot's position on a timed plan at times tau (...): (..., N, 2), held at the
     ends (piecewise linear in between, as `Reference` is)."""

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .metrics import shape_error
+from .metrics import min_pairwise_distance, shape_error
 from .strategy import Deformation
 
 MAX_STRETCH = 3.0      # longest a compression may stretch the formation along γ
@@ -24,10 +24,7 @@ def footprint_width(offsets: np.ndarray, robot_radius: float) -> float:
 
 
 def min_separation(offsets: np.ndarray) -> float:
-    if len(offsets) < 2:
-        return float("inf")
-    d = np.linalg.norm(offsets[:, None] - offsets[None], axis=-1)
-    return float(d[np.triu_indices(len(offsets), 1)].min())
+    return float(min_pairwise_distance(offsets)) if len(offsets) >= 2 else float("inf")
 
 
 def line_order(offsets: np.ndarray) -> np.ndarray:

@@ -32,13 +32,14 @@ import numpy as np
 from attrs import field, frozen
 
 from eflux_core import __version__
-from eflux_core.baselines import (VirtualClock, formation_width, lateral_widths, options_into,
+from eflux_core.baselines import (VirtualClock, lateral_widths, options_into,
                                   placed, station_frames, team_positions, time_parameterize)
 from eflux_core.errors import NoPathFound
 from eflux_core.geometry import World
 from eflux_core.hookspecs import hookimpl
 from eflux_core.navigation import NavigationContext, NavigationOutcome
 from eflux_core.plan import WaypointPlan
+from eflux_core.shapes import footprint_width, min_separation
 
 PLUGIN_ID = "deform"
 
@@ -150,10 +151,11 @@ class Templates:
         offsets = {"nominal": nominal}
         for scale in params.compress_levels:
             squeezed = nominal * np.array([1.0, scale])
-            if _min_pair_distance(squeezed) >= separation:
+            if min_separation(squeezed) >= separation:
                 offsets[f"compressed-{scale:g}"] = squeezed
         offsets["line"] = line_template(nominal, params.line_spacing)
-        widths = {name: formation_width(o, clearance) for name, o in offsets.items()}
+        # the free width a template needs: its lateral spread and r + δ on each side
+        widths = {name: footprint_width(o, clearance) for name, o in offsets.items()}
         extent = max(float(np.ptp(o[:, 0])) for o in offsets.values())
         return cls(offsets=offsets, widths=widths, extent=extent)
 
@@ -178,11 +180,6 @@ def line_template(nominal: np.ndarray, spacing: float) -> np.ndarray:
     out = np.zeros_like(nominal)
     out[order, 0] = x
     return out
-
-
-def _min_pair_distance(offsets: np.ndarray) -> float:
-    d = np.linalg.norm(offsets[:, None] - offsets[None], axis=-1)
-    return float(np.min(d + np.where(np.eye(len(offsets), dtype=bool), np.inf, 0.0)))
 
 
 class DeformTracker:
