@@ -39,7 +39,7 @@ from eflux_core.geometry import World
 from eflux_core.hookspecs import hookimpl
 from eflux_core.navigation import NavigationContext, NavigationOutcome
 from eflux_core.plan import WaypointPlan
-from eflux_core.shapes import footprint_width, min_separation
+from eflux_core.shapes import footprint_width, line_offsets, min_separation
 
 PLUGIN_ID = "deform"
 
@@ -153,7 +153,7 @@ class Templates:
             squeezed = nominal * np.array([1.0, scale])
             if min_separation(squeezed) >= separation:
                 offsets[f"compressed-{scale:g}"] = squeezed
-        offsets["line"] = line_template(nominal, params.line_spacing)
+        offsets["line"] = line_offsets(nominal, params.line_spacing)
         # the free width a template needs: its lateral spread and r + δ on each side
         widths = {name: footprint_width(o, clearance) for name, o in offsets.items()}
         extent = max(float(np.ptp(o[:, 0])) for o in offsets.values())
@@ -169,17 +169,6 @@ class Templates:
         fits = need[None, :] <= np.asarray(widths, dtype=float)[:, None]
         line = len(need) - 1
         return np.where(fits.any(axis=1), np.argmax(fits, axis=1), line)
-
-
-def line_template(nominal: np.ndarray, spacing: float) -> np.ndarray:
-    """Single file along the direction of travel; robots keep the order of their nominal
-    forward coordinate (the left one first on a tie), so the front stays in front."""
-    n = len(nominal)
-    order = np.lexsort((-nominal[:, 1], -nominal[:, 0]))
-    x = spacing * ((n - 1) / 2 - np.arange(n))
-    out = np.zeros_like(nominal)
-    out[order, 0] = x
-    return out
 
 
 class DeformTracker:

@@ -143,10 +143,6 @@ def qp_for(shape: QpShape):
     return solvers[shape]
 
 
-def _pair_index(n: int) -> tuple[np.ndarray, np.ndarray]:
-    return np.triu_indices(n, 1)
-
-
 def build_qp(shape: QpShape):
     """Variables z = [X (K, N, 2), obstacle slacks (K, N, M), pair slacks (K, P)];
     constraints g = [obstacle half-planes, pair half-planes, speed polygon, acceleration
@@ -177,7 +173,7 @@ def build_qp(shape: QpShape):
     f = 0
     a_rows, p_rows, v_rows, acc_rows = [], [], [], []
     directions = [(np.cos(a), np.sin(a)) for a in np.pi * np.arange(LIMIT_DIRECTIONS) / LIMIT_DIRECTIONS]
-    ii, jj = _pair_index(n)
+    ii, jj = np.triu_indices(n, 1)
     for j in range(k):
         xj = x[j]
         centroid = ca.sum2(xj) / n
@@ -225,7 +221,7 @@ class SfPlanner:
         self.shape = QpShape(robots=self.n, knots=params.knots)
         self.adjacency = ~np.eye(self.n, dtype=bool)
         self.desired = normalized_laplacian(team.formation.array, self.adjacency)
-        self.pairs = _pair_index(self.n)
+        self.pairs = np.triu_indices(self.n, 1)
         self.clearance, self.separation = team.clearance, team.separation
         h = params.knot_time
         self.cruise = limits.v_max * limits.cruise_fraction
