@@ -10,7 +10,10 @@ closest point (which keeps the whole segment clear, the obstacle being convex); 
 of robots close along a segment must keep their relative position on one side of a line
 at distance 2(r + δ) at both stations (which keeps the swept approach clear). Repulsion
 is a hinge on the same half-planes out to Θ.refine.repulsion_range. The first and last
-stations stay fixed; the trust region is measured from the candidate Π_k.
+stations stay fixed; the trust region is measured from the candidate Π_k. In plans of
+more than WHOLE_PLAN waypoints only those near the blocking violations move (the robots
+they name over their stations and a few more, and the robots next to them), so the
+problem stays small for teams of 32; smaller plans are refined whole.
 """
 
 from __future__ import annotations
@@ -26,6 +29,9 @@ from eflux_core.numerics.geometry import World
 ROUNDS = 3              # linearize-and-solve rounds
 SEGMENT_SAMPLES = 9     # points per segment used to find its closest approach
 CLEARANCE_SLACK = 0.01  # m beyond r + δ (and 2(r + δ)) the half-planes ask for
+WINDOW = 4              # stations either side of a violation the refiner may move
+NEIGHBOURHOOD = 0.8     # m: robots this close to a violating one may move with it
+WHOLE_PLAN = 2000       # waypoints up to which a plan is refined whole
 
 
 @hookimpl
@@ -41,19 +47,51 @@ def refine(request: RefineRequest, ctx: StageContext) -> RefineResult:
     order = [column[r] for r in problem.team.robot_ids]
     original = plan.array[:, order]
     world = World(problem.workspace, problem.obstacles)
+    active = active_entries(request.verdict, problem.team.robot_ids, original)
     started = time.perf_counter()
     x, status = original.copy(), "unchanged"
     for _ in range(ROUNDS):
-        rows = Constraints.linearize(x, world, problem.team, params)
+        rows = Constraints.linearize(x, world, problem.team, params, active)
         if not rows.count:
             status = status if status != "unchanged" else "no active constraints"
             break
-        x, status = solve(original, x, rows, params)
+        x, status = solve(original, x, rows, params, active)
         if status != "solved":
             break
     inverse = np.argsort(order)
     refined = plan.with_array(x[:, inverse], note=(plan.note + "; refined").lstrip("; "))
     return RefineResult(plan=refined, status=status, solve_time=time.perf_counter() - started)
+
+
+def active_entries(verdict, robots: tuple[str, ...], x: np.ndarray) -> np.ndarray:
+    """(S, N): the waypoints the refiner may move: those of the robots a blocking
+    violation names, over its stations and WINDOW more either side, and of the robots
+    within NEIGHBOURHOOD of them there (so they can make room); never the first or last
+    station. A violation naming no robot (progress, direction) frees every robot there.
+    Refining only these keeps the problem small for large teams; the rest stays fixed.
+    Plans of up to WHOLE_PLAN waypoints are refined whole (every waypoint may move)."""
+    s, n = x.shape[:2]
+    if s * n <= WHOLE_PLAN:
+        mask = np.ones((s, n), dtype=bool)
+        mask[0] = mask[-1] = False
+        return mask
+    mask = np.zeros((s, n), dtype=bool)
+    index = {r: k for k, r in enumerate(robots)}
+    for v in verdict.blocking_violations:
+        if v.stations is not None:
+            first, last = v.stations
+        elif v.segments is not None:
+            first, last = v.segments[0], v.segments[1] + 1
+        else:
+            first, last = 0, s - 1
+        rows = slice(max(first - WINDOW, 0), min(last + WINDOW, s - 1) + 1)
+        who = [index[r] for r in v.robots if r in index] or list(range(n))
+        mask[rows, who] = True
+    if n > 1 and mask.any():
+        near = np.linalg.norm(x[:, :, None] - x[:, None], axis=-1) < NEIGHBOURHOOD  # (S, N, N)
+        mask |= np.einsum("sij,sj->si", near, mask) > 0
+    mask[0] = mask[-1] = False
+    return mask
 
 
 class Constraints:
@@ -73,31 +111,35 @@ class Constraints:
         return (station * self.shape[1] + robot) * 2 + axis
 
     @classmethod
-    def linearize(cls, x: np.ndarray, world: World, team, params) -> Constraints:
+    def linearize(cls, x: np.ndarray, world: World, team, params,
+                  active: np.ndarray) -> Constraints:
         out = cls(x.shape[:2])
-        out._obstacles(x, world, team.clearance + CLEARANCE_SLACK, params.repulsion_range)
-        out._pairs(x, team.separation + CLEARANCE_SLACK)
+        moving = active[:-1] | active[1:]                          # (S-1, N) segments
+        out._obstacles(x, world, team.clearance + CLEARANCE_SLACK, params.repulsion_range,
+                       moving)
+        out._pairs(x, team.separation + CLEARANCE_SLACK, moving)
         return out
 
-    def _obstacles(self, x: np.ndarray, world: World, clearance: float, reach: float) -> None:
-        s, n = x.shape[:2]
+    def _obstacles(self, x: np.ndarray, world: World, clearance: float, reach: float,
+                   moving: np.ndarray) -> None:
         tau = np.linspace(0.0, 1.0, SEGMENT_SAMPLES)
-        a, b = x[:-1], x[1:]                                      # (S-1, N, 2)
-        samples = a[..., None, :] + tau[:, None] * (b - a)[..., None, :]
-        flat = samples.reshape(-1, 2)
-        value, owner = world.clearance(flat, reach=clearance + reach + 0.5)
-        value = value.reshape(s - 1, n, SEGMENT_SAMPLES)
-        owner = owner.reshape(s - 1, n, SEGMENT_SAMPLES)
-        worst = value.argmin(axis=2)
-        k_idx, i_idx = np.nonzero(np.take_along_axis(value, worst[..., None], 2)[..., 0]
-                                  < clearance + reach)
-        if not len(k_idx):
+        k_all, i_all = np.nonzero(moving)
+        if not len(k_all):
             return
-        w = worst[k_idx, i_idx]
-        points = samples[k_idx, i_idx, w]
-        owners = owner[k_idx, i_idx, w]
+        a, b = x[k_all, i_all], x[k_all + 1, i_all]               # (M, 2)
+        samples = a[:, None, :] + tau[:, None] * (b - a)[:, None, :]  # (M, T, 2)
+        value, owner = world.clearance(samples.reshape(-1, 2), reach=clearance + reach + 0.5)
+        value = value.reshape(len(a), SEGMENT_SAMPLES)
+        owner = owner.reshape(len(a), SEGMENT_SAMPLES)
+        worst = value.argmin(axis=1)
+        hit = np.flatnonzero(value[np.arange(len(a)), worst] < clearance + reach)
+        if not len(hit):
+            return
+        k_idx, i_idx, w = k_all[hit], i_all[hit], worst[hit]
+        points = samples[hit, w]
+        owners = owner[hit, w]
         closest = world.closest_points(points, owners)
-        inside = value[k_idx, i_idx, w] < 0
+        inside = value[hit, w] < 0
         direction = np.where(inside[:, None], closest - points, points - closest)
         normal = direction / np.maximum(np.linalg.norm(direction, axis=1, keepdims=True), 1e-12)
         offset = np.einsum("ij,ij->i", normal, closest)
@@ -107,7 +149,7 @@ class Constraints:
                 self.rows.append((cols, [nv[0], nv[1]], off + clearance))
                 self.repulsion.append((cols, [nv[0], nv[1]], off + clearance + reach))
 
-    def _pairs(self, x: np.ndarray, separation: float) -> None:
+    def _pairs(self, x: np.ndarray, separation: float, moving: np.ndarray) -> None:
         s, n = x.shape[:2]
         if n < 2:
             return
@@ -119,7 +161,7 @@ class Constraints:
                       np.maximum(np.einsum("spk,spk->sp", dd, dd), 1e-18), 0.0, 1.0)
         closest = d0 + tau[..., None] * dd
         dist = np.linalg.norm(closest, axis=-1)
-        ks, ps = np.nonzero(dist < separation + 0.1)
+        ks, ps = np.nonzero((dist < separation + 0.1) & (moving[:, i] | moving[:, j]))
         for k, p in zip(ks, ps):
             v = closest[k, p] if dist[k, p] > 1e-6 else d0[k, p]
             nv = v / max(np.linalg.norm(v), 1e-12)
@@ -129,47 +171,54 @@ class Constraints:
                 self.rows.append((cols, [nv[0], nv[1], -nv[0], -nv[1]], separation))
 
 
-def solve(original: np.ndarray, current: np.ndarray, rows: Constraints, params
-          ) -> tuple[np.ndarray, str]:
-    """One convex QP over positions, hinge variables t and slacks ε."""
+def solve(original: np.ndarray, current: np.ndarray, rows: Constraints, params,
+          active: np.ndarray) -> tuple[np.ndarray, str]:
+    """One convex QP over the active waypoints (the others fixed where they are), hinge
+    variables t and slacks ε."""
     import casadi as ca
 
-    n_x = original.size
+    free = np.flatnonzero(np.repeat(active.reshape(-1), 2))       # flat coordinates moved
+    column = np.full(original.size, -1)
+    column[free] = np.arange(len(free))
+    fixed = current.reshape(-1)
+    n_x = len(free)
     n_t, n_e = len(rows.repulsion), rows.count
     size = n_x + n_t + n_e
     r_idx, c_idx, vals, lba = [], [], [], []
-    for r, (cols, coef, bound) in enumerate(rows.rows):      # a·x + ε >= b
-        r_idx += [r] * (len(cols) + 1)
-        c_idx += cols + [n_x + n_t + r]
-        vals += coef + [1.0]
+    for r, (cols, coef, bound) in enumerate(rows.rows + rows.repulsion):
+        own = n_x + n_t + r if r < n_e else n_x + (r - n_e)        # its slack or hinge
+        for c, a in zip(cols, coef):
+            if column[c] >= 0:
+                r_idx.append(r)
+                c_idx.append(int(column[c]))
+                vals.append(a)
+            else:
+                bound -= a * fixed[c]
+        r_idx.append(r)
+        c_idx.append(own)
+        vals.append(1.0)
         lba.append(bound)
-    base = rows.count
-    for r, (cols, coef, bound) in enumerate(rows.repulsion):  # a·x + t >= b
-        r_idx += [base + r] * (len(cols) + 1)
-        c_idx += cols + [n_x + r]
-        vals += coef + [1.0]
-        lba.append(bound)
-    n_rows = base + n_t
+    n_rows = n_e + n_t
     a = ca.DM.triplet(r_idx, c_idx, ca.DM(vals), n_rows, size)
     weights = np.concatenate([np.ones(n_x), np.full(n_t, params.repulsion_weight),
                               np.full(n_e, params.slack_weight)])
     h = ca.DM(ca.Sparsity.diag(size), 2.0 * weights)
-    flat = original.reshape(-1)
+    flat = original.reshape(-1)[free]
     g = np.concatenate([-2.0 * flat, np.zeros(n_t + n_e)])
     lbx = np.concatenate([flat - params.trust_region, np.zeros(n_t + n_e)])
     ubx = np.concatenate([flat + params.trust_region, np.full(n_t + n_e, np.inf)])
-    fixed = np.r_[0:original.shape[1] * 2, n_x - original.shape[1] * 2:n_x]
-    lbx[fixed] = ubx[fixed] = flat[fixed]
     solver = ca.conic("refine", "osqp", {"h": h.sparsity(), "a": a.sparsity()},
                       {"osqp": {"verbose": False, "max_iter": params.max_iterations * 20,
                                 "eps_abs": 1e-6, "eps_rel": 1e-6, "polish": True},
                        "error_on_fail": False})
-    x0 = np.concatenate([current.reshape(-1), np.zeros(n_t + n_e)])
+    x0 = np.concatenate([current.reshape(-1)[free], np.zeros(n_t + n_e)])
     sol = solver(h=h, g=g, a=a, lba=np.array(lba), uba=np.full(n_rows, np.inf), lbx=lbx,
                  ubx=ubx, x0=x0)
     stats = solver.stats()
     ok = bool(stats.get("success", False))
-    x = np.asarray(sol["x"]).reshape(-1)[:n_x].reshape(original.shape)
-    if not np.isfinite(x).all():
+    moved = np.asarray(sol["x"]).reshape(-1)[:n_x]
+    if not np.isfinite(moved).all():
         return current, "failed: non-finite solution"
-    return x, "solved" if ok else f"failed: {stats.get('return_status', 'unknown')}"
+    out = current.reshape(-1).copy()
+    out[free] = moved
+    return out.reshape(original.shape), "solved" if ok else f"failed: {stats.get('return_status', 'unknown')}"

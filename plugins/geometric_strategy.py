@@ -8,21 +8,28 @@ For each adaptation, with w^safe the safe width of its narrowest region:
 1. deformation is the default. The candidates, least distorting first: shift the nominal
    formation sideways inside γ's channel (scale 1); scale it uniformly; compress it
    laterally (stretching it along γ just enough to keep 2(r+δ) between robots; sheared
-   in a chicane); a single-file line. Connected deformation is width-admissible when
+   in a chicane); k columns side by side, as many as fit (the tightest lattice of the
+   formation a passage of that width holds: (k-1)·(2(r+δ) + slack) + 2r <= w^safe less
+   the slack); a single-file line. Connected deformation is width-admissible when
    w^safe >= 2r; a candidate fits when its footprint is at most w^safe minus the slack.
 2. the first candidate that fits is kept if its shape error e_sim is at most
    Θ.strategy.max_distortion.
 3. otherwise, where the region is a dual bypass (traversable channels on both sides of
    one obstacle), the team reconfigures: a parallel split, robots grouped by the channel
-   nearest their lateral slot, each subgroup deformed to fit its channel (a hybrid split
-   when a subgroup must go single file), merging behind the obstacle.
-4. otherwise the fitting deformation is kept anyway (a line always fits along γ, whose
-   clearance is r + δ).
+   nearest their lateral slot, each subgroup deformed to fit its channel (columns where
+   it holds more than one file, a hybrid split when a subgroup must go single file),
+   merging behind the obstacle.
+4. otherwise the first candidate that fits is kept anyway: columns before a line, which
+   only goes where nothing wider fits (a line always fits along γ, whose clearance is
+   r + δ).
 
 Funnels get progressive scaling: the hold starts at the narrowest point, so the shape
 shrinks along with the passage. Each adaptation is scheduled with Θ.strategy.lead_in
 before and Θ.strategy.recovery after the region, plus the extra length of the adapted
-shape, so it is held whenever any robot is in the region.
+shape, so it is held whenever any robot is in the region. A team longer than the gap
+between two regions holds both at once (their holds overlap): each robot is in the
+shape of the region it is in (Stage III gives every robot its own lane), so the team
+does not take the tighter region's shape through both.
 """
 
 from __future__ import annotations
@@ -43,7 +50,13 @@ from eflux_core.model.strategy import (
     Reconfiguration,
     Subgroup,
 )
-from eflux_core.numerics.shapes import deformed, distortion, footprint_width
+from eflux_core.numerics.shapes import (
+    columns_fitting,
+    columns_width,
+    deformed,
+    distortion,
+    footprint_width,
+)
 from eflux_core.numerics.strategy_checks import check_strategy
 from eflux_plugins.geometric_scene import bypass_channels, path_channel
 
@@ -113,24 +126,13 @@ def cluster_regions(regions, contexts) -> list[Cluster]:
 
 def plan_clusters(clusters: list[Cluster], problem, params, length: float,
                   trace: list[str]) -> tuple[list[Cluster], list[Adaptation]]:
-    """One adaptation per cluster; where a team longer than the gap between two regions
-    would have to hold both shapes at once (their holds overlap), the two clusters merge
-    and adapt once, to the tighter region's shape."""
-    while True:
-        notes: list[str] = []
-        adaptations = [plan_cluster(k, c, problem, params, length, notes)
-                       for k, c in enumerate(clusters)]
-        k = next((k for k in range(len(adaptations) - 1)
-                  if adaptations[k + 1].s_hold < adaptations[k].s_release), None)
-        if k is None:
-            trace.extend(notes)
-            return clusters, adaptations
-        first, second = clusters[k], clusters[k + 1]
-        trace.append(f"grouping: {'+'.join(first.ids + second.ids)}: the team is longer than the "
-                     f"{second.start - first.end:.2f} m between them, so it would hold both shapes "
-                     f"at once; they adapt once")
-        clusters = clusters[:k] + [Cluster(first.regions + second.regions,
-                                           first.contexts + second.contexts)] + clusters[k + 2:]
+    """One adaptation per cluster. Where a team is longer than the gap between two
+    regions, the two holds overlap: each robot then holds the shape of the region it is
+    in (Stage III gives every robot its own lane), so the team need not take the tighter
+    region's shape through both."""
+    adaptations = [plan_cluster(k, c, problem, params, length, trace)
+                   for k, c in enumerate(clusters)]
+    return clusters, adaptations
 
 
 # ---- one adaptation ---------------------------------------------------------------------------
@@ -147,10 +149,10 @@ def plan_cluster(k: int, cluster: Cluster, problem, params, length: float,
     fitting = [(d, shape, e) for d, shape, e in options if footprint_width(shape, team.robot_radius) <= limit + 1e-9]
     note = (f"{'+'.join(cluster.ids)}: {pattern.replace('_', ' ')}, w^safe {binding.safe_width:.2f} m "
             f"(ρ {binding.width_ratio:.2f})")
-    tried = ", ".join(f"{d.mode} e_sim {e:.3f}" for d, _, e in fitting) or "none fits"
+    tried = ", ".join(f"{_mode_name(d)} e_sim {e:.3f}" for d, _, e in fitting) or "none fits"
     if fitting and fitting[0][2] <= params.max_distortion:
         chosen = fitting[0]
-        trace.append(f"{note}; candidates {tried}; keep the connected {chosen[0].mode} "
+        trace.append(f"{note}; candidates {tried}; keep the connected {_mode_name(chosen[0])} "
                      f"(e_sim {chosen[2]:.3f} <= {params.max_distortion:.2f})")
         return deformation_adaptation(k, cluster, chosen, offsets, pattern, params, length)
     lanes = bypass_channels(binding, team.separation)
@@ -161,9 +163,10 @@ def plan_cluster(k: int, cluster: Cluster, problem, params, length: float,
     if not fitting:
         raise PlanningFailed(f"no connected deformation fits {'+'.join(cluster.ids)} (w^safe "
                              f"{binding.safe_width:.2f} m) and it offers no bypass channels")
-    chosen = fitting[-1]
-    trace.append(f"{note}; candidates {tried}; no bypass channels, so keep the {chosen[0].mode} "
-                 f"despite e_sim {chosen[2]:.3f}")
+    chosen = fitting[0]
+    trace.append(f"{note}; candidates {tried}; no bypass channels, so keep the first that fits "
+                 f"of scale, compress, shear, columns (most first) and line: the "
+                 f"{_mode_name(chosen[0])}, despite e_sim {chosen[2]:.3f}")
     return deformation_adaptation(k, cluster, chosen, offsets, pattern, params, length)
 
 
@@ -173,25 +176,34 @@ def deformation_candidates(offsets: np.ndarray, region: NarrowRegion, pattern: s
     distorting first; the lateral bias centres the shape in γ's channel where needed."""
     r = team.robot_radius
     target = min(team.nominal_width(), region.safe_width - params.width_slack)
-    modes = [("scale", "both", team.nominal_width(), 0.0), ("scale", "both", target, 0.0),
-             ("compress", "lateral", target, 0.0)]
+    modes: list[tuple[str, str, float, float, int]] = [
+        ("scale", "both", team.nominal_width(), 0.0, 0), ("scale", "both", target, 0.0, 0),
+        ("compress", "lateral", target, 0.0, 0)]
     if pattern == "chicane":
         turn = np.sign(region.heading_change) or 1.0
-        modes.append(("shear", "lateral", target, -turn * CHICANE_SHEAR))
-    modes.append(("line", "lateral", 2 * r, 0.0))
+        modes.append(("shear", "lateral", target, -turn * CHICANE_SHEAR, 0))
+    most = min(columns_fitting(target, r, team.separation), len(offsets) // 2)
+    modes += [("columns", "lateral", columns_width(k, r, team.separation), 0.0, k)
+              for k in range(most, 1, -1)]
+    modes.append(("line", "lateral", 2 * r, 0.0, 0))
     out = []
     adjacency = team.formation.adjacency
-    for mode, axis, width, shear in modes:
-        trial = Deformation(mode=mode, axis=axis, target_width=round(width, 6), shear=shear)
+    for mode, axis, width, shear, files in modes:
+        trial = Deformation(mode=mode, axis=axis, target_width=round(width, 6), shear=shear,
+                            columns=files)
         shape = deformed(offsets, trial, r, team.separation)
         if shape is None:
             continue
         bias = lateral_bias(path_channel(region), footprint_width(shape, r), team.safety_margin,
                             params.width_slack)
-        trial = Deformation(mode=mode, axis=axis, target_width=round(footprint_width(shape, r), 6),
-                            lateral_bias=round(bias, 6), shear=shear)
+        trial = attrs.evolve(trial, target_width=round(footprint_width(shape, r), 6),
+                             lateral_bias=round(bias, 6))
         out.append((trial, shape, distortion(offsets, shape, adjacency)))
     return out
+
+
+def _mode_name(d: Deformation) -> str:
+    return f"{d.columns} columns" if d.mode == "columns" else d.mode
 
 
 def lateral_bias(channel: Channel | None, width: float, margin: float, slack: float) -> float:
@@ -252,7 +264,7 @@ def reconfiguration_adaptation(k: int, cluster: Cluster, lanes: list[Channel], p
     split = "hybrid" if hybrid else "parallel"
     trace.append(f"{'+'.join(cluster.ids)}: {split} split " + "; ".join(
         f"{s.id} {','.join(s.robots)} through the {s.channel_width:.2f} m channel at "
-        f"{s.channel_offset:+.2f} m" + (f" as a {s.deformation.mode}" if s.deformation else "")
+        f"{s.channel_offset:+.2f} m" + (f" as {_mode_name(s.deformation)}" if s.deformation else "")
         for s in subgroups))
     s_begin = max(0.0, cluster.start - params.lead_in)
     s_end = min(length, cluster.end + params.recovery)
@@ -298,11 +310,16 @@ def subgroup_deformation(offsets: np.ndarray, lane: Channel, team, params) -> De
     limit = lane.width - 2 * team.safety_margin - params.width_slack
     if footprint_width(local, team.robot_radius) <= limit:
         return None
-    for mode in ("compress", "line"):
-        width = limit if mode == "compress" else 2 * team.robot_radius
-        trial = Deformation(mode=mode, axis="lateral", target_width=round(width, 6))
-        shape = deformed(local, trial, team.robot_radius, team.separation)
-        if shape is not None and footprint_width(shape, team.robot_radius) <= limit + 1e-9:
+    r, separation = team.robot_radius, team.separation
+    most = min(columns_fitting(limit, r, separation), len(local) // 2)
+    trials = [Deformation(mode="compress", axis="lateral", target_width=round(limit, 6))]
+    trials += [Deformation(mode="columns", axis="lateral", columns=k,
+                           target_width=round(columns_width(k, r, separation), 6))
+               for k in range(most, 1, -1)]
+    trials.append(Deformation(mode="line", axis="lateral", target_width=round(2 * r, 6)))
+    for trial in trials:
+        shape = deformed(local, trial, r, separation)
+        if shape is not None and footprint_width(shape, r) <= limit + 1e-9:
             return trial
     return Deformation(mode="line", axis="lateral", target_width=round(2 * team.robot_radius, 6))
 

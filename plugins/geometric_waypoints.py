@@ -25,6 +25,7 @@ adaptation is escalated; in local-fix mode only the ones that failed.
 from __future__ import annotations
 
 import math
+import os
 
 import attrs
 import numpy as np
@@ -37,6 +38,8 @@ from eflux_core.model.plan import WaypointPlan
 from eflux_core.model.problem import Obstacle, Problem
 from eflux_core.model.strategy import Adaptation, Deformation, Subgroup
 from eflux_core.numerics.shapes import LINE_SLACK, deformed, line_offsets
+from eflux_core.numerics.streams import SmoothCurve, smoothstep
+from eflux_plugins.geometric_lanes import stream_stations
 
 HEADING_WINDOW = 1.0   # m of γ averaged for the formation's heading
 #: a subgroup's route through its channel may be at most this much longer than γ there
@@ -58,15 +61,38 @@ def eflux_register_waypoint_generators() -> list[Registration]:
 
 def generate(request: WaypointRequest, ctx: StageContext) -> WaypointPlan:
     problem, path = request.problem, request.path
-    s = station_arc_lengths(path.length, ctx.params.waypoints.station_spacing)
+    spacing = ctx.params.waypoints.station_spacing
+    s = station_arc_lengths(path.length, spacing)
     adaptations, note = tuned_adaptations(request, s)
     frame = Frame(path, problem)
     ids = problem.team.robot_ids
-    placed = [(a, _place(a, frame, s, problem, ctx)) for a in adaptations]
-    x = _blend(frame.rigid(s, problem.team.formation.array), [p for _, p in placed])
-    x = _pinned_ends(x, s, problem, frame, ctx.params.validation.endpoint_tolerance)
-    groups = [_partition(sk, placed, ids) for sk in s]
-    return WaypointPlan.from_array(ids, x, groups, attempt=request.attempt, note=note)
+    layout = os.environ.get("EFLUX_LAYOUT", "auto")
+    candidates = []
+    if layout in ("auto", "rigid"):
+        placed = [(a, _place(a, frame, s, problem, ctx)) for a in adaptations]
+        x = _blend(frame.rigid(s, problem.team.formation.array), [p for _, p in placed])
+        x = _pinned_ends(x, s, problem, frame, ctx.params.validation.endpoint_tolerance)
+        groups = [_partition(sk, placed, ids) for sk in s]
+        candidates.append(WaypointPlan.from_array(ids, x, groups, attempt=request.attempt,
+                                                  note=note + "; rigid shapes"))
+    if layout in ("auto", "stream"):
+        x, groups = stream_stations(problem, frame, adaptations, request.records, ctx, spacing)
+        candidates.append(WaypointPlan.from_array(ids, x, groups, attempt=request.attempt,
+                                                  note=note + "; streams"))
+    if len(candidates) == 1:
+        return candidates[0]
+    return _better(candidates, request)
+
+
+def _better(candidates: list[WaypointPlan], request: WaypointRequest) -> WaypointPlan:
+    """The rigid shapes where the refiner can be expected to finish them in the first
+    attempt (at most Θ.planning.local_fix_violations blocking violations: the paper's
+    nearly feasible), else whichever the validator scores better."""
+    verdicts = [request.validator.validate(c) for c in candidates]
+    limit = request.problem.params.planning.local_fix_violations
+    if request.attempt <= 1 and verdicts[0].blocking <= limit:
+        return candidates[0]
+    return candidates[int(np.argmin([v.score for v in verdicts]))]
 
 
 def _blend(nominal: np.ndarray, placed) -> np.ndarray:
@@ -84,11 +110,6 @@ def station_arc_lengths(length: float, spacing: float) -> np.ndarray:
     return np.linspace(0.0, length, count + 1)
 
 
-def smoothstep(u: np.ndarray) -> np.ndarray:
-    u = np.clip(u, 0.0, 1.0)
-    return u * u * (3.0 - 2.0 * u)
-
-
 def window(s: np.ndarray, a: Adaptation) -> np.ndarray:
     """Weight of an adaptation at each arc length: 0 outside, 1 while held, smooth ramps."""
     up = smoothstep((s - a.s_begin) / max(a.s_hold - a.s_begin, 1e-9))
@@ -100,44 +121,15 @@ def window(s: np.ndarray, a: Adaptation) -> np.ndarray:
 # ---- the path frame -----------------------------------------------------------------------------
 
 
-class Frame:
-    """γ with a smoothed heading, extended straight beyond its ends."""
+class Frame(SmoothCurve):
+    """γ with a smoothed heading, extended straight beyond its ends, turning from the
+    team's start heading onto γ over the first TURN_IN metres; and the world around it."""
 
     def __init__(self, path: CentroidPath, problem: Problem) -> None:
         from eflux_core.numerics.geometry import World
 
+        super().__init__(path, HEADING_WINDOW, problem.task.initial_heading(), TURN_IN)
         self.world = World(problem.workspace, problem.obstacles)
-        self.path = path
-        self.length = path.length
-        self.start_heading = problem.task.initial_heading()
-        fine = np.linspace(0.0, self.length, max(int(self.length / 0.05), 2) + 1)
-        tangent = path.tangent(fine)
-        width = max(int(HEADING_WINDOW / max(fine[1] - fine[0], 1e-9)), 1)
-        kernel = np.ones(width) / width
-        smooth = np.column_stack([np.convolve(np.pad(tangent[:, i], width, mode="edge"), kernel,
-                                              mode="same")[width:-width] for i in range(2)])
-        self._fine = fine
-        self._heading = np.unwrap(np.arctan2(smooth[:, 1], smooth[:, 0]))
-
-    def heading(self, s: np.ndarray) -> np.ndarray:
-        s = np.asarray(s, dtype=float)
-        h = np.interp(np.clip(s, 0.0, self.length), self._fine, self._heading)
-        turn_in = smoothstep(s / TURN_IN)
-        delta = np.angle(np.exp(1j * (h - self.start_heading)))
-        return self.start_heading + turn_in * delta
-
-    def normal(self, s: np.ndarray) -> np.ndarray:
-        h = self.heading(s)
-        return np.stack([-np.sin(h), np.cos(h)], -1)
-
-    def point(self, s: np.ndarray) -> np.ndarray:
-        """γ(s), continued along the end tangents for s < 0 or s > length."""
-        s = np.asarray(s, dtype=float)
-        inside = self.path.at(s)
-        before = self.path.at(0.0) + np.minimum(s, 0.0)[..., None] * self.path.tangent(0.0)
-        after = self.path.at(self.length) + np.maximum(s - self.length, 0.0)[..., None] * \
-            self.path.tangent(self.length)
-        return np.where((s < 0)[..., None], before, np.where((s > self.length)[..., None], after, inside))
 
     def rigid(self, s: np.ndarray, offsets: np.ndarray, centre: np.ndarray | None = None,
               heading: np.ndarray | None = None) -> np.ndarray:

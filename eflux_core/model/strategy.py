@@ -9,10 +9,10 @@ from attrs import field, frozen
 
 from eflux_core.kernel.fields import to_tuple
 
-DeformationMode = Literal["scale", "compress", "shear", "line"]
+DeformationMode = Literal["scale", "compress", "shear", "columns", "line"]
 SplitType = Literal["parallel", "sequential", "hybrid"]
 
-DEFORMATION_MODES: tuple[str, ...] = ("scale", "compress", "shear", "line")
+DEFORMATION_MODES: tuple[str, ...] = ("scale", "compress", "shear", "columns", "line")
 SPLIT_TYPES: tuple[str, ...] = ("parallel", "sequential", "hybrid")
 
 
@@ -26,6 +26,7 @@ class Deformation:
     target_width: float = field(metadata={"doc": "path-lateral footprint width (robot bodies included) while held", "unit": "m"})
     lateral_bias: float = field(default=0.0, metadata={"doc": "offset of the formation's centre from γ, left positive", "unit": "m"})
     shear: float = field(default=0.0, metadata={"doc": "shear factor: x is shifted by shear * y"})
+    columns: int = field(default=0, metadata={"doc": "mode columns: the number of files side by side (2 or more), 2(r+δ) apart and staggered; 0 for the other modes"})
 
 
 @frozen

@@ -2,8 +2,11 @@
 
 All offsets are in the path frame (x along γ, y to its left). Scaling preserves L^ (so
 e_sim stays zero); lateral compression squeezes y and stretches x just enough to keep
-every pair 2(r+δ) apart; shear shifts x by shear·y; a line puts the robots in single
-file along γ, in an order that keeps their paths from crossing.
+every pair 2(r+δ) apart; shear shifts x by shear·y; columns put the robots in k files
+side by side (the tightest lattice of the formation that a passage of some width holds),
+robots taken into the files by how far left they are and kept front to back within each;
+a line puts the robots in single file along γ, in an order that keeps their paths from
+crossing.
 """
 
 from __future__ import annotations
@@ -41,6 +44,41 @@ def line_offsets(offsets: np.ndarray, spacing: float) -> np.ndarray:
     return out
 
 
+def column_spacing(separation: float) -> float:
+    """Lateral distance between neighbouring files of a `columns` shape."""
+    return separation + SEPARATION_SLACK
+
+
+def columns_width(k: int, robot_radius: float, separation: float) -> float:
+    """Footprint width of k files side by side, bodies included."""
+    return (k - 1) * column_spacing(separation) + 2 * robot_radius
+
+
+def columns_fitting(width: float, robot_radius: float, separation: float) -> int:
+    """The most files side by side that a footprint of `width` holds (at least 1)."""
+    return max(int((width - 2 * robot_radius) / column_spacing(separation) + 1e-9) + 1, 1)
+
+
+def column_members(offsets: np.ndarray, k: int) -> list[np.ndarray]:
+    """Robot indices per file, right to left: robots ordered by how far left they are
+    (ties front to back), shared out as evenly as possible."""
+    order = np.lexsort((-offsets[:, 0], offsets[:, 1]))
+    return [part for part in np.array_split(order, k) if len(part)]
+
+
+def column_offsets(offsets: np.ndarray, k: int, separation: float) -> np.ndarray:
+    """k files side by side, `column_spacing` apart, each front to back at LINE_SLACK
+    beyond the separation, neighbouring files staggered by half that; centred."""
+    row = separation + LINE_SLACK
+    out = np.zeros_like(offsets, dtype=float)
+    files = column_members(offsets, k)
+    for c, members in enumerate(files):
+        ranked = members[np.argsort(-offsets[members, 0], kind="stable")]
+        out[ranked, 0] = -np.arange(len(ranked)) * row - (c % 2) * row / 2
+        out[ranked, 1] = (c - (len(files) - 1) / 2) * column_spacing(separation)
+    return out - out.mean(axis=0)
+
+
 def compression(offsets: np.ndarray, centre_width: float, separation: float
                 ) -> tuple[float, float] | None:
     """(stretch along x, squeeze across) that fits the robot centres into `centre_width`
@@ -67,6 +105,10 @@ def deformed(offsets: np.ndarray, deformation: Deformation, robot_radius: float,
     mode = deformation.mode
     if mode == "line":
         out = line_offsets(offsets, separation + LINE_SLACK)
+    elif mode == "columns":
+        if deformation.columns < 2 or deformation.columns > len(offsets) // 2:
+            return None
+        out = column_offsets(offsets, deformation.columns, separation)
     elif mode == "scale":
         extent = float(np.ptp(offsets[:, 1]))
         factor = 1.0 if extent <= centre_width or extent == 0 else centre_width / extent

@@ -52,21 +52,34 @@ def check_strategy(a: AdaptationStrategy, records: EnvironmentRecords, team: Tea
         out += _schedule_problems(adaptation, own, length)
         out += _shape_problems(adaptation, own, team)
     for first, second in zip(a.adaptations, a.adaptations[1:]):
-        if second.s_hold < first.s_release - S_TOLERANCE or second.s_begin < first.s_begin:
-            out.append(f"{first.id} (held until s {num(first.s_release)}) and {second.id} (held "
-                       f"from s {num(second.s_hold)}) overlap or are out of path order; merge "
+        if not _in_order(first, second):
+            out.append(f"{first.id} (held from s {num(first.s_hold)} until {num(first.s_release)}) "
+                       f"and {second.id} (held from s {num(second.s_hold)} until "
+                       f"{num(second.s_release)}) overlap or are out of path order; merge "
                        f"them into one adaptation or move them apart")
     if out:
         return out, ()
     checks = ["every narrow region is covered: " +
               ", ".join(f"{rid} by {aid}" for rid, aid in covered.items()),
-              "adaptations are in path order and their holds do not overlap",
+              "adaptations are in path order (a hold may begin before the previous one "
+              "ends only where the team is longer than the gap between them)",
               "every adaptation acts on each of its regions and holds its shape within them",
               "deformation widths lie between 2r and the smallest w^safe of their regions"]
     if any(x.reconfiguration for x in a.adaptations):
         checks += ["the subgroups of every split partition the team and take channels of B",
                    "every split merges back into the nominal formation by its s_end"]
     return [], tuple(checks)
+
+
+def _in_order(first: Adaptation, second: Adaptation) -> bool:
+    """The second adaptation comes after the first: it begins, is held and is released
+    later. Its hold may begin before the first's is released (a team longer than the gap
+    between two regions holds each region's shape in the robots that are inside it)
+    but not before the first's hold begins."""
+    if second.s_hold >= first.s_release - S_TOLERANCE:
+        return second.s_begin >= first.s_begin - S_TOLERANCE or second.s_begin <= S_TOLERANCE
+    return second.s_hold > first.s_hold + S_TOLERANCE and \
+        second.s_release > first.s_release + S_TOLERANCE
 
 
 def _schedule_problems(a: Adaptation, regions: Sequence[NarrowRegion], length: float) -> list[str]:

@@ -106,7 +106,7 @@ VARIANTS: tuple[Variant, ...] = (
 ABLATION_SCENARIO = "challenge-square"
 SCALABILITY_SCENARIO = "challenge-square"
 FOOTPRINT = 1.5  # m, the square footprint of the scalability suite
-ROBOT_COUNTS: tuple[int, ...] = (4, 6, 8, 12, 16)
+ROBOT_COUNTS: tuple[int, ...] = (4, 6, 8, 12, 16, 24, 32)
 
 
 def variant(key: str) -> Variant:
@@ -236,24 +236,36 @@ def stage_choices(spec: EpisodeSpec, settings: Settings) -> dict[str, str]:
 
 
 def square_footprint(count: int, size: float, separation: float):
-    """`count` robots on a size x size square: evenly on its perimeter while they stay
-    `separation` apart there, otherwise filling it as a grid."""
-    import numpy as np
-
+    """`count` robots on a square footprint: evenly on the perimeter of a size x size
+    square while they stay `separation` apart there, otherwise filling it as a grid;
+    where neither holds them, the square grows to the smallest that does (the grid's for
+    the team sizes of the suite: 2.0 m for 24 robots, 2.5 m for 32)."""
     from eflux_core.model.formations import from_template
-    from eflux_core.numerics.geometry import GEOMETRIC_TOLERANCE
-    from eflux_core.numerics.metrics import min_pairwise_distance
 
     for name in ("square", "grid"):
         formation = from_template(name, size, count)
-        extent = np.ptp(formation.array, axis=0)
-        square = bool(np.allclose(extent, size, atol=1e-9))
-        spacing = float(min_pairwise_distance(formation.array))
-        if square and spacing >= separation - GEOMETRIC_TOLERANCE:
+        if _fits_square(formation, size, separation):
             return formation
-    raise InputError(f"{count} robots do not fit on a {size:g} m x {size:g} m square footprint "
-                     f"{separation:g} m apart (2(r+δ)), neither on its perimeter nor as a grid; "
-                     f"choose team sizes such as {', '.join(map(str, ROBOT_COUNTS))}.")
+    side = math.ceil(math.sqrt(count))
+    grown = {"square": count * separation / 4, "grid": (side - 1) * separation}
+    for name in sorted(grown, key=grown.get):
+        formation = from_template(name, grown[name], count)
+        if grown[name] > size and _fits_square(formation, grown[name], separation):
+            return formation
+    raise InputError(f"{count} robots do not fit on a square footprint {separation:g} m apart "
+                     f"(2(r+δ)), neither on its perimeter nor as a grid; choose team sizes "
+                     f"such as {', '.join(map(str, ROBOT_COUNTS))}.")
+
+
+def _fits_square(formation, size: float, separation: float) -> bool:
+    import numpy as np
+
+    from eflux_core.numerics.geometry import GEOMETRIC_TOLERANCE
+    from eflux_core.numerics.metrics import min_pairwise_distance
+
+    extent = np.ptp(formation.array, axis=0)
+    square = bool(np.allclose(extent, size, atol=1e-9))
+    return square and float(min_pairwise_distance(formation.array)) >= separation - GEOMETRIC_TOLERANCE
 
 
 def with_team_size(problem, count: int, size: float):

@@ -1,0 +1,418 @@
+"""The lane field of the deterministic Stage III: every robot's own path through A.
+
+Where the team is long (a file of 32 robots is 20 m), one rigid shape cannot pass a
+passage: it would reach behind the start into a wall or ahead into the next narrow
+region. Here each robot gets a path of its own, in its own arc length u along γ: its slot
+of the nominal formation, blended where the passage needs it into the lane A gives it
+there (a file along γ, one of k columns, the held shape's lateral slot, a subgroup's
+channel route), and back. The blend depends on where the robot is, not on where the
+team is: each robot narrows when it reaches the narrow place, so the shape changes
+where there is room for it. Where a robot's ramp into its lane would touch an obstacle,
+the ramp moves back along γ until it fits.
+
+The spacing along the lanes comes from `eflux_core.numerics.streams.schedule`: robots
+wait their turn in priority order (front to back, the robots nearest their lane
+first), so files form where the passage begins.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+
+import attrs
+import numpy as np
+from attrs import frozen
+
+from eflux_core.kernel.contracts import PathQuery, StageContext
+from eflux_core.kernel.errors import NoPathFound
+from eflux_core.model.path import CentroidPath
+from eflux_core.model.problem import Obstacle, Problem
+from eflux_core.model.strategy import Adaptation, Deformation, Subgroup
+from eflux_core.numerics.geometry import GEOMETRIC_TOLERANCE
+from eflux_core.numerics.metrics import min_pairwise_distance
+from eflux_core.numerics.shapes import SEPARATION_SLACK, column_offsets, deformed
+from eflux_core.numerics.streams import RobotPath, SmoothCurve, schedule, smoothstep
+
+SAMPLE = 0.05          # m between the samples of a robot's path
+SCAN = 0.1             # m between the places scanned for where a lane is needed
+HOLD_PAD = 0.3         # m a robot is in its lane before and after the narrow place
+MIN_RAMP = 1.0         # m, the shortest ramp into or out of a lane
+RAMP_STEP = 0.25       # m a ramp moves back along γ when it does not fit
+RAMP_TRIES = 16        # times a ramp may move back
+START_EASE = 1.0       # m over which a robot eases from where it stands into its path
+LANE_ROOM = 4.0        # m looked across a lane for room to shift it into
+LANE_SMOOTHING = 1.2   # m over which a lane's sideways shift is averaged
+LANE_MARGIN = 0.03     # m beyond r + δ a lane keeps from what bounds it
+BIAS_ROUNDS = 3        # corrections of a lane's sideways shift by its clearance
+GATE_THICKNESS = 0.1   # m, the bar that closes a channel to a subgroup's path planner
+DETOUR_FACTOR, DETOUR_SLACK = 1.5, 1.0  # a channel route at most this much longer than γ
+ROUTE_MARGIN = 0.08    # m beyond r + δ a subgroup's route keeps where its channel allows
+
+
+@frozen
+class Window:
+    """Where along γ (robot arc lengths) a robot leaves its slot, is in its lane, and is
+    back."""
+
+    begin: float
+    hold: float
+    release: float
+    end: float
+
+    def weight(self, u: np.ndarray) -> np.ndarray:
+        up = smoothstep((u - self.begin) / max(self.hold - self.begin, 1e-9))
+        down = 1.0 - smoothstep((u - self.release) / max(self.end - self.release, 1e-9))
+        return np.where(u < self.hold, up, np.where(u > self.release, down, 1.0)) * \
+            ((u >= self.begin) & (u <= self.end))
+
+
+Lanes = Callable[[int, np.ndarray], np.ndarray]  # robot index, u (G,) -> points (G, 2)
+
+
+@frozen
+class LaneSet:
+    """One adaptation in lane terms: its window and each robot's lane position."""
+
+    adaptation: Adaptation
+    window: Window
+    position: Lanes
+    offsets: np.ndarray  # (N,) lateral offset of each robot's lane (from γ or its route)
+
+
+def stream_stations(problem: Problem, frame, adaptations: list[Adaptation], records,
+                    ctx: StageContext, spacing: float) -> tuple[np.ndarray, list[list[list[str]]]]:
+    """Stations (K, N, 2) and their groups for the team as a stream through A."""
+    team = problem.team
+    slots = relaxed(team)
+    start = problem.start_positions()
+    u0 = _start_progress(problem, frame, start, slots)
+    sets = _lane_sets(problem, frame, adaptations, records, ctx, slots)
+    paths = [robot_path(i, frame, slots, sets, start[i], u0[i]) for i in range(len(slots))]
+    order = priority(slots, u0, sets)
+    plan = schedule(paths, order, step=spacing, separation=team.separation + SEPARATION_SLACK,
+                    least=team.separation - GEOMETRIC_TOLERANCE / 2)
+    positions = np.concatenate([plan.positions, _gathered(plan.positions[-1], frame, team, spacing)])
+    progress = np.concatenate([plan.progress, np.repeat(plan.progress[-1:],
+                                                        len(positions) - len(plan.progress), 0)])
+    groups = [_groups(u, sets, team.robot_ids) for u in progress]
+    return positions, groups
+
+
+def relaxed(team) -> np.ndarray:
+    """The nominal offsets scaled up (never down) until every pair is SEPARATION_SLACK
+    beyond 2(r+δ) apart: the team travels in this shape (which has the nominal L^, so
+    e_sim is unchanged) so that robots of one row that fall out of step never come
+    closer than 2(r+δ) as they catch up; it closes to the nominal shape at the goal."""
+    offsets = team.formation.array
+    if len(offsets) < 2:
+        return offsets.copy()
+    closest = float(min_pairwise_distance(offsets))
+    return offsets * max(1.0, (team.separation + SEPARATION_SLACK) / max(closest, 1e-9))
+
+
+def _gathered(last: np.ndarray, frame, team, spacing: float) -> np.ndarray:
+    """Stations that close the travelling shape to the nominal one at the goal: every
+    robot at once, straight towards the goal's centre (a uniform scaling, so no two
+    robots come closer than they end)."""
+    goal = frame.rigid(np.array([frame.length]), team.formation.array)[0]
+    reach = float(np.linalg.norm(goal - last, axis=1).max(initial=0.0))
+    if reach <= 1e-9:
+        return np.zeros((0,) + last.shape)
+    steps = max(int(math.ceil(reach / spacing)), 1)
+    f = np.arange(1, steps + 1)[:, None, None] / steps
+    return (1 - f) * last[None] + f * goal[None]
+
+
+def _start_progress(problem: Problem, frame, start: np.ndarray, slots: np.ndarray) -> np.ndarray:
+    """Each robot's arc length along γ where its path begins: its slot's place for a team
+    in its nominal formation at X_s, otherwise where it stands, measured along γ."""
+    if problem.task.positions is None:
+        return slots[:, 0].copy()
+    return np.asarray(frame.path.project(start), dtype=float)
+
+
+# ---- one robot's path ---------------------------------------------------------------------------
+
+
+def robot_path(i: int, frame, offsets: np.ndarray, sets: list[LaneSet], start: np.ndarray,
+               u0: float) -> RobotPath:
+    """Robot i's path from where it stands to its slot (of `offsets`) at the goal."""
+    x_i = float(offsets[i, 0])
+    end = frame.length + x_i
+    u = np.linspace(u0, max(end, u0 + SAMPLE), max(int(math.ceil((end - u0) / SAMPLE)), 1) + 1)
+    slot = frame.rigid(u - x_i, offsets[i:i + 1])[:, 0]
+    points = _blended(slot, [(s.window.weight(u), s.position(i, u)) for s in sets])
+    goal = frame.rigid(np.array([frame.length]), offsets[i:i + 1])[0, 0]
+    if np.linalg.norm(points[-1] - goal) > 1e-9:  # a lane still held at the goal: ease out
+        ease = smoothstep((end - u) / min(START_EASE, max(end - u0, 1e-9)))[:, None]
+        points = (1 - ease) * goal + ease * points
+    if np.linalg.norm(points[0] - start) > 1e-9:  # standing elsewhere: ease in
+        ease = smoothstep((u - u0) / START_EASE)[:, None]
+        points = (1 - ease) * start + ease * points
+    return RobotPath(u=u, points=points)
+
+
+def _blended(slot: np.ndarray, parts: list[tuple[np.ndarray, np.ndarray]]) -> np.ndarray:
+    """Σ a_j lane_j + (1 - Σ a_j) slot, the weights scaled down where they sum beyond 1."""
+    total = sum((w for w, _ in parts), np.zeros(len(slot)))
+    scale = np.where(total > 1.0, 1.0 / np.maximum(total, 1e-12), 1.0)
+    out = (1.0 - np.minimum(total, 1.0))[:, None] * slot
+    for w, lane in parts:
+        out = out + (w * scale)[:, None] * lane
+    return out
+
+
+def priority(offsets: np.ndarray, u0: np.ndarray, sets: list[LaneSet]) -> list[int]:
+    """Front to back; within a row, the robots nearest their first lane first, then
+    left to right."""
+    first = sets[0].offsets if sets else np.zeros(len(offsets))
+    lateral = np.abs(offsets[:, 1] - first)
+    return [int(k) for k in np.lexsort((-offsets[:, 1], lateral.round(3), -u0.round(3)))]
+
+
+def _groups(u: np.ndarray, sets: list[LaneSet], ids) -> list[list[str]]:
+    for lane_set in sets:
+        split = lane_set.adaptation.reconfiguration
+        w = lane_set.window
+        if split is not None and np.any((u > w.begin) & (u < w.end)):
+            return [list(g.robots) for g in split.subgroups]
+    return [list(ids)]
+
+
+# ---- lane sets ----------------------------------------------------------------------------------
+
+
+def _lane_sets(problem: Problem, frame, adaptations: list[Adaptation], records,
+               ctx: StageContext, slots: np.ndarray) -> list[LaneSet]:
+    sets: list[LaneSet] = []
+    for a in adaptations:
+        place = _narrow_place(a, problem, frame, records, slots)
+        ramp_in = max(a.s_hold - a.s_begin, MIN_RAMP)
+        ramp_out = max(a.s_end - a.s_release, MIN_RAMP)
+        window = Window(place[0] - HOLD_PAD - ramp_in, place[0] - HOLD_PAD,
+                        place[1] + HOLD_PAD, place[1] + HOLD_PAD + ramp_out)
+        position, lateral = _lanes(a, window, problem, frame, ctx, slots)
+        window = _fitted_window(window, position, problem, frame, slots)
+        sets.append(LaneSet(a, window, position, lateral))
+    return _ordered(sets)
+
+
+def _ordered(sets: list[LaneSet]) -> list[LaneSet]:
+    """Neighbouring windows that overlap meet halfway between the first's release and the
+    second's hold: the robots go from one lane straight into the next."""
+    out = list(sets)
+    for k in range(1, len(out)):
+        a, b = out[k - 1].window, out[k].window
+        if b.begin >= a.end:
+            continue
+        meet = 0.5 * (a.release + b.hold)
+        a2 = Window(a.begin, min(a.hold, meet), min(a.release, meet), meet)
+        b2 = Window(meet, max(b.hold, meet), max(b.release, meet), b.end)
+        out[k - 1] = LaneSet(out[k - 1].adaptation, a2, out[k - 1].position, out[k - 1].offsets)
+        out[k] = LaneSet(out[k].adaptation, b2, out[k].position, out[k].offsets)
+    return out
+
+
+def _narrow_place(a: Adaptation, problem: Problem, frame, records, offsets: np.ndarray
+                  ) -> tuple[float, float]:
+    """The arc lengths between which some robot's nominal slot, carried along γ, lacks
+    r + δ: where the robots must be in their lanes. B's regions are where the centroid
+    is when some robot lacks it, so they are scanned with the formation's extent."""
+    team = problem.team
+    regions = [records.region(rid) for rid in a.regions if rid in {r.id for r in records.regions}]
+    if not regions:
+        return a.s_hold, a.s_release
+    lo = min(r.arc_range[0] for r in regions) + offsets[:, 0].min() - 1.0
+    hi = max(r.arc_range[1] for r in regions) + offsets[:, 0].max() + 1.0
+    u = np.arange(lo, hi + SCAN, SCAN)
+    points = frame.beside(u[:, None], offsets[None, :, 1])       # (U, N, 2)
+    clearance, _ = frame.world.clearance(points.reshape(-1, 2), team.clearance + 0.1)
+    blocked = (clearance.reshape(points.shape[:2]) < team.clearance).any(axis=1)
+    if not blocked.any():
+        return (min(r.arc_range[0] for r in regions), max(r.arc_range[1] for r in regions))
+    hit = np.flatnonzero(blocked)
+    return float(u[hit[0]]), float(u[hit[-1]])
+
+
+def _fitted_window(window: Window, position: Lanes, problem: Problem, frame,
+                   offsets: np.ndarray) -> Window:
+    """The window with its transitions moved back (into the lanes) and on (out of them)
+    along γ until every robot's ramp between its slot and its lane keeps r + δ where
+    both ends of the ramp do."""
+    team = problem.team
+    n = len(offsets)
+    back, on = 0.0, 0.0
+    for _ in range(RAMP_TRIES):
+        trial = Window(window.begin - back, window.hold - back, window.release + on,
+                       window.end + on)
+        bad_in, bad_out = _ramp_clashes(trial, position, frame, offsets, n, team.clearance)
+        if not bad_in and not bad_out:
+            return trial
+        back += RAMP_STEP if bad_in else 0.0
+        on += RAMP_STEP if bad_out else 0.0
+    return window
+
+
+def _ramp_clashes(w: Window, position: Lanes, frame, offsets: np.ndarray, n: int,
+                  clearance: float) -> tuple[bool, bool]:
+    out = []
+    for a, b in ((w.begin, w.hold), (w.release, w.end)):
+        u = np.linspace(a, b, max(int((b - a) / SCAN), 1) + 1)
+        weight = w.weight(u)[:, None]
+        pts = np.stack([(1 - weight) * frame.rigid(u - offsets[i, 0], offsets[i:i + 1])[:, 0]
+                        + weight * position(i, u) for i in range(n)], axis=1)
+        value, _ = frame.world.clearance(pts.reshape(-1, 2), clearance + 0.1)
+        lanes_ok, _ = frame.world.clearance(np.stack([position(i, u) for i in range(n)], 1)
+                                            .reshape(-1, 2), clearance + 0.1)
+        # only the blend's own fault counts: a lane that is blocked anyway is not the
+        # ramp's to fix
+        fault = (value < clearance - 1e-6) & (lanes_ok >= clearance)
+        out.append(bool(fault.any()))
+    return out[0], out[1]
+
+
+# ---- the lanes of one adaptation ------------------------------------------------------------
+
+
+def _lanes(a: Adaptation, window: Window, problem: Problem, frame, ctx: StageContext,
+           slots: np.ndarray) -> tuple[Lanes, np.ndarray]:
+    team = problem.team
+    offsets = team.formation.array
+    if a.reconfiguration is not None and a.reconfiguration.split != "sequential":
+        routed = _route_lanes(a, window, problem, frame, ctx, slots)
+        if routed is not None:
+            return routed
+    deformation = a.deformation if a.reconfiguration is None else \
+        Deformation(mode="line", axis="lateral", target_width=2 * team.robot_radius)
+    lateral = lane_offsets(offsets, deformation, team)
+    bias = _fitted_bias(frame, window, lateral, deformation.lateral_bias, team.clearance)
+
+    def position(i: int, u: np.ndarray) -> np.ndarray:
+        return frame.beside(u, lateral[i] + bias(u))
+
+    return position, lateral
+
+
+def lane_offsets(offsets: np.ndarray, d: Deformation, team) -> np.ndarray:
+    """Each robot's lateral offset in the held shape of a deformation (bias aside)."""
+    if d.mode == "line":
+        return np.zeros(len(offsets))
+    if d.mode == "columns":
+        return column_offsets(offsets, d.columns, team.separation)[:, 1]
+    shape = deformed(offsets, attrs.evolve(d, lateral_bias=0.0), team.robot_radius,
+                     team.separation)
+    return np.zeros(len(offsets)) if shape is None else shape[:, 1]
+
+
+def _fitted_bias(frame, window: Window, lateral: np.ndarray, preferred: float,
+                 clearance: float) -> Callable[[np.ndarray], np.ndarray]:
+    """The sideways shift of the lanes at each place that keeps them all r + δ (and a
+    little) from what bounds them across γ, as near `preferred` as the room allows."""
+    u = np.arange(window.begin - 1.0, window.end + 1.0 + SCAN, SCAN)
+    left, right = frame.world.ray_pairs(frame.point(u), frame.normal(u), LANE_ROOM)
+    need = clearance + LANE_MARGIN
+    lo = need - right - lateral.min()
+    hi = left - need - lateral.max()
+    bias = np.where(lo <= hi, np.clip(preferred, lo, hi), 0.5 * (lo + hi))
+    width = max(int(round(LANE_SMOOTHING / SCAN)), 1) | 1
+    smooth = _smoothed(bias, width)
+    outer = np.array([lateral.min(), lateral.max()])
+    for _ in range(BIAS_ROUNDS):  # what the rays across γ miss: corners met at a slant
+        points = frame.beside(u[:, None], outer[None] + smooth[:, None])    # (U, 2, 2)
+        value, _ = frame.world.clearance(points.reshape(-1, 2), need + 0.1)
+        short = np.maximum(need - value.reshape(-1, 2), 0.0)
+        if not short.any():
+            break
+        push = _dilated(short[:, 0] - short[:, 1], width)
+        smooth = _smoothed(smooth + push, width) + push * 0.5
+
+    def at(v: np.ndarray) -> np.ndarray:
+        return np.interp(v, u, smooth)
+
+    return at
+
+
+def _smoothed(values: np.ndarray, width: int) -> np.ndarray:
+    return np.convolve(np.pad(values, width // 2, mode="edge"), np.ones(width) / width, "valid")
+
+
+def _dilated(push: np.ndarray, width: int) -> np.ndarray:
+    """Each push spread over `width` samples either way, keeping its largest size and its
+    sign, so that smoothing afterwards does not undo it."""
+    from numpy.lib.stride_tricks import sliding_window_view
+
+    padded = np.pad(push, width // 2, mode="constant")
+    windows = sliding_window_view(padded, width)
+    k = np.argmax(np.abs(windows), axis=1)
+    return windows[np.arange(len(windows)), k]
+
+
+def _route_lanes(a: Adaptation, window: Window, problem: Problem, frame, ctx: StageContext,
+                 offsets: np.ndarray) -> tuple[Lanes, np.ndarray] | None:
+    """Each subgroup along its channel route from the window's begin to its end; None
+    when a route cannot be planned (the team then passes in a file along γ)."""
+    team = problem.team
+    groups = a.reconfiguration.subgroups
+    routes: dict[int, tuple[SmoothCurve, float]] = {}
+    lateral = np.zeros(len(offsets))
+    section = 0.5 * (window.hold + window.release)
+    for group in groups:
+        members = [team.robot_ids.index(r) for r in group.robots]
+        centre = offsets[members].mean(axis=0)
+        try:
+            route = channel_route(frame, problem, ctx, group, groups, window.begin, window.end,
+                                  section, centre[1])
+        except NoPathFound:
+            return None
+        curve = SmoothCurve(route)
+        local = offsets[members] - centre
+        lateral[members] = subgroup_lane_offsets(local, group, team)
+        for m in members:
+            routes[m] = (curve, route.length)
+    span = max(window.end - window.begin, 1e-9)
+
+    def position(i: int, u: np.ndarray) -> np.ndarray:
+        curve, length = routes[i]
+        v = np.clip((u - window.begin) / span, 0.0, 1.0) * length
+        return curve.beside(v, lateral[i])
+
+    return position, lateral
+
+
+def subgroup_lane_offsets(local: np.ndarray, group: Subgroup, team) -> np.ndarray:
+    if group.deformation is None:
+        return local[:, 1]
+    return lane_offsets(local, group.deformation, team)
+
+
+def channel_route(frame, problem: Problem, ctx: StageContext, group: Subgroup, groups,
+                  s_from: float, s_to: float, section_s: float, lateral: float,
+                  start: np.ndarray | None = None) -> CentroidPath:
+    """A subgroup's route from beside γ at s_from to beside it at s_to through its own
+    channel: the other channels are closed by thin gates across the cross-section at
+    section_s."""
+    team = problem.team
+    begin = frame.beside(np.array(s_from), np.array(lateral)) if start is None else start
+    goal = frame.beside(np.array(s_to), np.array(lateral))
+    gates = [_gate(frame, section_s, other) for other in groups if other.id != group.id]
+    query = PathQuery(start=tuple(begin), goal=tuple(goal), clearance=team.clearance,
+                      workspace=problem.workspace, obstacles=problem.obstacles + tuple(gates),
+                      purpose=f"subgroup {group.id}")
+    try:  # room beyond r + δ where the channel has it, so the stations' chords clear corners
+        route = ctx.plan_path(attrs.evolve(query, clearance=team.clearance + ROUTE_MARGIN))
+    except NoPathFound:
+        route = ctx.plan_path(query)
+    if route.length > DETOUR_FACTOR * (s_to - s_from) + DETOUR_SLACK:
+        # the channel is a way round through other rooms (a door further along a wall of a
+        # map, seen in the cross-section), not a passage beside γ
+        raise NoPathFound(f"subgroup {group.id}'s channel route is {route.length:.1f} m "
+                          f"for {s_to - s_from:.1f} m along γ")
+    return route
+
+
+def _gate(frame, s: float, lane: Subgroup) -> Obstacle:
+    centre = frame.beside(np.array(s), np.array(lane.channel_offset))
+    return Obstacle.from_rectangle(f"gate-{lane.id}", centre,
+                                   (GATE_THICKNESS, lane.channel_width + 0.2),
+                                   float(frame.heading(np.array(s))))
