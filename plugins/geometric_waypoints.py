@@ -67,6 +67,8 @@ def generate(request: WaypointRequest, ctx: StageContext) -> WaypointPlan:
     frame = Frame(path, problem)
     ids = problem.team.robot_ids
     layout = os.environ.get("EFLUX_LAYOUT", "auto")
+    if layout == "auto" and request.attempt <= 1:
+        layout = "rigid" if rigid_fits(adaptations) else "stream"
     candidates = []
     if layout in ("auto", "rigid"):
         placed = [(a, _place(a, frame, s, problem, ctx)) for a in adaptations]
@@ -84,15 +86,17 @@ def generate(request: WaypointRequest, ctx: StageContext) -> WaypointPlan:
     return _better(candidates, request)
 
 
+def rigid_fits(adaptations: list[Adaptation]) -> bool:
+    """Whether the team can hold A's shapes rigidly, one at a time: no adaptation is held
+    while the previous one still is (a team longer than the gap between two regions
+    would have to be in both shapes at once)."""
+    return all(b.s_hold >= a.s_release - 1e-6 for a, b in zip(adaptations, adaptations[1:]))
+
+
 def _better(candidates: list[WaypointPlan], request: WaypointRequest) -> WaypointPlan:
-    """The rigid shapes where the refiner can be expected to finish them in the first
-    attempt (at most Θ.planning.local_fix_violations blocking violations: the paper's
-    nearly feasible), else whichever the validator scores better."""
-    verdicts = [request.validator.validate(c) for c in candidates]
-    limit = request.problem.params.planning.local_fix_violations
-    if request.attempt <= 1 and verdicts[0].blocking <= limit:
-        return candidates[0]
-    return candidates[int(np.argmin([v.score for v in verdicts]))]
+    """Whichever the validator scores better (the rigid shapes on a tie)."""
+    scores = [request.validator.validate(c).score for c in candidates]
+    return candidates[int(np.argmin(scores))]
 
 
 def _blend(nominal: np.ndarray, placed) -> np.ndarray:
@@ -128,7 +132,8 @@ class Frame(SmoothCurve):
     def __init__(self, path: CentroidPath, problem: Problem) -> None:
         from eflux_core.numerics.geometry import World
 
-        super().__init__(path, HEADING_WINDOW, problem.task.initial_heading(), TURN_IN)
+        super().__init__(path, HEADING_WINDOW, problem.task.initial_heading(), TURN_IN,
+                         problem.task.goal_heading)
         self.world = World(problem.workspace, problem.obstacles)
 
     def rigid(self, s: np.ndarray, offsets: np.ndarray, centre: np.ndarray | None = None,

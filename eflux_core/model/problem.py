@@ -248,17 +248,26 @@ def to_robot_points(value: Mapping[str, Sequence[float]] | None) -> dict[str, Po
     return None if value is None else {str(k): to_point(v) for k, v in value.items()}
 
 
+def to_robot_headings(value: Mapping[str, float] | None) -> dict[str, float] | None:
+    return None if value is None else {str(k): float(v) for k, v in value.items()}
+
+
 @frozen
 class Task:
     """Start X_s and goal X_g of the team centroid, and the team's heading at the start
     (towards the goal unless given). `positions` holds the robots' actual positions when
-    a plan must start from wherever they stopped (online replanning); otherwise the team
-    starts in its nominal formation at X_s."""
+    a plan must start from wherever they are (online replanning, or a scenario that
+    gives them: any positions, split or merged, inside a narrow region), and `headings`
+    their headings; otherwise the team starts in its nominal formation at X_s.
+    `goal_heading` turns the formation at the goal (default: the way γ arrives)."""
 
     start: Point = field(converter=to_point)
     goal: Point = field(converter=to_point)
     heading: float | None = None
     positions: dict[str, Point] | None = field(default=None, converter=to_robot_points)
+    headings: dict[str, float] | None = field(default=None, converter=to_robot_headings,
+                                              metadata={"doc": "start heading of each robot", "unit": "rad"})
+    goal_heading: float | None = field(default=None, metadata={"doc": "heading of the formation at the goal; default: the direction γ arrives in", "unit": "rad"})
 
     def initial_heading(self) -> float:
         if self.heading is not None:

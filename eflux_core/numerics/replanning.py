@@ -27,6 +27,7 @@ from eflux_core.model.path import CentroidPath
 from eflux_core.model.plan import TimedPlan, WaypointPlan
 from eflux_core.model.problem import Formation, Obstacle, Point, Problem, Task, Team, to_point
 from eflux_core.numerics.geometry import World
+from eflux_core.numerics.placement import goal_placement, unreachable
 
 TriggerKind = Literal["robot_failed", "robot_joined", "goal_changed", "formation_changed"]
 
@@ -124,6 +125,9 @@ def replanning_problem(problem: Problem, snapshot: Snapshot, *, keep_slots: bool
     elif trigger.kind == "goal_changed":
         goal = trigger.goal
     positions = {r: snapshot.poses[r][:2] for r in team.robot_ids}
+    if not keep_slots and trigger.kind in ("robot_failed", "robot_joined", "formation_changed"):
+        team = attrs.evolve(team, formation=matched_slots(team.formation, positions,
+                                                          snapshot.remaining_path))
     headings = [snapshot.poses[r][2] for r in team.robot_ids]
     centroid = np.mean(list(positions.values()), axis=0)
     heading = math.atan2(np.mean(np.sin(headings)), np.mean(np.cos(headings)))
@@ -131,12 +135,76 @@ def replanning_problem(problem: Problem, snapshot: Snapshot, *, keep_slots: bool
     world = World(problem.workspace, obstacles)
     if reuse is not None and not _clear(world, reuse, team.clearance):
         reuse = None  # the failed robot blocks γ_rem: plan around it
+    placed = goal_placement(world, team, goal, _arrival_heading(reuse, snapshot, goal))
+    if placed is not None and np.linalg.norm(np.subtract(placed[0], goal)) > 1e-9:
+        goal, reuse = placed[0], None  # an obstacle (the failed robot) holds the goal: move it
     task = Task(start=_free_start(world, centroid, snapshot.remaining_path, team.clearance),
-                goal=goal, heading=heading, positions=positions)
+                goal=goal, heading=heading, positions=positions,
+                goal_heading=None if placed is None else placed[1],
+                headings={r: snapshot.poses[r][2] for r in team.robot_ids})
     new = attrs.evolve(problem, team=team, obstacles=obstacles, task=task)
     if reuse is not None:
         reuse = attrs.evolve(reuse, clearance=team.clearance)
     return new, reuse
+
+
+def no_way_through(problem: Problem, snapshot: Snapshot) -> str | None:
+    """Why no admissible motion exists after a failure, when none does: the robots that
+    cannot reach the goal from where they stopped, and what blocks them; None otherwise."""
+    if snapshot.trigger.kind != "robot_failed":
+        return None
+    candidate, _ = replanning_problem(problem, snapshot)
+    world = World(candidate.workspace, candidate.obstacles)
+    positions = candidate.task.positions or {}
+    stuck = unreachable(world, candidate.team.clearance, positions, candidate.task.goal)
+    if not stuck:
+        return None
+    failed = snapshot.trigger.robot
+    x, y, _ = snapshot.poses[failed]
+    return (f"no admissible motion exists: {', '.join(stuck)} cannot reach the goal from "
+            f"where {'it' if len(stuck) == 1 else 'they'} stopped, because the failed robot "
+            f"{failed}, standing at ({x:.2f}, {y:.2f}), closes the way (a robot needs "
+            f"2(r+δ) = {candidate.team.separation:.2f} m of free width to pass, and no path "
+            f"goes around it)")
+
+
+def _arrival_heading(path: CentroidPath | None, snapshot: Snapshot, goal) -> float:
+    """The direction the team arrives at the goal in: γ_rem's last, or the straight way."""
+    rest = path if path is not None else snapshot.remaining_path
+    if rest.length > 1e-6 and np.linalg.norm(rest.array[-1] - np.asarray(goal)) < 1e-6:
+        return float(rest.heading(rest.length))
+    start = rest.array[0]
+    return math.atan2(goal[1] - start[1], goal[0] - start[0])
+
+
+def matched_slots(formation: Formation, positions: Mapping[str, Point],
+                  path: CentroidPath) -> Formation:
+    """The formation with its slots handed to the robots in the order they stand: robots
+    front to back along γ fill the slots front to back, row by row, and within a row
+    left to right by where they stand across γ. So robots that stopped in a file, or
+    that lost a neighbour, do not cross each other's way to the new shape."""
+    ids = list(formation.robot_ids)
+    xy = np.array([positions[r] for r in ids], dtype=float)
+    u = path.project(xy)
+    tangent = path.tangent(u)
+    across = np.einsum("ij,ij->i", xy - path.at(u), np.column_stack([-tangent[:, 1], tangent[:, 0]]))
+    offsets = formation.array
+    slots = np.lexsort((-offsets[:, 1], -offsets[:, 0].round(6)))   # front to back, left first
+    robots = np.argsort(-u, kind="stable")
+    assigned = np.empty_like(offsets)
+    k = 0
+    for row in _rows(offsets[slots, 0]):
+        members = robots[k:k + len(row)]
+        members = members[np.argsort(-across[members], kind="stable")]
+        assigned[members] = offsets[slots[row]]
+        k += len(row)
+    return Formation.from_offsets(formation.name, ids, assigned, formation.edges, formation.size)
+
+
+def _rows(x: np.ndarray) -> list[np.ndarray]:
+    """Index runs of (sorted, descending) x that are level with each other."""
+    breaks = np.flatnonzero(np.abs(np.diff(x)) > 1e-6) + 1
+    return np.split(np.arange(len(x)), breaks)
 
 
 def _free_start(world: World, centroid: np.ndarray, rest: CentroidPath, clearance: float) -> Point:

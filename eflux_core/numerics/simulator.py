@@ -12,7 +12,9 @@ An episode ends, and says which:
 - contact: at the first contact (unless Θ.sim.stop_on_contact is off);
 - deadlock: the centroid made no progress (Θ.sim.progress_step) along the planned
   centroid trajectory for Θ.sim.deadlock_time;
-- time_limit: Θ.sim.time_limit elapsed.
+- time_limit: Θ.sim.time_limit elapsed;
+- stopped: the time the caller set (`until`) came, as when a robot fails and the team
+  must stop to replan (`eflux_runtime.inprocess.failures`).
 """
 
 from __future__ import annotations
@@ -223,6 +225,13 @@ class Simulator:
     emit: Emit | None = None
     on_progress: Callable[[float, str], None] | None = None
     progress_every: float = 10.0
+    #: poses (x, y, θ) to start from instead of the references' first (a team that has
+    #: stopped where a robot failed); robots it does not name start on their reference
+    initial: Mapping[str, tuple[float, float, float]] | None = None
+    #: stop the episode at this time (outcome `stopped`), as when a robot fails
+    until: float | None = None
+    #: time of the first sample (a continued episode counts on)
+    t0: float = 0.0
     world: World = field(init=False)
     references: dict[str, Reference] = field(init=False)
 
@@ -247,13 +256,13 @@ class Simulator:
         rng = np.random.default_rng(sim.seed)
         for rid in robots:
             ref = self.references[rid]
-            self.trackers[rid].set_reference(ref.times, ref.positions)
-        poses = np.array([self.references[rid].initial_pose() for rid in robots])
+            self.trackers[rid].set_reference(ref.times + self.t0, ref.positions)
+        poses = np.array([self._initial_pose(rid) for rid in robots])
         formation = self._formation()
         slots = goal_slots(formation, self.timed.plan.array[-1], problem.task.goal)
         goal = np.asarray(problem.task.goal, dtype=float)
         centroid_path = self._centroid_path(goal)
-        progress = CentroidProgress(centroid_path, sim.progress_step)
+        progress = CentroidProgress(centroid_path, sim.progress_step, anchor_time=self.t0)
         limits = np.array([problem.params.limits.v_max, problem.params.limits.omega_max])
 
         times, samples, commands = [], [], []
@@ -261,11 +270,13 @@ class Simulator:
         touching: set[tuple[str, str]] = set()
         clearance_min, separation_min = math.inf, math.inf
         outcome, message = "time_limit", ""
-        steps = int(math.floor(sim.time_limit / dt + 1e-9))
-        next_report = self.progress_every
-        t = 0.0
+        steps = max(int(math.floor((sim.time_limit - self.t0) / dt + 1e-9)), 0)
+        if self.until is not None:
+            steps = min(steps, int(math.ceil((self.until - self.t0) / dt - 1e-9)))
+        next_report = self.t0 + self.progress_every
+        t = self.t0
         for k in range(steps + 1):
-            t = k * dt
+            t = self.t0 + k * dt
             times.append(t)
             samples.append(poses.copy())
             self._emit("team_state", TeamState(t=t, robots=robots, poses=poses))
@@ -286,8 +297,11 @@ class Simulator:
                     f"{np.linalg.norm(centroid - goal):.2f} m from the goal)")
                 break
             if k == steps:
-                message = (f"the time limit of {sim.time_limit:g} s passed with the centroid "
-                           f"{np.linalg.norm(centroid - goal):.2f} m from the goal")
+                if self.until is not None and t >= self.until - 1e-9:
+                    outcome, message = "stopped", f"stopped at t={t:.1f} s"
+                else:
+                    message = (f"the time limit of {sim.time_limit:g} s passed with the centroid "
+                               f"{np.linalg.norm(centroid - goal):.2f} m from the goal")
                 break
             if self.on_progress is not None and t >= next_report:
                 next_report += self.progress_every
@@ -326,6 +340,15 @@ class Simulator:
         self._emit("episode", result)
         return Episode(robots=robots, times=times_a, poses=poses_a, commands=commands,
                        result=result, dt=dt)
+
+    def _initial_pose(self, rid: str) -> np.ndarray:
+        if self.initial is not None and rid in self.initial:
+            return np.asarray(self.initial[rid], dtype=float)
+        pose = np.asarray(self.references[rid].initial_pose(), dtype=float)
+        headings = self.problem.task.headings
+        if headings is not None and rid in headings:
+            pose[2] = headings[rid]
+        return pose
 
     # ---- one control period -------------------------------------------------------------
 

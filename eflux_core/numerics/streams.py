@@ -34,13 +34,16 @@ MIN_MOVE = 1e-3        # m: a station where no robot moves farther than this is 
 class SmoothCurve:
     """A path with a heading smoothed over `window` metres (so normals turn gradually
     at its corners), continued straight beyond its ends. With `start_heading` the heading
-    turns from it onto the path's over the first `turn_in` metres."""
+    turns from it onto the path's over the first `turn_in` metres, with `end_heading`
+    from the path's onto it over the last."""
 
     def __init__(self, path: CentroidPath, window: float = HEADING_WINDOW,
-                 start_heading: float | None = None, turn_in: float = 1.0) -> None:
+                 start_heading: float | None = None, turn_in: float = 1.0,
+                 end_heading: float | None = None) -> None:
         self.path = path
         self.length = path.length
         self.start_heading = start_heading
+        self.end_heading = end_heading
         self.turn_in = turn_in
         fine = np.linspace(0.0, self.length, max(int(self.length / 0.05), 2) + 1)
         tangent = path.tangent(fine)
@@ -54,6 +57,9 @@ class SmoothCurve:
     def heading(self, s: np.ndarray) -> np.ndarray:
         s = np.asarray(s, dtype=float)
         h = np.interp(np.clip(s, 0.0, self.length), self._fine, self._heading)
+        if self.end_heading is not None:
+            ease = smoothstep((self.length - s) / self.turn_in)
+            h = self.end_heading + ease * np.angle(np.exp(1j * (h - self.end_heading)))
         if self.start_heading is None:
             return h
         ease = smoothstep(s / self.turn_in)

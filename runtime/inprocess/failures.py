@@ -1,0 +1,233 @@
+"""Robot failures injected into an executed run, in one process.
+
+At a failure's time nothing commands the robot any more and it brakes to a stop (it is
+an obstacle from then on, a disk of radius r); the others hold, braking too, as the
+Zenoh world and trackers do; the paper's replanning snapshot is taken (stopped states, γ_rem, Π_rem), and the survivors
+replan from where they stand (`eflux_core.numerics.replanning`, as the Zenoh
+coordinator does) and go on; the next failure, if any, interrupts that plan in turn.
+The run succeeds when the survivors reach the goal in their new formation; a failure
+after which no admissible plan exists ends it with exit 1, saying why.
+
+`eflux run --fail ROBOT@T` (repeatable) uses this.
+"""
+
+from __future__ import annotations
+
+import re
+from collections.abc import Callable, Sequence
+
+import numpy as np
+from attrs import define, field, frozen
+
+from eflux_core.kernel.contracts import Selection, TrackerRequest
+from eflux_core.kernel.errors import EfluxError, InputError
+from eflux_core.kernel.events import EventBus
+from eflux_core.kernel.pipeline import Planner, PlanningResult
+from eflux_core.model.execution import TrackerCommand
+from eflux_core.model.plan import TimedPlan, WaypointPlan
+from eflux_core.model.problem import Problem
+from eflux_core.numerics.replanning import (
+    Trigger,
+    no_way_through,
+    replanning_problems,
+    take_snapshot,
+)
+from eflux_core.numerics.simulator import Episode, Simulator
+
+HOLD = 2.5  # s the survivors get to brake and stand still before the snapshot
+
+
+@frozen
+class Failure:
+    """Robot `robot` stops dead `t` seconds into the execution."""
+
+    robot: str
+    t: float = field(metadata={"unit": "s"})
+
+    def summary(self) -> str:
+        return f"{self.robot} fails at t={self.t:g} s"
+
+
+def parse_failure(text: str) -> Failure:
+    """ROBOT@SECONDS, as `--fail r2@12.5` writes it."""
+    found = re.fullmatch(r"\s*([^@\s]+)\s*@\s*([0-9]*\.?[0-9]+)\s*", text)
+    if found is None:
+        raise InputError(f"--fail {text!r}: write ROBOT@SECONDS, for example --fail r2@12.5 "
+                         f"(robot r2 stops dead 12.5 s into the execution).")
+    return Failure(found.group(1), float(found.group(2)))
+
+
+@define
+class Replan:
+    """One replanning after a failure."""
+
+    failure: Failure
+    t: float
+    robots: tuple[str, ...]
+    formation: str
+    planning: PlanningResult | None
+    message: str = ""
+    problem: Problem | None = None  # the survivors' problem the plan is for
+
+    @property
+    def admissible(self) -> bool:
+        return self.planning is not None and self.planning.admissible
+
+
+@define
+class FailureRun:
+    """What an execution with failures gave: every stretch of execution, every replan,
+    how it ended, and the problem and plan in force at the end."""
+
+    episodes: list[Episode] = field(factory=list)
+    replans: list[Replan] = field(factory=list)
+    outcome: str = "success"
+    message: str = ""
+    problem: Problem | None = None
+    timed: TimedPlan | None = None
+
+    @property
+    def success(self) -> bool:
+        return self.outcome == "success"
+
+    @property
+    def duration(self) -> float:
+        return float(self.episodes[-1].times[-1]) if self.episodes else 0.0
+
+
+Trackers = Callable[[Problem, Sequence[str]], dict]
+
+
+def execute_with_failures(problem: Problem, stages: Selection, bus: EventBus,
+                          result: PlanningResult, failures: Sequence[Failure],
+                          trackers_for: Trackers, *,
+                          say: Callable[[str], None] | None = None,
+                          emit: Callable[[str, object], None] | None = None) -> FailureRun:
+    """Execute `result`'s plan, failing robots as `failures` say (see the module)."""
+    say = say or (lambda text: None)
+    run = FailureRun(problem=problem, timed=result.timed)
+    path, timed = result.path, result.timed
+    assert path is not None and timed is not None
+    pending = sorted(failures, key=lambda f: f.t)
+    t0, poses, trackers = 0.0, None, trackers_for(problem, timed.plan.robots)
+    while True:
+        failure = next((f for f in pending if f.robot in timed.plan.robots), None)
+        episode = Simulator(problem, timed, trackers, emit=emit, initial=poses,
+                            until=None if failure is None else failure.t, t0=t0).run()
+        run.episodes.append(episode)
+        if episode.result.outcome != "stopped" or failure is None:
+            run.outcome, run.message = episode.result.outcome, episode.result.message
+            run.problem, run.timed = problem, timed
+            return run
+        pending.remove(failure)
+        say(f"{'failure':>10} . {failure.summary()}: the others stop and replan")
+        stopped, hold = _stop(problem, timed, trackers, episode, failure, emit)
+        run.episodes.append(hold)
+        if hold.result.outcome not in ("stopped", "success"):
+            run.outcome, run.message = hold.result.outcome, hold.result.message
+            return run
+        trigger = Trigger("robot_failed", robot=failure.robot)
+        snapshot = take_snapshot(trigger, failure.t - t0, stopped, path, timed)
+        if emit is not None:
+            emit("trigger", trigger)
+            emit("snapshot", snapshot)
+        replan = _replan(problem, stages, bus, snapshot, failure, float(hold.times[-1]))
+        run.replans.append(replan)
+        if not replan.admissible:
+            run.outcome, run.message = "no_admissible_plan", replan.message
+            run.problem = problem
+            return run
+        planning = replan.planning
+        assert planning is not None and planning.timed is not None and planning.path is not None
+        assert replan.problem is not None
+        problem = replan.problem
+        path, timed = planning.path, planning.timed
+        say(f"{'replan':>10} . {len(replan.robots)} robots in a {replan.formation}, "
+            f"{timed.duration:.1f} s to the goal")
+        t0 = float(hold.times[-1])
+        poses = {r: stopped[r] for r in timed.plan.robots}
+        trackers = trackers_for(problem, timed.plan.robots)
+
+
+def _stop(problem: Problem, timed: TimedPlan, trackers: dict, episode: Episode,
+          failure: Failure, emit) -> tuple[dict[str, tuple[float, float, float]], Episode]:
+    """Every robot brakes to a stop at a_max along its heading, as the Zenoh world brakes
+    a robot whose tracker stopped and the trackers hold: the failed one because nothing
+    commands it any more, the others because the team holds to replan. Their poses when
+    they stand, and the hold."""
+    robots = list(episode.robots)
+    last = episode.poses[-1]
+    speed = _speeds(episode)
+    limits = problem.params.limits
+    dt = 1.0 / problem.params.tracking.rate
+    plan = WaypointPlan.from_array(robots, np.stack([last[:, :2], last[:, :2]]),
+                                   [[robots]] * 2, times=np.array([0.0, HOLD]))
+    hold_plan = TimedPlan(plan=plan, duration=HOLD, peak_speed=0.0, peak_turn_rate=0.0)
+    t = float(episode.times[-1])
+    brakes = {r: Braking(float(speed[i]), limits.a_max, dt) for i, r in enumerate(robots)}
+    hold = Simulator(problem, hold_plan, brakes, emit=emit,
+                     initial={r: tuple(last[i]) for i, r in enumerate(robots)},
+                     until=t + HOLD, t0=t).run()
+    poses = {r: tuple(float(v) for v in hold.poses[-1][i]) for i, r in enumerate(robots)}
+    return poses, hold
+
+
+class Braking:
+    """A tracker that only brakes: from speed v0 down by a_max per second, straight on."""
+
+    def __init__(self, v0: float, a_max: float, dt: float) -> None:
+        self.v, self.step_down = v0, a_max * dt
+
+    def set_reference(self, times: np.ndarray, positions: np.ndarray) -> None:
+        pass
+
+    def step(self, t: float, state: np.ndarray, neighbours: np.ndarray) -> TrackerCommand:
+        self.v = max(self.v - self.step_down, 0.0)
+        return TrackerCommand(v=self.v, omega=0.0, status="ok", solve_time=0.0)
+
+
+def _speeds(episode: Episode) -> np.ndarray:
+    if len(episode.times) < 2:
+        return np.zeros(len(episode.robots))
+    dt = max(float(episode.times[-1] - episode.times[-2]), 1e-9)
+    return np.linalg.norm(episode.poses[-1, :, :2] - episode.poses[-2, :, :2], axis=1) / dt
+
+
+def _replan(problem: Problem, stages: Selection, bus: EventBus, snapshot, failure: Failure,
+            t: float) -> Replan:
+    """The first admissible plan of the replanning candidates (the survivors in the
+    template for their count, then in their remaining slots), or why there is none."""
+    if len(snapshot.poses) <= 1:
+        return Replan(failure, t, (), "", None, f"{failure.summary()} and no robot is left")
+    blocked = no_way_through(problem, snapshot)
+    if blocked is not None:
+        return Replan(failure, t, (), "", None, f"{failure.summary()}: {blocked}")
+    reasons = []
+    for candidate, path in replanning_problems(problem, snapshot):
+        try:
+            result = Planner(candidate, stages, bus, path=path).run()
+        except EfluxError as exc:
+            reasons.append(exc.message if hasattr(exc, "message") else str(exc))
+            continue
+        if result.admissible and result.timed is not None:
+            return Replan(failure, t, candidate.team.robot_ids, candidate.team.formation.name,
+                          result, problem=candidate)
+        verdict = result.final.verdict if result.final is not None else None
+        if verdict is not None:
+            reasons.append("; ".join(v.message for v in verdict.blocking_violations[:2]))
+    why = reasons[0] if reasons else "no candidate could be planned"
+    return Replan(failure, t, (), "", None,
+                  f"no admissible plan for the team without {failure.robot} from where it "
+                  f"stopped (t={failure.t:.1f} s): {why}")
+
+
+def trackers_of(stages: Selection, ctx_for: Callable[[Problem], object]) -> Trackers:
+    """A tracker factory over the selected tracking stage."""
+    impl = stages["tracking"]
+
+    def make(problem: Problem, robots: Sequence[str]) -> dict:
+        ctx = ctx_for(problem)
+        return {rid: impl.function(TrackerRequest(rid, problem), ctx) for rid in robots}
+
+    return make
+
