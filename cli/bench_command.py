@@ -72,7 +72,7 @@ def add_to(subparsers) -> None:
     what.add_argument("--variants", metavar="LIST",
                       help=f"ablation variants (default all: {','.join(v.key for v in b.VARIANTS)})")
     what.add_argument("--robots", metavar="LIST",
-                      help=f"team sizes of the scalability suite (default "
+                      help=f"team sizes of the scalability suite, 2 to {b.MAX_ROBOTS} (default "
                            f"{','.join(map(str, b.ROBOT_COUNTS))})")
     how = parser.add_argument_group("how")
     how.add_argument("-j", "--jobs", type=int, metavar="N",
@@ -208,6 +208,9 @@ def _robots(text: str | None) -> list[int] | None:
     for n in robots:
         if n < 2:
             raise InputError(f"--robots: a team has at least 2 robots, got {n}")
+        if n > b.MAX_ROBOTS:
+            raise InputError(f"--robots: the scalability suite plans teams of at most "
+                             f"{b.MAX_ROBOTS} robots (its footprint grows with N), got {n}")
         b.square_footprint(n, b.FOOTPRINT, team.separation)  # raises if they do not fit
     return list(dict.fromkeys(robots))
 

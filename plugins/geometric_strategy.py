@@ -252,8 +252,9 @@ def reconfiguration_adaptation(k: int, cluster: Cluster, lanes: list[Channel], p
         others = sorted((c for c in lanes if c is not own), key=lambda c: -c.width)
         lanes = sorted([own, others[0]], key=lambda c: c.offset_min)
     own = path_channel(cluster.binding)
-    groups = split_by_lane(lateral_keys(problem, cluster.binding, offsets), lanes,
-                           lanes.index(own) if own in lanes else 0)
+    keys = lateral_keys(problem, cluster.binding, offsets)
+    groups = (problem.task.positions is not None and lanes_standing_in(keys, lanes)) or \
+        split_by_lane(keys, lanes, lanes.index(own) if own in lanes else 0)
     subgroups, hybrid = [], False
     for g, (lane, members) in enumerate(zip(lanes, groups)):
         ids = tuple(team.robot_ids[i] for i in members)
@@ -285,6 +286,18 @@ def lateral_keys(problem, region: NarrowRegion, offsets: np.ndarray) -> np.ndarr
     normal = np.array([-np.sin(section.heading), np.cos(section.heading)])
     actual = np.array([problem.task.positions[r] for r in problem.team.robot_ids])
     return (actual - np.asarray(section.point)) @ normal
+
+
+def lanes_standing_in(keys: np.ndarray, lanes: list[Channel]) -> list[np.ndarray] | None:
+    """Robot indices per lane when each robot keeps the lane it stands across from (a
+    team replanning from where it stopped, already split around the obstacle, does not
+    send a robot through it to the other side); None when a lane would stay empty."""
+    centre = np.array([lane.center_offset for lane in lanes])
+    inside = np.array([[lane.offset_min <= k <= lane.offset_max for lane in lanes] for k in keys])
+    nearest = np.where(inside.any(axis=1), inside.argmax(axis=1),
+                       np.abs(keys[:, None] - centre[None]).argmin(axis=1))
+    groups = [np.flatnonzero(nearest == g) for g in range(len(lanes))]
+    return groups if all(len(g) for g in groups) else None
 
 
 def split_by_lane(keys: np.ndarray, lanes: list[Channel], own: int) -> list[np.ndarray]:

@@ -230,7 +230,7 @@ class GeometricValidator:
         i, j = np.triu_indices(x.shape[1], 1)
         d = np.linalg.norm(x[:, i] - x[:, j], axis=-1) if len(i) else np.full((len(x), 0), np.inf)
         records = []
-        for col, first, last in _runs(d < self._separation_limit):
+        for col, first, last in _runs(d < self._given_start_limits(d, self._separation_limit)):
             worst = float(d[first:last + 1, col].min())
             a, b = self.robots[i[col]], self.robots[j[col]]
             records.append(_record("separation", (a, b), None, (first, last), None,
@@ -239,6 +239,21 @@ class GeometricValidator:
                                    f"{_span(first, last)}; they must keep 2(r+δ) = "
                                    f"{self.separation:.3f} m"))
         return (d.min(axis=1) if d.size else np.full(len(x), np.inf)), records
+
+    def _given_start_limits(self, value: np.ndarray, limit: float) -> np.ndarray:
+        """(S, K) limits on `value` (per station and pair or robot): `limit`, except where
+        a start the task gives (robots stopped where they were, closer than 2(r+δ) to each
+        other or r+δ to an obstacle) is already below it: there, until the value first
+        reaches the limit, it may not drop below where it started."""
+        limits = np.full(value.shape, limit)
+        if self.problem.task.positions is None or not len(value):
+            return limits
+        low = value[0] < limit
+        if not low.any():
+            return limits
+        parted = np.maximum.accumulate(value >= limit, axis=0)
+        start = np.broadcast_to(value[0] - GEOMETRIC_TOLERANCE, value.shape)
+        return np.where(low & ~parted, np.minimum(start, limit), limits)
 
     def _swept_separation(self, x: np.ndarray, station_min: np.ndarray) -> list[Violation]:
         if x.shape[0] < 2 or x.shape[1] < 2:
@@ -262,7 +277,7 @@ class GeometricValidator:
         s, n = x.shape[:2]
         clearance, owner = self.world.clearance(x.reshape(-1, 2), self.reach)
         clearance, owner = clearance.reshape(s, n), owner.reshape(s, n)
-        ok = clearance >= self._clearance_limit
+        ok = clearance >= self._given_start_limits(clearance, self._clearance_limit)
         records = []
         for robot in range(n):
             for first, last, who in _owner_runs(~ok[:, robot], owner[:, robot]):

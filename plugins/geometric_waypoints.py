@@ -15,6 +15,14 @@ over its lead-in and recovery):
 Robots keep their slots: the line orders them front to back and left to right, subgroups
 take robots by lateral slot, so paths do not cross when the shape changes.
 
+That is the rigid layout, used whenever A holds one shape at a time. Where two holds
+overlap (a team longer than the gap between two regions: 12 robots or more on the
+challenge map), the first attempt uses the stream layout instead
+(`eflux_plugins.geometric_lanes`): every robot on a lane path of its own, spaced by a
+prioritized schedule, so each robot takes the shape of the region it is in and files
+form where a passage begins. Retries build both and keep the one the validator scores
+better.
+
 Retries (Algorithm 1): the feedback buffer H says where earlier attempts had blocking
 violations. Each adaptation covering one is escalated (longer lead-in and recovery, a
 narrower target, the next mode on the ladder scale -> compress -> line, a wider line);
@@ -25,7 +33,6 @@ adaptation is escalated; in local-fix mode only the ones that failed.
 from __future__ import annotations
 
 import math
-import os
 
 import attrs
 import numpy as np
@@ -66,18 +73,18 @@ def generate(request: WaypointRequest, ctx: StageContext) -> WaypointPlan:
     adaptations, note = tuned_adaptations(request, s)
     frame = Frame(path, problem)
     ids = problem.team.robot_ids
-    layout = os.environ.get("EFLUX_LAYOUT", "auto")
-    if layout == "auto" and request.attempt <= 1:
+    layout = "both"  # retries try both layouts and keep the one the validator scores better
+    if request.attempt <= 1:
         layout = "rigid" if rigid_fits(adaptations) else "stream"
     candidates = []
-    if layout in ("auto", "rigid"):
+    if layout in ("both", "rigid"):
         placed = [(a, _place(a, frame, s, problem, ctx)) for a in adaptations]
         x = _blend(frame.rigid(s, problem.team.formation.array), [p for _, p in placed])
         x = _pinned_ends(x, s, problem, frame, ctx.params.validation.endpoint_tolerance)
         groups = [_partition(sk, placed, ids) for sk in s]
         candidates.append(WaypointPlan.from_array(ids, x, groups, attempt=request.attempt,
                                                   note=note + "; rigid shapes"))
-    if layout in ("auto", "stream"):
+    if layout in ("both", "stream"):
         x, groups = stream_stations(problem, frame, adaptations, request.records, ctx, spacing)
         candidates.append(WaypointPlan.from_array(ids, x, groups, attempt=request.attempt,
                                                   note=note + "; streams"))

@@ -68,5 +68,16 @@ def station_times(x: np.ndarray, v: float, omega: float, a: float) -> np.ndarray
     for k in range(len(x) - 2, -1, -1):                            # brake to rest
         speed[k] = min(speed[k], np.sqrt(speed[k + 1] ** 2 + 2 * a * lead[k]))
     mean = 0.5 * (speed[:-1] + speed[1:])
-    dt = np.maximum(np.where(mean > 1e-9, lead / np.maximum(mean, 1e-9), least), least)
+    dt = np.where(mean > 1e-9, lead / np.maximum(mean, 1e-9), least)
+    dt = np.maximum(np.minimum(dt, rest_to_rest(lead, cap, a)), least)
     return np.concatenate([[0.0], np.cumsum(dt)])
+
+
+def rest_to_rest(length: np.ndarray, cap: np.ndarray, a: float) -> np.ndarray:
+    """Time of each segment started and ended at rest: accelerate at a to a peak (at most
+    `cap`), cruise, brake. No segment needs longer: a long move between two slow stations
+    (a short replanned plan whose next segment turns sharply) would otherwise creep at
+    their mean speed."""
+    peak = np.minimum(cap, np.sqrt(a * length))
+    cruise = np.maximum(length - peak ** 2 / a, 0.0) / np.maximum(peak, 1e-9)
+    return np.where(peak > 1e-9, 2 * peak / a + cruise, 0.0)

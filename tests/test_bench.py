@@ -141,7 +141,7 @@ def test_ablation_and_scalability_tables(tmp_path):
     (["--suite", "mian"], ["unknown suite 'mian'", "Did you mean 'main'"]),
     (["-j", "0"], ["-j/--jobs must be at least 1"]),
     (["--trials", "0"], ["--trials must be at least 1"]),
-    (["--robots", "40"], ["40 robots do not fit"]),
+    (["--robots", "80"], ["at most 64 robots", "got 80"]),
     (["--use", "scene=nope"], ["unknown scene implementation 'nope'"]),
     (["--use", "navigation=vrb"], ["--methods"]),
 ])
@@ -155,10 +155,13 @@ def test_bad_input_is_one_paragraph_and_exit_2(tmp_path, args, words):
 
 
 def test_team_sizes_on_the_square_footprint_and_a_jittered_start_that_fits(registry):
+    grown = {24: 2.0, 32: 2.5}  # the smallest grid 0.5 m apart that holds them
     for n in b.ROBOT_COUNTS:
         formation = b.square_footprint(n, 1.5, 0.5)
         assert formation.count == n
-        assert np.allclose(np.ptp(formation.array, axis=0), 1.5)
+        assert np.allclose(np.ptp(formation.array, axis=0), grown.get(n, 1.5))
+        gaps = np.linalg.norm(formation.array[:, None] - formation.array[None], axis=-1)
+        assert gaps[np.triu_indices(n, 1)].min() >= 0.5 - 1e-9
     spec = b.EpisodeSpec("main", "dense-field", "square", "eflux", 2, 7, "dense-field-3-square")
     settings = b.Settings(jitter=0.5)
     problem = b.episode_problem(spec, settings)

@@ -260,20 +260,28 @@ def test_a_sequential_split_from_another_strategist_is_planned():
         assert np.all(np.ptp(pair[..., 1], axis=1) <= 0.95 - 2 * 0.15 + 1e-6)
 
 
-def test_regions_whose_holds_would_overlap_for_a_long_team_adapt_once():
-    """Twelve robots on the challenge map: in single file the team is longer than the gap
-    between the 1.2 m and 0.7 m corridors, so it would hold both shapes at once; Stage II
-    merges the two adaptations instead of failing its own consistency check."""
+@pytest.mark.parametrize("count", [12, 16])
+def test_a_long_team_holds_two_columns_in_the_wide_corridor_and_a_line_only_in_the_narrow(count):
+    """Twelve or sixteen robots on the challenge map: the 1.2 m corridor (w^safe 1.0 m)
+    holds two files 2(r+δ) apart, so the team passes it in 2 columns, and in a line only
+    through the 0.7 m one. In single file the team is longer than the gap between the
+    corridors, so the two adaptations overlap: each robot holds the shape of the region it
+    is in, and Stage II's own consistency check accepts that."""
     from eflux_core.kernel.contracts import PathQuery, SceneRequest, StrategyRequest
     from eflux_runtime.bench.episodes import with_team_size
 
-    problem = with_team_size(scenario.load("challenge-square"), 12, 1.5)
+    problem = with_team_size(scenario.load("challenge-square"), count, 1.5)
     planner = Planner(problem, load_registry(autoload=False).select({}), EventBus(lambda e: None))
     path = planner.call("path", PathQuery.for_centroid(problem))
     records = planner.call("analysis", AnalysisRequest(problem, path))
     scene = planner.call("scene", SceneRequest(problem, path, records))
     strategy = planner.call("strategy", StrategyRequest(problem, path, records, scene))
-    assert [a.regions for a in strategy.adaptations] == [("NR1",), ("NR2", "NR3")]
-    merged = strategy.adaptations[1]
-    assert merged.deformation.mode == "line" and merged.s_hold <= records.regions[1].arc_range[0]
-    assert any("adapt once" in step for step in strategy.trace)
+    assert [a.regions for a in strategy.adaptations] == [("NR1",), ("NR2",), ("NR3",)]
+    split, wide, narrow = strategy.adaptations
+    assert split.kind == "reconfiguration"
+    assert (wide.deformation.mode, wide.deformation.columns) == ("columns", 2)
+    r, separation = problem.team.robot_radius, problem.team.separation
+    assert wide.deformation.target_width <= records.regions[1].safe_width
+    assert wide.deformation.target_width >= separation + 2 * r
+    assert narrow.deformation.mode == "line"
+    assert narrow.s_begin < wide.s_end  # the adaptations overlap, and that is consistent

@@ -14,7 +14,7 @@ from eflux_core.model.problem import Point, to_point
 CommandStatus = Literal["ok", "late", "failed"]
 EpisodeOutcome = Literal["success", "contact", "deadlock", "time_limit", "stopped"]
 ContactKind = Literal["obstacle", "boundary", "robot"]
-NavigationStatus = Literal["success", "contact", "deadlock", "time_limit", "no_plan"]
+NavigationStatus = Literal["success", "contact", "deadlock", "time_limit", "stopped", "no_plan"]
 
 Pose = tuple[float, float, float]
 

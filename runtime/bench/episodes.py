@@ -107,6 +107,7 @@ ABLATION_SCENARIO = "challenge-square"
 SCALABILITY_SCENARIO = "challenge-square"
 FOOTPRINT = 1.5  # m, the square footprint of the scalability suite
 ROBOT_COUNTS: tuple[int, ...] = (4, 6, 8, 12, 16, 24, 32)
+MAX_ROBOTS = 64  # the largest team the scalability suite plans (a bound on time and memory)
 
 
 def variant(key: str) -> Variant:

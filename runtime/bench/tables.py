@@ -247,7 +247,8 @@ class Report:
                          "Stage I's patterns, and every deterministic stage is geometric.")
         else:
             notes.append("Robots 2(r+δ) = 0.5 m apart fit on the square's 6 m perimeter up "
-                         "to N = 12; N = 16 fill the square as a 4 x 4 grid.")
+                         "to N = 12; N = 16 fill the square as a 4 x 4 grid; larger teams need a "
+                         "larger footprint: 24 robots a 2.0 m and 32 a 2.5 m grid.")
         return notes
 
     def text(self) -> str:

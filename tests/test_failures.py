@@ -1,0 +1,94 @@
+"""Robot failures injected into executed runs, in one process: the team stops where the
+failure finds it (split around the block, at a corridor's mouth, in single file inside
+it, at the goal), the survivors replan from there and reach the goal, or the run ends
+saying why no admissible motion exists."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from eflux_core.inputs import scenario
+from eflux_core.kernel.contracts import StageContext
+from eflux_core.kernel.events import EventBus
+from eflux_core.kernel.pipeline import Planner
+from eflux_core.numerics.geometry import World
+from eflux_runtime.inprocess.failures import (
+    Failure,
+    execute_with_failures,
+    parse_failure,
+    trackers_of,
+)
+
+pytestmark = pytest.mark.slow
+
+
+@pytest.fixture(scope="module")
+def planned(registry):
+    done = {}
+
+    def plan(name):
+        if name not in done:
+            problem = scenario.load(name)
+            stages = registry.select({})
+            bus = EventBus(lambda e: None)
+            result = Planner(problem, stages, bus).run()
+            assert result.admissible
+            done[name] = problem, stages, bus, result
+        return done[name]
+
+    return plan
+
+
+def fail(planned, name, fraction, robot="r2"):
+    problem, stages, bus, result = planned(name)
+    trackers = trackers_of(stages, lambda p: StageContext.for_stage(p, stages, bus, "tracking"))
+    failure = Failure(robot, round(fraction * result.timed.duration, 3))
+    return problem, execute_with_failures(problem, stages, bus, result, [failure], trackers)
+
+
+def assert_survivors_at_the_goal(problem, run, robot):
+    assert run.success, run.message
+    (replan,) = run.replans
+    assert robot not in replan.robots and len(replan.robots) == len(problem.team.robot_ids) - 1
+    final = run.episodes[-1]
+    assert not final.result.contacts
+    # an independent look at the end: the survivors stand around the goal, clear of the
+    # failed robot (now an obstacle) and of each other by their bodies
+    ends = final.poses[-1, :, :2]
+    assert np.linalg.norm(ends.mean(axis=0) - np.asarray(run.problem.task.goal)) < 0.3
+    world = World(run.problem.workspace, run.problem.obstacles)
+    clearance, _ = world.clearance(ends, 1.0)
+    assert clearance.min() > problem.team.robot_radius
+    gaps = np.linalg.norm(ends[:, None] - ends[None], axis=-1)[np.triu_indices(len(ends), 1)]
+    assert gaps.min() > 2 * problem.team.robot_radius
+
+
+@pytest.mark.parametrize("fraction", [0.1, 0.75, 0.92])
+def test_a_failure_before_at_the_exit_of_and_near_the_goal_of_the_0_7_m_corridor(planned, fraction):
+    problem, run = fail(planned, "corridor-0.7-square", fraction)
+    assert_survivors_at_the_goal(problem, run, "r2")
+
+
+def test_a_failure_in_single_file_inside_the_0_7_m_corridor_ends_saying_why(planned):
+    """r2 stops in the 0.7 m corridor with r3 behind it in the file: no motion can bring
+    r3 past, and the run says so instead of trying."""
+    _, run = fail(planned, "corridor-0.7-square", 0.5)
+    assert run.outcome == "no_admissible_plan"
+    assert "no admissible motion exists" in run.message and "r3" in run.message
+    assert "closes the way" in run.message
+
+
+@pytest.mark.parametrize("fraction", [0.2, 0.5])
+def test_a_failure_while_split_around_the_block_or_between_the_corridors(planned, fraction):
+    """At 0.2 the team is split around the block (its centroid inside it): each survivor
+    keeps its side; at 0.5 two survivors stopped closer than 2(r+δ): the plan may start
+    there and parts them."""
+    problem, run = fail(planned, "challenge-square", fraction)
+    assert_survivors_at_the_goal(problem, run, "r2")
+
+
+def test_failure_specs_are_parsed_or_refused_with_an_example():
+    assert parse_failure("r3@12.5") == Failure("r3", 12.5)
+    with pytest.raises(Exception, match="ROBOT@SECONDS"):
+        parse_failure("r3 at 12")
