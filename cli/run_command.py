@@ -24,6 +24,11 @@ def add_to(subparsers) -> None:
                     "time-out or no admissible plan is found, 2 on bad input.",
         formatter_class=argparse.RawDescriptionHelpFormatter)
     common.add_scenario_argument(parser)
+    parser.add_argument("--fail", action="append", default=[], metavar="ROBOT@SECONDS",
+                        help="robot ROBOT stops dead SECONDS into the execution (repeatable): "
+                             "the others brake, replan from where they stand with the failed "
+                             "robot as an obstacle, and go on; exit 1 (saying why) when no "
+                             "admissible motion is left for them")
     parser.add_argument("--trajectory-json", metavar="TRAJ.json", type=common.Path,
                         help="write the executed trajectories, the nominal offsets and the "
                              "metrics in the stable JSON form other tools read")
@@ -38,14 +43,30 @@ def run(args) -> int:
 
     prep = plan_command.prepare(args, "run")
     problem, record_to = prep.problem, prep.record_to
+    failures = failures_of(args.fail, problem)
     with plan_command.reporting_failures(record_to):
         done = run_problem(args.registry, problem, prep.stages, command="run",
                            observers=[prep.reporter], record=record_to,
-                           on_progress=prep.reporter.progress, say=prep.reporter.line)
+                           on_progress=prep.reporter.progress, say=prep.reporter.line,
+                           failures=failures)
     if done.episode is not None and args.trajectory_json:
         write_trajectory_json(args.trajectory_json, problem, done.episode, done.metrics)
     print_run(problem, done, args)
     return done.exit_code
+
+
+def failures_of(texts, problem):
+    """The --fail specifications, each naming a robot of the team."""
+    from eflux_core.kernel.errors import InputError
+    from eflux_runtime.inprocess.failures import parse_failure
+
+    failures = [parse_failure(text) for text in texts]
+    robots = problem.team.robot_ids
+    for f in failures:
+        if f.robot not in robots:
+            raise InputError(f"--fail {f.robot}@{f.t:g}: the team of {problem.name} has no robot "
+                             f"{f.robot!r}; its robots are {', '.join(robots)}.")
+    return failures
 
 
 def print_run(problem, done, args) -> None:

@@ -216,6 +216,9 @@ class FoxgloveScene:
         self.episode_start_ns: int | None = None
         self.trail: list[np.ndarray] = []
         self.robots: tuple[str, ...] = ()
+        #: trails of the robots before the team changed (a robot failed and the others
+        #: replanned): (T, 2) per robot, shown before the current trail
+        self.earlier: dict[str, np.ndarray] = {}
         self.steps = 0
 
     @hookimpl
@@ -311,6 +314,8 @@ class FoxgloveScene:
         self.write("/foxglove/poses", {"timestamp": stamp(at), "frame_id": FRAME,
                                        "poses": [pose(x, y, 0.1, th) for x, y, th in poses]},
                    at, POSES_IN_FRAME)
+        if self.trail and tuple(payload.robots) != self.robots:
+            self.keep_earlier_trails()
         self.trail.append(poses[:, :2].copy())
         self.robots = tuple(payload.robots)
         self.steps += 1
@@ -338,13 +343,24 @@ class FoxgloveScene:
                   for k, (rid, (x, y, _)) in enumerate(zip(robots, poses))]
         return entity("robots", ns, cylinders=cylinders, arrows=arrows, lines=lines, texts=labels)
 
+    def keep_earlier_trails(self) -> None:
+        history = self.sampled_trail()
+        for k, rid in enumerate(self.robots):
+            self.earlier[rid] = np.concatenate([self.earlier.get(rid, np.zeros((0, 2))),
+                                                history[:, k]])
+        self.trail = []
+
+    def sampled_trail(self) -> np.ndarray:
+        """(T, N, 2): the current team's trail at 5 Hz, and the latest pose."""
+        return np.stack(self.trail[::2] + ([self.trail[-1]] if len(self.trail) % 2 == 0 else []))
+
     def write_trails(self, robots, ns: int) -> None:
         """The whole trail so far (at 5 Hz, and the latest pose), in one self-contained
         message: a scene entered by seeking shows all of it."""
-        history = np.stack(self.trail[::2] + ([self.trail[-1]] if len(self.trail) % 2 == 0 else []))
-        entities = [entity(f"trail/{rid}", ns, lines=[line(history[:, k], robot_color(k), 0.03,
-                                                           z=0.04)])
-                    for k, rid in enumerate(robots)]
+        history = self.sampled_trail()
+        entities = [entity(f"trail/{rid}", ns, lines=[line(
+            np.concatenate([self.earlier.get(rid, np.zeros((0, 2))), history[:, k]]),
+            robot_color(k), 0.03, z=0.04)]) for k, rid in enumerate(robots)]
         self.write("/foxglove/trails", scene_update(*entities), ns)
 
     def on_episode(self, payload, ns: int) -> None:

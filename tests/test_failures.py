@@ -92,3 +92,30 @@ def test_failure_specs_are_parsed_or_refused_with_an_example():
     assert parse_failure("r3@12.5") == Failure("r3", 12.5)
     with pytest.raises(Exception, match="ROBOT@SECONDS"):
         parse_failure("r3 at 12")
+
+
+def test_eflux_run_fail_replans_records_and_draws_the_survivors(tmp_path):
+    from conftest import run_eflux
+
+    run = tmp_path / "fail.mcap"
+    result = run_eflux("run", "challenge-square", "--fail", "r2@8.8", "-o", run, cwd=tmp_path)
+    assert result.returncode == 0, result.stderr
+    assert "r2 fails at t=8.8 s" in result.stderr and "3 robots in a triangle" in result.stderr
+    assert "episode: success" in result.stdout
+    audit = run_eflux("audit", run, cwd=tmp_path)
+    assert audit.returncode == 0 and "clean" in audit.stdout, audit.stdout + audit.stderr
+    picture = run_eflux("render", run, "-o", tmp_path / "fail.png", cwd=tmp_path)
+    assert picture.returncode == 0, picture.stderr
+    assert (tmp_path / "fail.png").stat().st_size > 10_000
+
+
+def test_eflux_run_fail_says_why_when_nothing_can_pass_and_refuses_unknown_robots(tmp_path):
+    from conftest import run_eflux
+
+    blocked = run_eflux("run", "corridor-0.7-square", "--fail", "r2@8", "--no-record", cwd=tmp_path)
+    assert blocked.returncode == 1
+    assert "no admissible motion exists" in blocked.stderr and "closes the way" in blocked.stderr
+    for spec, words in (("r9@3", "has no robot 'r9'"), ("r2 at 3", "ROBOT@SECONDS")):
+        bad = run_eflux("run", "corridor-0.7-square", "--fail", spec, "--no-record", cwd=tmp_path)
+        assert bad.returncode == 2 and words in bad.stderr, bad.stderr
+        assert bad.stderr.startswith("eflux: error: ") and bad.stderr.count("\n") == 1

@@ -109,3 +109,24 @@ def test_survivors_that_drove_on_past_the_failed_robot_replan_from_where_they_ar
     assert np.allclose(snapshot.remaining_path.array[0], result.path.at(result.path.project(survivors)))
     _, _, replanned = replan(problem, snapshot)
     assert replanned.admissible
+
+
+def test_a_robot_failed_in_the_goal_formation_moves_the_goal_to_the_nearest_placement(executed):
+    """r1 stops two stations before the end, where the survivors' triangle would stand
+    around X_g: the goal shifts to the nearest placement that keeps every slot r+δ from
+    the failed robot, and the survivors are planned into it."""
+    from eflux_core.numerics.geometry import World
+
+    problem, result, _ = executed
+    timed = result.timed
+    k = len(timed.plan.times) - 3
+    poses = {r: (*timed.plan.array[k, i], 0.0) for i, r in enumerate(timed.plan.robots)}
+    snapshot = take_snapshot(Trigger("robot_failed", robot="r1"), float(timed.plan.times[k]),
+                             poses, result.path, timed)
+    candidate, _, replanned = replan(problem, snapshot)
+    shift = np.linalg.norm(np.subtract(candidate.task.goal, problem.task.goal))
+    assert 0.0 < shift < 0.3
+    end = replanned.final.plan.array[-1]
+    assert np.linalg.norm(end.mean(axis=0) - candidate.task.goal) < 1e-6
+    clearance, _ = World(candidate.workspace, candidate.obstacles).clearance(end, 1.0)
+    assert clearance.min() >= candidate.team.clearance - 1e-6

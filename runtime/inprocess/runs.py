@@ -9,13 +9,13 @@ This is the one wiring of Selection -> Run -> Planner that `eflux plan`, `eflux 
 from __future__ import annotations
 
 import time
-from collections.abc import Callable, Iterable, Mapping
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
 from attrs import define, field
 
-from eflux_core.kernel.contracts import Selection, TrackerRequest
+from eflux_core.kernel.contracts import Selection, StageContext, TrackerRequest
 from eflux_core.kernel.events import Event, new_run_id
 from eflux_core.kernel.hookspec import hookimpl
 from eflux_core.kernel.pipeline import Given, Planner, PlanningResult
@@ -26,6 +26,7 @@ from eflux_core.model.execution import NavigationOutcome
 from eflux_core.model.plan import TimedPlan
 from eflux_core.model.problem import Problem
 from eflux_core.numerics.simulator import Episode
+from eflux_runtime.inprocess.failures import Failure
 from eflux_runtime.inprocess.navigation import navigation_context, run_episode, run_navigator
 
 Progress = Callable[[str, str], None]
@@ -145,11 +146,14 @@ def plan_problem(registry: Registry, problem: Problem, stages: Selection, *,
 def run_problem(registry: Registry, problem: Problem, stages: Selection, *,
                 command: str = "run", observers: Iterable[Any] = (),
                 record: str | Path | None = None, on_progress: Progress | None = None,
-                say: Callable[[str], None] | None = None, run_id: str | None = None
-                ) -> ExecutedRun:
+                say: Callable[[str], None] | None = None, run_id: str | None = None,
+                failures: Sequence[Failure] = ()) -> ExecutedRun:
     """One executed run: Algorithm 1 and one episode of its synchronized plan with the
     selected trackers, or, when the navigation stage is not `eflux`, that navigator's
-    episode. `say` receives the notable lines (what is about to be simulated)."""
+    episode. `say` receives the notable lines (what is about to be simulated). With
+    `failures` the robots they name stop dead at their times and the survivors replan
+    from where they stand (`eflux_runtime.inprocess.failures`); the episode returned is
+    the last stretch, the one that reached the goal or did not."""
     run_id = run_id or new_run_id()
     say = say or (lambda text: None)
     watching = observers_of(observers, problem, stages, command, run_id, record)
@@ -160,7 +164,7 @@ def run_problem(registry: Registry, problem: Problem, stages: Selection, *,
         if navigator is not None and navigator.id != "eflux":
             run = _navigate(problem, stages, session, on_progress, say)
         else:
-            run = _plan_and_execute(problem, stages, session, on_progress, say)
+            run = _plan_and_execute(problem, stages, session, on_progress, say, failures)
         session.finish(run.outcome, run.exit_code, run.message,
                        stage_times=run.stage_times, metrics=run.metrics)
         trajectory = session.bus.last("trajectory")
@@ -183,12 +187,15 @@ class _Ended:
 
 
 def _plan_and_execute(problem: Problem, stages: Selection, session: Run,
-                      on_progress: Progress | None, say: Callable[[str], None]) -> _Ended:
+                      on_progress: Progress | None, say: Callable[[str], None],
+                      failures: Sequence[Failure] = ()) -> _Ended:
     planner = Planner(problem, stages, session.bus, on_progress=on_progress)
     result = planner.run()
     if not result.admissible or result.timed is None:
         return _Ended(result, None, result.metrics(), result.stage_times, 0.0,
                       "no_admissible_plan", 1, no_plan_message(result))
+    if failures:
+        return _execute_failing(planner, session, failures, say)
     episode, wall = execute(planner, session, say)
     ended = episode.result
     metrics = {**result.metrics(), **ended.metrics}
@@ -214,6 +221,25 @@ def execute(planner: Planner, session: Run, say: Callable[[str], None]) -> tuple
                           commander=(tracker_impl.id, tracker_impl.version),
                           on_progress=lambda t, message: say(f"{'simulation':>10} . {message}"))
     return episode, time.perf_counter() - start
+
+
+def _execute_failing(planner: Planner, session: Run, failures: Sequence[Failure],
+                     say: Callable[[str], None]) -> _Ended:
+    """The plan executed with robots failing, the survivors replanning after each."""
+    from eflux_runtime.inprocess.failures import execute_with_failures, trackers_of
+
+    result = planner.result
+    trackers = trackers_of(planner.stages, lambda p: StageContext.for_stage(
+        p, planner.stages, session.bus, "tracking"))
+    start = time.perf_counter()
+    run = execute_with_failures(planner.problem, planner.stages, session.bus, result,
+                                failures, trackers, say=say, emit=session.bus.emit)
+    wall = time.perf_counter() - start
+    episode = run.episodes[-1] if run.episodes else None
+    metrics = {**result.metrics(), **(episode.result.metrics if episode is not None else {}),
+               "replans": float(len(run.replans))}
+    return _Ended(result, episode, metrics, {**result.stage_times, "tracking": wall}, wall,
+                  run.outcome, 0 if run.success else 1, "" if run.success else run.message)
 
 
 def _navigate(problem: Problem, stages: Selection, session: Run, on_progress: Progress | None,

@@ -101,15 +101,29 @@ class Scene:
         states = [e.payload for e in recording.of_kind("team_state")]
         episode = _payload(recording.last("episode"))
         if states:
-            robots = states[0].robots
+            robots, poses = _held_poses(states)
             times = np.array([s.t for s in states])
-            poses = np.array([s.poses for s in states], dtype=float)
             if plan is not None and tuple(robots) != tuple(plan.robots):
                 order = [list(robots).index(r) for r in plan.robots]
                 poses = poses[:, order]
             return cls(problem, path, regions, plan, timed, times, poses, episode, True)
         times, poses = _reference_poses(timed, plan)
         return cls(problem, path, regions, plan, timed, times, poses, episode, False)
+
+
+def _held_poses(states):
+    """(robots, poses (T, N, 3)) of every robot the team states name; a robot that drops
+    out (it failed and the others replanned without it) holds its last pose."""
+    import numpy as np
+
+    robots = list(dict.fromkeys(r for s in states for r in s.robots))
+    index = {r: k for k, r in enumerate(robots)}
+    poses = np.full((len(states), len(robots), 3), np.nan)
+    for t, s in enumerate(states):
+        poses[t, [index[r] for r in s.robots]] = np.asarray(s.poses, dtype=float).reshape(-1, 3)
+        if t:
+            poses[t] = np.where(np.isnan(poses[t]), poses[t - 1], poses[t])
+    return tuple(robots), poses
 
 
 def _payload(event):
