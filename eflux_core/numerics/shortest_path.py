@@ -1,0 +1,295 @@
+"""The exact shortest path of one disc through the obstacles: the single-disc bound.
+
+A disc of radius ρ (for the team: r + δ) among convex obstacles in a polygonal workspace
+moves its centre in the free space {p : every obstacle and the boundary at least ρ away}.
+Its boundary is made of straight pieces (obstacle edges pushed out by ρ, boundary edges
+pushed in) and circular arcs of radius ρ around obstacle vertices and around the
+workspace's reflex corners (radius R + ρ around a circular obstacle of radius R). A
+shortest path is taut: straight segments tangent to those circles, joined by arcs along
+them. So the tangent visibility graph (start, goal and every tangent point of every
+circle; every free tangent segment between them; every free arc between neighbouring
+tangent points on a circle) holds it, and Dijkstra's algorithm finds it.
+
+Circular obstacles are taken as the true circles, not the circumscribed polygons the
+rest of EFLUX checks against, so the length is a lower bound for both. Segments are
+checked exactly (a tolerance of TOLERANCE metres lets a path run along a pushed-out
+edge); arcs are checked at samples every ARC_STEP radians, which can only admit a
+shortcut, never lose a path, so the result never exceeds the true shortest length.
+"""
+
+from __future__ import annotations
+
+import heapq
+import math
+from typing import Sequence
+
+import numpy as np
+from attrs import frozen
+
+from eflux_core.model.problem import Obstacle, Workspace
+from eflux_core.numerics.geometry import (
+    ConvexPolygon,
+    inside_polygon,
+    point_segment_distance,
+    segment_segment_distance,
+)
+
+TOLERANCE = 1e-7   # m a tangent may come closer than ρ by rounding alone
+ARC_STEP = 0.02    # rad between the samples an arc is checked at
+
+
+@frozen(eq=False)
+class DiscPath:
+    """A shortest path of the disc's centre: its length and points along it (arcs
+    sampled). `exact` is False when the start or the goal is not free: the length is
+    then the straight-line distance, still a lower bound."""
+
+    length: float
+    points: np.ndarray
+    exact: bool = True
+
+
+class FreeSpace:
+    """Which points and segments keep ρ from every obstacle and the boundary."""
+
+    def __init__(self, workspace: Workspace, obstacles: Sequence[Obstacle], rho: float) -> None:
+        self.rho = float(rho)
+        self.boundary = workspace.array
+        self.polygons = [ConvexPolygon(o.array) for o in obstacles if o.shape != "circle"]
+        discs = [o for o in obstacles if o.shape == "circle"]
+        self.disc_centres = np.array([o.center for o in discs], dtype=float).reshape(-1, 2)
+        self.disc_radii = np.array([o.radius for o in discs], dtype=float)
+
+    def circles(self) -> tuple[np.ndarray, np.ndarray]:
+        """Centres (M, 2) and radii (M,) of every circle a taut path can wind around."""
+        corners = [p.a for p in self.polygons] + [_reflex_corners(self.boundary)]
+        centres = np.concatenate(corners + [self.disc_centres]).reshape(-1, 2)
+        radii = np.concatenate([np.full(len(centres) - len(self.disc_radii), self.rho),
+                                self.disc_radii + self.rho])
+        return centres, radii
+
+    def points_free(self, p: np.ndarray) -> np.ndarray:
+        p = np.asarray(p, dtype=float).reshape(-1, 2)
+        limit = self.rho - TOLERANCE
+        ok = inside_polygon(p, self.boundary)
+        edges = point_segment_distance(p, self.boundary, np.roll(self.boundary, -1, axis=0))
+        ok &= edges.min(axis=1) >= limit
+        for polygon in self.polygons:  # only points within reach of its bounding circle
+            rows = np.flatnonzero(ok & (np.linalg.norm(p - polygon.center, axis=1)
+                                        < polygon.radius + self.rho))
+            if rows.size:
+                ok[rows] = polygon.signed_distance(p[rows]) >= limit
+        if len(self.disc_radii):
+            gap = np.linalg.norm(p[:, None] - self.disc_centres[None], axis=-1) - self.disc_radii
+            ok &= gap.min(axis=1) >= limit
+        return ok
+
+    def segments_free(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        a = np.asarray(a, dtype=float).reshape(-1, 2)
+        b = np.asarray(b, dtype=float).reshape(-1, 2)
+        limit = self.rho - TOLERANCE
+        ok = inside_polygon(a, self.boundary) & inside_polygon(b, self.boundary)
+        walls = segment_segment_distance(a, b, self.boundary, np.roll(self.boundary, -1, axis=0))
+        ok &= walls.min(axis=1) >= limit
+        for polygon in self.polygons:
+            near = point_segment_distance(polygon.center[None], a, b)[0] < polygon.radius + self.rho
+            rows = np.flatnonzero(ok & near)
+            if rows.size:
+                ok[rows] = polygon.segment_signed_distance(a[rows], b[rows]) >= limit
+        if len(self.disc_radii):
+            gap = point_segment_distance(self.disc_centres, a, b).T - self.disc_radii  # (S, D)
+            ok &= gap.min(axis=1) >= limit
+        return ok
+
+
+def shortest_disc_path(workspace: Workspace, obstacles: Sequence[Obstacle], start, goal,
+                       rho: float) -> DiscPath | None:
+    """The shortest path of a disc of radius `rho` from `start` to `goal` (centres), or
+    None when no path exists."""
+    space = FreeSpace(workspace, obstacles, rho)
+    s, g = np.asarray(start, dtype=float), np.asarray(goal, dtype=float)
+    if not space.points_free(np.stack([s, g])).all():
+        return DiscPath(float(np.linalg.norm(g - s)), np.stack([s, g]), exact=False)
+    graph = TangentGraph(space, s, g)
+    return graph.shortest()
+
+
+class TangentGraph:
+    """Nodes: 0 the start, 1 the goal, then tangent points on circles."""
+
+    def __init__(self, space: FreeSpace, start: np.ndarray, goal: np.ndarray) -> None:
+        self.space = space
+        self.centres, self.radii = space.circles()
+        self.points: list[np.ndarray] = [start, goal]
+        self.circle_of: list[int] = [-1, -1]
+        self.angle_of: list[float] = [0.0, 0.0]
+        self.edges: dict[int, list[tuple[int, float]]] = {}
+        self.sweeps: dict[tuple[int, int], float] = {}  # arcs: signed angle from u to v
+        self._segments(start, goal)
+        self._arcs()
+
+    # ---- building -------------------------------------------------------------------------
+
+    def _node(self, circle: int, angle: float) -> int:
+        c, r = self.centres[circle], self.radii[circle]
+        self.points.append(c + r * np.array([math.cos(angle), math.sin(angle)]))
+        self.circle_of.append(circle)
+        self.angle_of.append(angle)
+        return len(self.points) - 1
+
+    def _link(self, i: int, j: int, length: float) -> None:
+        self.edges.setdefault(i, []).append((j, length))
+        self.edges.setdefault(j, []).append((i, length))
+
+    def _segments(self, start: np.ndarray, goal: np.ndarray) -> None:
+        """Every candidate tangent segment, checked at once; the free ones become edges.
+        An end is a node (start 0, goal 1) or a tangent point (circle, angle)."""
+        ends: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = [
+            (np.array([-1]), np.array([0.0]), np.array([-2]), np.array([0.0]))]
+        for node, p in ((0, start), (1, goal)):
+            circle, angle = _point_tangents(p, self.centres, self.radii)
+            ends.append((np.full(len(circle), -1 - node), np.zeros(len(circle)), circle, angle))
+        ends.append(_circle_tangents(self.centres, self.radii))
+        ca, aa, cb, ab = (np.concatenate(column) for column in zip(*ends))
+        pa, pb = self._ends(ca, aa, start, goal), self._ends(cb, ab, start, goal)
+        free = np.flatnonzero(self.space.segments_free(pa, pb)
+                              & self.space.points_free(pa) & self.space.points_free(pb))
+        lengths = np.linalg.norm(pb - pa, axis=1)
+        for k in free:
+            self._link(self._as_node(int(ca[k]), float(aa[k])),
+                       self._as_node(int(cb[k]), float(ab[k])), float(lengths[k]))
+
+    def _ends(self, circle: np.ndarray, angle: np.ndarray, start, goal) -> np.ndarray:
+        on = np.flatnonzero(circle >= 0)
+        points = np.empty((len(circle), 2))
+        points[on] = self.centres[circle[on]] + self.radii[circle[on], None] * np.column_stack(
+            [np.cos(angle[on]), np.sin(angle[on])])
+        points[circle == -1] = start
+        points[circle == -2] = goal
+        return points
+
+    def _as_node(self, circle: int, angle: float) -> int:
+        return -1 - circle if circle < 0 else self._node(circle, angle)
+
+    def _arcs(self) -> None:
+        """Neighbouring tangent points on each circle, joined by the arc between them
+        where every sample of it is free (all samples checked in one call)."""
+        by_circle: dict[int, list[int]] = {}
+        for node, circle in enumerate(self.circle_of):
+            if circle >= 0:
+                by_circle.setdefault(circle, []).append(node)
+        arcs, rings = [], []
+        for circle, nodes in by_circle.items():
+            nodes.sort(key=lambda n: self.angle_of[n] % (2 * math.pi))
+            c, r = self.centres[circle], self.radii[circle]
+            for k, u in enumerate(nodes):
+                v = nodes[(k + 1) % len(nodes)]
+                if u == v:
+                    continue
+                a0 = self.angle_of[u] % (2 * math.pi)
+                sweep = (self.angle_of[v] - a0) % (2 * math.pi)
+                samples = a0 + np.linspace(0.0, sweep, max(2, int(math.ceil(sweep / ARC_STEP)) + 1))
+                rings.append(c + r * np.column_stack([np.cos(samples), np.sin(samples)]))
+                arcs.append((u, v, r * sweep, sweep))
+        if not arcs:
+            return
+        free = self.space.points_free(np.concatenate(rings))
+        starts = np.cumsum([0] + [len(ring) for ring in rings[:-1]])
+        for (u, v, length, sweep), ok in zip(arcs, np.logical_and.reduceat(free, starts)):
+            if ok:
+                self._link(u, v, length)
+                self.sweeps[(u, v)], self.sweeps[(v, u)] = sweep, -sweep
+
+    # ---- searching ------------------------------------------------------------------------
+
+    def shortest(self) -> DiscPath | None:
+        best = {0: 0.0}
+        previous: dict[int, int] = {}
+        queue = [(0.0, 0)]
+        done: set[int] = set()
+        while queue:
+            d, u = heapq.heappop(queue)
+            if u in done:
+                continue
+            done.add(u)
+            if u == 1:
+                break
+            for v, w in self.edges.get(u, ()):
+                if d + w < best.get(v, math.inf):
+                    best[v], previous[v] = d + w, u
+                    heapq.heappush(queue, (d + w, v))
+        if 1 not in done:
+            return None
+        chain = [1]
+        while chain[-1] != 0:
+            chain.append(previous[chain[-1]])
+        return DiscPath(best[1], self._polyline(chain[::-1]))
+
+    def _polyline(self, chain: list[int]) -> np.ndarray:
+        out = [self.points[chain[0]]]
+        for u, v in zip(chain, chain[1:]):
+            circle = self.circle_of[u]
+            if (u, v) in self.sweeps:
+                angles = self.angle_of[u] + np.linspace(0.0, self.sweeps[(u, v)], 9)[1:]
+                out.extend(self.centres[circle] + self.radii[circle]
+                           * np.column_stack([np.cos(angles), np.sin(angles)]))
+            else:
+                out.append(self.points[v])
+        return np.array(out)
+
+
+# ---- tangents --------------------------------------------------------------------------------
+
+
+def _point_tangents(p: np.ndarray, centres: np.ndarray, radii: np.ndarray
+                    ) -> tuple[np.ndarray, np.ndarray]:
+    """Circle indices and angles of the tangent points of both tangents from p to every
+    circle it is outside of."""
+    rel = p - centres
+    d = np.linalg.norm(rel, axis=1)
+    outside = np.flatnonzero(d > radii)
+    base = np.arctan2(rel[outside, 1], rel[outside, 0])
+    half = np.arccos(radii[outside] / d[outside])
+    return np.repeat(outside, 2), np.column_stack([base + half, base - half]).reshape(-1)
+
+
+def _circle_tangents(centres: np.ndarray, radii: np.ndarray):
+    """(circle i, angle on i, circle j, angle on j) of the up to four common tangents of
+    every pair of circles i < j: the outer ones touch both at the same angle (parallel
+    radii), the inner ones at opposite angles."""
+    i, j = np.triu_indices(len(centres), 1)
+    rel = centres[j] - centres[i]
+    d = np.linalg.norm(rel, axis=1)
+    theta = np.arctan2(rel[:, 1], rel[:, 0])
+    ri, rj = radii[i], radii[j]
+    out = []
+    outer = np.flatnonzero(d > np.abs(ri - rj) + 1e-12)
+    beta = np.arccos((ri - rj)[outer] / d[outer])
+    for sign in (1.0, -1.0):
+        angle = theta[outer] + sign * beta
+        out.append((i[outer], angle, j[outer], angle))
+    inner = np.flatnonzero(d > ri + rj + 1e-12)
+    beta = np.arccos((ri + rj)[inner] / d[inner])
+    for sign in (1.0, -1.0):
+        angle = theta[inner] + sign * beta
+        out.append((i[inner], angle, j[inner], angle + math.pi))
+    return tuple(np.concatenate(column) for column in zip(*out))
+
+
+def _reflex_corners(boundary: np.ndarray) -> np.ndarray:
+    """Vertices (K, 2) of the counter-clockwise boundary where it turns clockwise: the
+    corners that reach into the free space."""
+    before = boundary - np.roll(boundary, 1, axis=0)
+    after = np.roll(boundary, -1, axis=0) - boundary
+    cross = before[:, 0] * after[:, 1] - before[:, 1] * after[:, 0]
+    return boundary[cross < 0]
+
+
+def traversal_bound(problem) -> tuple[float, float]:
+    """(length, seconds): the shortest path of one disc of radius r + δ from the task's
+    start to its goal, and the time it takes at v_max. No robot of the team, which must
+    keep r + δ too, can arrive sooner. (inf, inf) when no path exists."""
+    path = shortest_disc_path(problem.workspace, problem.obstacles, problem.task.start,
+                              problem.task.goal, problem.team.clearance)
+    length = math.inf if path is None else path.length
+    return length, length / problem.params.limits.v_max
