@@ -14,6 +14,7 @@ BUILTIN_PLUGINS: tuple[str, ...] = (
     "eflux_plugins.geometric_strategy",
     "eflux_plugins.geometric_waypoints",
     "eflux_plugins.casadi_refiner",
+    "eflux_plugins.time_optimal_timing",
     "eflux_plugins.synchronized_timing",
     "eflux_plugins.mpc_tracker",
     "eflux_plugins.anthropic_llm",

@@ -26,7 +26,12 @@ import numpy as np
 from eflux_core.kernel.codec import describe_error, from_data
 from eflux_core.numerics.geometry import GEOMETRIC_TOLERANCE, World
 from eflux_core.kernel.hookspec import hookimpl
-from eflux_core.numerics.metrics import algebraic_connectivity, normalized_laplacian, shape_error
+from eflux_core.numerics.metrics import (
+    algebraic_connectivity,
+    normalized_laplacian,
+    shape_error,
+    swept_pair_distances,
+)
 from eflux_core.model.problem import Problem
 from eflux_core.model.path import CentroidPath
 from eflux_core.model.plan import WaypointPlan
@@ -243,7 +248,7 @@ class GeometricValidator:
         if x.shape[0] < 2 or x.shape[1] < 2:
             return []
         i, j = np.triu_indices(x.shape[1], 1)
-        swept = _swept_pairs(x, i, j)                                # (S-1, P)
+        swept = swept_pair_distances(x, i, j)                         # (S-1, P)
         ends = np.linalg.norm(x[:, i] - x[:, j], axis=-1)
         only_between = (ends[:-1] >= self._separation_limit) & (ends[1:] >= self._separation_limit)
         records = []
@@ -440,20 +445,9 @@ def _owner_runs(mask: np.ndarray, owner: np.ndarray) -> list[tuple[int, int, int
     return out
 
 
-def _swept_pairs(x: np.ndarray, i: np.ndarray, j: np.ndarray) -> np.ndarray:
-    """Closest approach (S-1, P) of robots i and j moving linearly between stations."""
-    d0 = x[:-1, i] - x[:-1, j]
-    d1 = x[1:, i] - x[1:, j]
-    dd = d1 - d0
-    denom = np.einsum("spk,spk->sp", dd, dd)
-    tau = np.clip(-np.einsum("spk,spk->sp", d0, dd) / np.maximum(denom, 1e-18), 0.0, 1.0)
-    closest = d0 + tau[..., None] * dd
-    return np.linalg.norm(closest, axis=-1)
-
-
 def _swept_min(x: np.ndarray) -> np.ndarray:
     i, j = np.triu_indices(x.shape[1], 1)
-    return _swept_pairs(x, i, j).min(axis=1)
+    return swept_pair_distances(x, i, j).min(axis=1)
 
 
 def _rigid_residual(points: np.ndarray, nominal: np.ndarray) -> np.ndarray:

@@ -1,4 +1,6 @@
-"""Time parameterization plugin `synchronized`: station times for the admissible plan.
+"""Time parameterization plugin `synchronized`: station times for the admissible plan at
+the cruise pace (the default until issue 16; the baselines still move at this pace; the
+default is now `time-optimal`, plugins/time_optimal_timing.py).
 
 All robots reach each station together. A segment takes at least as long as its
 longest robot move at the cruise speed (Θ.limits.cruise_fraction of v_max) and its
@@ -22,7 +24,8 @@ MIN_SEGMENT_TIME = 0.05  # s, so station times always increase
 @hookimpl
 def eflux_register_time_parameterizers(register) -> None:
     register("synchronized", parameterize,
-             description="synchronized stations within v_max, a_max and the turn-rate limit")
+             description="synchronized stations at the cruise pace (Θ.limits.cruise_fraction of "
+                         "v_max and ω_max), segment by segment: the baselines' pace")
 
 
 def parameterize(problem: Problem, plan: WaypointPlan, ctx: StageContext) -> TimedPlan:

@@ -7,6 +7,7 @@ import json
 import pytest
 
 from eflux_core import __version__
+from eflux_core.kernel.contracts import STAGES
 
 
 def _commands() -> list[str]:
@@ -51,13 +52,31 @@ def test_plugins_lists_every_stage_id_and_the_defaults(eflux):
     result = eflux("plugins")
     assert result.returncode == 0
     for stage, default in [("path", "ompl"), ("analysis", "geometric"), ("refine", "casadi"),
-                           ("timing", "synchronized"), ("tracking", "mpc")]:
-        assert any(line.split()[:3] == [stage, "*", default] for line in result.stdout.splitlines()), stage
+                           ("timing", "time-optimal"), ("tracking", "mpc")]:
+        assert [stage, "*", default] in _stage_rows(result.stdout), stage
     data = json.loads(eflux("plugins", "--json").stdout)
     assert data["stages"]["scene"]["default"] == "geometric"
     assert "geometric" in data["stages"]["scene"]["ids"]
     names = {p["name"] for p in data["plugins"]}
     assert {"ompl_path", "geometric_validator", "casadi_refiner"} <= names
+
+
+def _stage_rows(listing: str) -> list[list[str]]:
+    """[stage, mark, id] of every implementation line of `eflux plugins`; a line that
+    continues a stage's list leaves its stage column blank."""
+    rows, stage = [], None
+    for line in listing.splitlines():
+        words = line.split()
+        if not words:
+            continue
+        if words[0] in STAGES:
+            stage, words = words[0], words[1:]
+        elif not line.startswith(" " * 6):
+            stage = None
+        if stage is not None and words:
+            mark = "*" if words[0] == "*" else ""
+            rows.append([stage, mark, words[1] if mark else words[0]])
+    return rows
 
 
 def test_plan_writes_the_stable_plan_file(eflux, corridor_file, tmp_path):

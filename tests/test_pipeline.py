@@ -183,10 +183,16 @@ def test_repair_mode_is_local_for_nearly_feasible_candidates():
     assert repair_mode(verdict(["schema"]), 6) == "full-replan"
 
 
-def test_station_times_respect_the_limits(tmp_path):
+def test_the_synchronized_parameterization_cruises_within_the_limits(tmp_path):
+    """The old `synchronized` plugin (the default is `time-optimal`, tests/test_timing.py)."""
+    from eflux_core.kernel.contracts import StageContext
+    from eflux_plugins import synchronized_timing
+
     problem, result, _ = plan_recorded("challenge-square", tmp_path / "r.mcap")
     limits = problem.params.limits
-    timed = result.timed
+    ctx = StageContext(problem=problem, stage="timing", plugin_id="synchronized",
+                       plugin_version="", bus=EventBus(REGISTRY.notify))
+    timed = synchronized_timing.parameterize(problem, result.final.plan, ctx)
     times = timed.plan.times
     x = timed.plan.array
     dt = np.diff(times)

@@ -38,7 +38,7 @@ DEFAULT_IDS: dict[str, str] = {
     "strategy": "geometric",
     "waypoints": "geometric",
     "refine": "casadi",
-    "timing": "synchronized",
+    "timing": "time-optimal",
     "tracking": "mpc",
     "navigation": "eflux",
 }

@@ -146,9 +146,13 @@ class LimitParams:
     v_max: float = param(2.2, "largest linear speed", unit="m/s", exclusive_minimum=0)
     omega_max: float = param(2.0, "largest turn rate", unit="rad/s", exclusive_minimum=0)
     a_max: float = param(1.0, "largest linear acceleration", unit="m/s^2", exclusive_minimum=0)
-    cruise_fraction: float = param(0.5, "fraction of v_max the reference trajectories use, so "
-                                   "trackers keep headroom to correct errors", exclusive_minimum=0,
-                                   maximum=1)
+    cruise_fraction: float = param(0.5, "fraction of v_max and ω_max the `synchronized` timing "
+                                   "(and the SF baseline) cruise at, so trackers keep headroom "
+                                   "to correct errors", exclusive_minimum=0, maximum=1)
+    reference_fraction: float = param(
+        0.9, "fraction of v_max, a_max and ω_max the time-optimal reference trajectories use "
+        "(the tracking margin: trackers keep the rest to correct errors)", exclusive_minimum=0,
+        maximum=1)
 
 
 @frozen

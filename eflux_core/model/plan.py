@@ -86,6 +86,12 @@ class TimedPlan:
     duration: float = field(metadata={"unit": "s"})
     peak_speed: float = field(metadata={"doc": "fastest any robot moves", "unit": "m/s"})
     peak_turn_rate: float = field(metadata={"unit": "rad/s"})
+    progress: tuple[tuple[float, float], ...] = field(
+        default=(), converter=lambda rows: tuple((float(t), float(s)) for t, s in rows),
+        metadata={"doc": "samples [t, σ] of the team's progress along the stations (σ = k at "
+                         "station k; every robot moves linearly in σ between two stations), "
+                         "linear in time between samples; empty: every robot moves at "
+                         "constant speed between station times"})
 
     def summary(self) -> str:
         return (f"{self.duration:.1f} s over {len(self.plan.stations)} stations, peak "

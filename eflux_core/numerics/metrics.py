@@ -62,6 +62,18 @@ def min_pairwise_distance(positions: np.ndarray) -> np.ndarray:
     return d.min(axis=(-1, -2))
 
 
+def swept_pair_distances(x: np.ndarray, i: np.ndarray, j: np.ndarray) -> np.ndarray:
+    """Closest approach (S-1, P) of robots i and j (P pairs) moving linearly between
+    consecutive stations x (S, N, 2)."""
+    d0 = x[:-1, i] - x[:-1, j]
+    d1 = x[1:, i] - x[1:, j]
+    dd = d1 - d0
+    denom = np.einsum("spk,spk->sp", dd, dd)
+    tau = np.clip(-np.einsum("spk,spk->sp", d0, dd) / np.maximum(denom, 1e-18), 0.0, 1.0)
+    closest = d0 + tau[..., None] * dd
+    return np.linalg.norm(closest, axis=-1)
+
+
 # ---- execution metrics ----------------------------------------------------------------------
 
 

@@ -1,7 +1,9 @@
 """A robot's reference trajectory, sampled from a time-parameterized plan.
 
 The synchronized plan gives every robot a position at every station time; between
-stations the reference moves in a straight line at constant speed. The heading of the
+stations the reference moves in a straight line, at constant speed or, where the plan
+records the team's progress σ(t) (`TimedPlan.progress`), as those samples say (linear in
+time between them). The heading of the
 reference is the direction of that motion; where a robot waits (a segment of zero
 length) it keeps the heading of its last motion, and before its first motion it already
 has the heading of that motion.
@@ -130,13 +132,29 @@ class Reference:
 
 
 def robot_references(timed: TimedPlan) -> dict[str, Reference]:
-    """Every robot's reference from the synchronized plan."""
-    times = timed.plan.times
-    if times is None:
-        raise ValueError("the plan has no station times; time-parameterize it first")
-    xy = timed.plan.array
+    """Every robot's reference from the synchronized plan: at the station times, and at
+    the samples of the team's progress where the plan has them."""
+    times, xy = _sampled(timed)
     return {rid: Reference.from_stations(times, xy[:, i, :])
             for i, rid in enumerate(timed.plan.robots)}
+
+
+def _sampled(timed: TimedPlan) -> tuple[np.ndarray, np.ndarray]:
+    """Times (T,) and every robot's positions (T, N, 2): the stations, and in between the
+    points the progress samples put them at (each robot linear in σ between stations)."""
+    stations = timed.plan.times
+    if stations is None:
+        raise ValueError("the plan has no station times; time-parameterize it first")
+    xy = timed.plan.array
+    if not timed.progress or len(stations) < 2:
+        return stations, xy
+    table = np.asarray(timed.progress, dtype=float)
+    times = np.union1d(table[:, 0], stations)
+    sigma = np.interp(times, table[:, 0], table[:, 1])
+    sigma[np.searchsorted(times, stations)] = np.arange(len(stations))  # corners stay exact
+    k = np.clip(np.floor(sigma).astype(int), 0, len(stations) - 2)
+    f = np.clip(sigma - k, 0.0, 1.0)[:, None, None]
+    return times, xy[k] + f * (xy[k + 1] - xy[k])
 
 
 def centroid_reference(timed: TimedPlan) -> Reference:

@@ -1,0 +1,187 @@
+"""Time parameterization plugin `time-optimal`: the fastest synchronized trajectories
+within every robot's limits.
+
+The team moves along the stations with one progress parameter σ (σ = k at station k;
+between two stations every robot moves in a straight line, linearly in σ), so every
+station is still reached by all robots together and the validator's swept separation
+and connectivity checks hold between stations as they are. The timing law σ(t) is the
+time-optimal one under, for every robot i with step L_ik on segment k:
+
+- speed: L_ik σ̇ <= f v_max;
+- acceleration along its path: L_ik |σ̈| <= f a_max;
+- turning at a station: φ_ik σ̇ <= f ω_max, the robot's turn φ_ik spread over the 1 / σ̇
+  seconds the team takes from half a step before the station to half a step after it
+  (the curvature-dependent speed limit v <= ω ρ of a path of radius ρ = L / φ; the
+  tracker rounds the corner over about that distance);
+- its speed change at a station, from L_i,k-1 σ̇ to L_ik σ̇, spread over the same time:
+  |L_ik - L_i,k-1| σ̇² <= f a_max;
+
+from rest at the first station to rest at the last; f = Θ.limits.reference_fraction (the
+tracking margin). One forward pass (accelerate as hard as allowed) and one backward pass
+(brake as late as allowed) over the whole plan, on sub-steps of at most SUB_STEP metres
+of the longest move, give the optimal σ̇ at every node, σ̈ constant on each sub-step.
+The trajectory records σ(t) every PROGRESS_STEP seconds and at every station time
+(`TimedPlan.progress`); the robots' references follow it.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from eflux_core.kernel.contracts import StageContext
+from eflux_core.kernel.hookspec import hookimpl
+from eflux_core.model.plan import TimedPlan, WaypointPlan
+from eflux_core.model.problem import Problem
+from eflux_plugins.synchronized_timing import turn_angles
+
+PLUGIN_ID = "time-optimal"
+SUB_STEP = 0.05       # m: longest sub-step of a segment's longest move in the passes
+PROGRESS_STEP = 0.05  # s: spacing of the recorded progress samples σ(t)
+WAIT = 0.05           # s: a segment in which no robot moves is a wait, at rest
+STILL = 1e-9          # m: steps shorter than this are no motion
+
+
+@hookimpl
+def eflux_register_time_parameterizers(register) -> None:
+    register(PLUGIN_ID, parameterize,
+             description="time-optimal synchronized stations within every robot's v_max, a_max "
+                         "and turn rate (forward-backward pass over the whole plan)")
+
+
+def parameterize(problem: Problem, plan: WaypointPlan, ctx: StageContext) -> TimedPlan:
+    limits = ctx.params.limits
+    f = limits.reference_fraction
+    law = TimingLaw(plan.array, v=f * limits.v_max, omega=f * limits.omega_max,
+                    a=f * limits.a_max)
+    times = law.station_times()
+    timed = WaypointPlan.from_array(plan.robots, plan.array, [s.groups for s in plan.stations],
+                                    times=times, attempt=plan.attempt, note=plan.note)
+    return TimedPlan(plan=timed, duration=float(times[-1]), peak_speed=law.peak_speed(),
+                     peak_turn_rate=law.peak_turn_rate(),
+                     progress=tuple(map(tuple, law.progress_samples())))
+
+
+class TimingLaw:
+    """σ̇ at the sub-step nodes of a plan's segments, from the forward-backward pass."""
+
+    def __init__(self, x: np.ndarray, v: float, omega: float, a: float) -> None:
+        self.x = np.asarray(x, dtype=float)
+        self.v, self.omega, self.a = v, omega, a
+        self.step = np.linalg.norm(np.diff(self.x, axis=0), axis=-1)        # (S-1, N): L_ik
+        self.lead = self.step.max(axis=1, initial=0.0)                        # (S-1,)
+        self.moving = self.lead > STILL
+        # a moving segment may have to go from rest to rest: at least one inner node
+        self.parts = np.where(self.moving, np.maximum(np.ceil(self.lead / SUB_STEP), 2), 1).astype(int)
+        self.segment = np.repeat(np.arange(len(self.lead)), self.parts)
+        self.sigma = np.concatenate([[0.0], self.segment + _within(self.parts)])
+        self.rate = self._passes()
+        self.node_times = self._node_times()
+
+    # ---- caps and passes -----------------------------------------------------------------
+
+    def station_caps(self) -> np.ndarray:
+        """Largest σ̇ (S,) at each station: the speed limit on both sides, every robot's
+        turn and speed change there; zero at the ends and around waits."""
+        s = len(self.x)
+        if s < 2:
+            return np.zeros(s)
+        cap = np.full(s, np.inf)
+        speed = np.where(self.moving, self.v / np.maximum(self.lead, STILL), 0.0)
+        cap[:-1] = np.minimum(cap[:-1], speed)
+        cap[1:] = np.minimum(cap[1:], speed)
+        if s > 2:
+            cap[1:-1] = np.minimum(cap[1:-1], self._corner_caps())
+        cap[0] = cap[-1] = 0.0
+        return cap
+
+    def _corner_caps(self) -> np.ndarray:
+        """(S-2,): σ̇ at which every robot's turn rate and speed change at each inner
+        station stay within ω and a, both spread over the 1 / σ̇ seconds the team takes
+        from half a step before the station to half a step after it."""
+        turn = turn_angles(self.x)[1:].max(axis=1, initial=0.0)              # stations 1..S-2
+        change = np.abs(np.diff(self.step, axis=0)).max(axis=1, initial=0.0)
+        with np.errstate(divide="ignore"):
+            turning = np.where(turn > 0, self.omega / turn, np.inf)
+            changing = np.where(change > STILL, np.sqrt(self.a / change), np.inf)
+        return np.minimum(turning, changing)
+
+    def _passes(self) -> np.ndarray:
+        nodes = len(self.sigma)
+        if nodes < 2:
+            return np.zeros(nodes)
+        speed = np.where(self.moving, self.v / np.maximum(self.lead, STILL), 0.0)
+        cap = np.concatenate([[0.0], speed[self.segment]])
+        stations = self.station_nodes()
+        cap[stations] = np.minimum(cap[stations], self.station_caps())
+        # σ̇² may change by 2 σ̈ Δσ per sub-step, σ̈ <= a / L_lead
+        dsigma = np.diff(self.sigma)
+        gain = np.where(self.moving[self.segment],
+                        2 * self.a * dsigma / np.maximum(self.lead[self.segment], STILL), 0.0)
+        rate2 = cap ** 2
+        for j in range(nodes - 1):
+            rate2[j + 1] = min(rate2[j + 1], rate2[j] + gain[j])
+        for j in range(nodes - 2, -1, -1):
+            rate2[j] = min(rate2[j], rate2[j + 1] + gain[j])
+        return np.sqrt(rate2)
+
+    def station_nodes(self) -> np.ndarray:
+        return np.concatenate([[0], np.cumsum(self.parts)])
+
+    def _node_times(self) -> np.ndarray:
+        if len(self.sigma) < 2:
+            return np.zeros(len(self.sigma))
+        dsigma = np.diff(self.sigma)
+        mean = 0.5 * (self.rate[:-1] + self.rate[1:])
+        dt = np.where(self.moving[self.segment], dsigma / np.maximum(mean, 1e-300),
+                      WAIT / self.parts[self.segment])
+        return np.concatenate([[0.0], np.cumsum(dt)])
+
+    # ---- results -------------------------------------------------------------------------
+
+    def station_times(self) -> np.ndarray:
+        """(S,), unrounded: a sample rounded next to a station would break a limit there."""
+        return self.node_times[self.station_nodes()]
+
+    def progress_at(self, t) -> np.ndarray:
+        """σ(t): constant σ̈ on every sub-step, uniform in a wait."""
+        t = np.clip(np.asarray(t, dtype=float), 0.0, self.node_times[-1])
+        j = np.clip(np.searchsorted(self.node_times, t, side="right") - 1, 0,
+                    max(len(self.sigma) - 2, 0))
+        tau = t - self.node_times[j]
+        length = np.maximum(self.node_times[j + 1] - self.node_times[j], 1e-300)
+        u0, u1 = self.rate[j], self.rate[j + 1]
+        moving = self.moving[self.segment[j]]
+        ds = np.where(moving, u0 * tau + 0.5 * (u1 - u0) / length * tau ** 2,
+                      (self.sigma[j + 1] - self.sigma[j]) * tau / length)
+        return np.minimum(self.sigma[j] + ds, self.sigma[j + 1])
+
+    def progress_samples(self) -> np.ndarray:
+        """Rows (T, 2) of (t, σ): every PROGRESS_STEP and at every station time."""
+        stations = self.station_times()
+        if len(stations) < 2:
+            return np.zeros((len(stations), 2))
+        uniform = np.arange(0.0, stations[-1], PROGRESS_STEP)
+        far = np.min(np.abs(uniform[:, None] - stations[None]), axis=1) > 1e-3
+        t = np.union1d(uniform[far], stations)
+        sigma = self.progress_at(t)
+        sigma[np.searchsorted(t, stations)] = np.arange(len(stations))
+        return np.column_stack([t, sigma])
+
+    def peak_speed(self) -> float:
+        if len(self.rate) < 2:
+            return 0.0
+        return float((np.maximum(self.rate[:-1], self.rate[1:]) * self.lead[self.segment]).max())
+
+    def peak_turn_rate(self) -> float:
+        """Largest turn φ σ̇ of any robot at any station, spread as in the caps."""
+        if len(self.x) < 3:
+            return 0.0
+        rate = self.rate[self.station_nodes()][1:-1]
+        return float((turn_angles(self.x)[1:].max(axis=1) * rate).max(initial=0.0))
+
+
+def _within(parts: np.ndarray) -> np.ndarray:
+    """(j + 1) / parts_k for every sub-step j of every segment k."""
+    starts = np.repeat(np.cumsum(parts) - parts, parts)
+    index = np.arange(parts.sum()) - starts
+    return (index + 1) / np.repeat(parts, parts)
