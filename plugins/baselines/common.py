@@ -1,7 +1,7 @@
 """Pieces shared by the paper's baseline navigators (VRB, SF, DEFORM).
 
 - `rigid_plan`: the nominal formation carried rigidly along γ (the virtual rigid body of
-  VRB, the initial guess of SF), time-parameterized by the selected timing stage;
+  VRB, the initial guess of SF), time-parameterized at the baselines' cruise pace;
   `station_frames` and `placed` put any templates along γ the same way (DEFORM).
 - `VirtualClock`: formation feedback (Ren and Beard): the virtual structure's time
   advances at 1 / (1 + k_F E), E the team's summed squared slot error, so the structure
@@ -97,8 +97,8 @@ def rigid_stations(problem: Problem, path: CentroidPath, spacing: float,
 
 def rigid_plan(problem: Problem, path: CentroidPath, ctx, *, spacing: float = 0.4,
                turn_window: float = 1.5, note: str = "") -> TimedPlan:
-    """The nominal formation carried along γ, time-parameterized by the selected timing
-    stage (`ctx` is a NavigationContext)."""
+    """The nominal formation carried along γ, time-parameterized at the baselines' cruise
+    pace (`ctx` is a NavigationContext)."""
     stations, _ = rigid_stations(problem, path, spacing, turn_window)
     robots = problem.team.robot_ids
     plan = WaypointPlan.from_array(robots, stations, [(robots,)] * len(stations), note=note)
@@ -106,8 +106,11 @@ def rigid_plan(problem: Problem, path: CentroidPath, ctx, *, spacing: float = 0.
 
 
 def time_parameterize(problem: Problem, plan: WaypointPlan, ctx) -> TimedPlan:
-    impl = ctx.implementation("timing")
-    return impl.function(problem, plan, ctx.stage_context("timing"))
+    """The baselines' pace: the `synchronized` timing at Θ.limits.cruise_fraction, the pace
+    their gains were tuned at (docs/baselines.md), whichever timing EFLUX uses."""
+    from eflux_plugins.synchronized_timing import parameterize
+
+    return parameterize(problem, plan, ctx.stage_context("timing"))
 
 
 # ---- formation feedback ---------------------------------------------------------------------

@@ -16,8 +16,8 @@ robots lag (as VRB's body is). Every robot runs the same decision on the same br
 positions, so all choose the same template.
 
 Before the episode the navigator works out the schedule of templates a team on its slots
-would choose along γ and has the selected timing stage time it (so a switch gets the time
-the robots need to move to their new slots at the cruise speed): that is the recorded
+would choose along γ and has the baselines' timing (`common.time_parameterize`) time it (so
+a switch gets the time the robots need to move to their new slots at the cruise speed): that is the recorded
 `trajectory`, and its timing is the leader's. The robots still choose online.
 
 A switch moves every slot at once; the robots converge on the new template under their
@@ -97,7 +97,7 @@ navigate_with_deform.version = __version__
 def planned_templates(problem, path, world: World, templates: "Templates",
                       params: DeformParams, ctx) -> tuple:
     """The template schedule DEFORM expects along γ (what a team on its slots would
-    choose at each station), time-parameterized by the selected timing stage: the
+    choose at each station), time-parameterized at the baselines' cruise pace: the
     `trajectory` it records, and the timing of its virtual leader. The robots still
     decide online, from where they are."""
     arcs, headings = station_frames(problem, path, params.station_spacing, params.turn_window)
