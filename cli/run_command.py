@@ -66,6 +66,7 @@ def run(args) -> int:
         outcome = episode.result
         stage_times = {**result.stage_times, "tracking": wall}
         metrics = {**result.metrics(), **outcome.metrics}
+        metrics.update(bound_metrics(problem, metrics))
         if args.trajectory_json:
             write_trajectory_json(args.trajectory_json, problem, episode, metrics)
         code = 0 if outcome.success else 1
@@ -103,6 +104,7 @@ def run_baseline(args, prep, options) -> int:
             return 1
         episode = ctx.episodes[-1]
         metrics = dict(outcome.metrics)
+        metrics.update(bound_metrics(problem, metrics))
         if args.trajectory_json:
             write_trajectory_json(args.trajectory_json, problem, episode, metrics)
         code = 0 if outcome.success else 1
@@ -141,6 +143,23 @@ def execute(planner, bus, reporter):
     return episode, time.perf_counter() - start
 
 
+def bound_metrics(problem, metrics) -> dict[str, float]:
+    """The single-disc bound: L_disc, the shortest path of one disc of radius r + δ from
+    the start to the goal; T_bound, its time at v_max; T_tr_ratio = T_tr / T_bound where
+    the episode succeeded. Empty when no such path exists."""
+    import math
+
+    from eflux_core.numerics.shortest_path import traversal_bound
+
+    length, seconds = traversal_bound(problem)
+    if not math.isfinite(seconds) or seconds <= 0:
+        return {}
+    out = {"L_disc": length, "T_bound": seconds}
+    if "T_tr" in metrics:
+        out["T_tr_ratio"] = metrics["T_tr"] / seconds
+    return out
+
+
 def write_trajectory_json(path, problem, episode, metrics) -> None:
     import numpy as np
 
@@ -173,6 +192,13 @@ def print_episode(episode, metrics, wall, record_to, args) -> None:
     else:
         print(f"  e_sim {metrics['e_sim']:.4f}, L_total {metrics['L_total']:.2f} m (no T_tr: "
               f"the episode failed)", file=out)
+    if "T_tr_ratio" in metrics:
+        print(f"  T_tr / single-disc bound {metrics['T_tr_ratio']:.2f} (bound "
+              f"{metrics['T_bound']:.2f} s: the {metrics['L_disc']:.2f} m shortest path of one "
+              f"r+δ disc at v_max)", file=out)
+    elif "T_bound" in metrics:
+        print(f"  single-disc bound {metrics['T_bound']:.2f} s (the {metrics['L_disc']:.2f} m "
+              f"shortest path of one r+δ disc at v_max)", file=out)
     separation = metrics.get("min_separation")
     between = f", min separation {separation:.3f} m" if separation is not None else ""
     print(f"  contacts {metrics['contacts']:.0f}, min clearance {metrics['min_clearance']:.3f} m"

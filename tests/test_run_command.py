@@ -109,6 +109,7 @@ def test_run_succeeds_and_prints_the_metrics(quick_run):
     out, mcap, traj = quick_run
     assert out.returncode == 0, out.stderr
     for words in ("admissible plan", "episode: success", "T_tr", "e_sim", "L_total",
+                  "T_tr / single-disc bound",
                   "contacts 0", "min clearance", "solve median", "fallbacks 0",
                   f"recorded to {mcap}", f"trajectories written to {traj}"):
         assert words in out.stdout
@@ -118,7 +119,13 @@ def test_run_succeeds_and_prints_the_metrics(quick_run):
 
 def test_exported_metrics_agree_with_an_independent_recomputation(quick_run):
     _, _, traj = quick_run
-    check_against_recomputation(QUICK, json.loads(traj.read_text()))
+    data = json.loads(traj.read_text())
+    check_against_recomputation(QUICK, data)
+    # the corridor is straight from (2.5, 4) to (17.5, 4): one disc would need 15 m at 2.2 m/s
+    metrics = data["metrics"]
+    assert metrics["L_disc"] == pytest.approx(15.0, abs=1e-9)
+    assert metrics["T_bound"] == pytest.approx(15.0 / 2.2, abs=1e-9)
+    assert metrics["T_tr_ratio"] == pytest.approx(metrics["T_tr"] / metrics["T_bound"])
 
 
 def test_the_recording_holds_states_commands_the_episode_and_a_foxglove_scene(quick_run):
