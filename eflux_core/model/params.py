@@ -150,9 +150,11 @@ class LimitParams:
                                    "(and the SF baseline) cruise at, so trackers keep headroom "
                                    "to correct errors", exclusive_minimum=0, maximum=1)
     reference_fraction: float = param(
-        0.9, "fraction of v_max, a_max and ω_max the time-optimal reference trajectories use "
-        "(the tracking margin: trackers keep the rest to correct errors)", exclusive_minimum=0,
-        maximum=1)
+        1.0, "fraction of v_max, a_max and ω_max the time-optimal reference trajectories use "
+        "(the tracking margin: what trackers keep to correct errors); the largest at which "
+        "the MPC ran every built-in scenario under the benchmark's noise without contact or "
+        "fallback, body clearance above δ/2 (benchmarks/bench_timing.py)",
+        exclusive_minimum=0, maximum=1)
 
 
 @frozen
