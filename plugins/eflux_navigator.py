@@ -41,7 +41,18 @@ def navigate_with_eflux(problem, ctx: NavigationContext) -> NavigationOutcome:
     trajectory = ctx.bus.last("trajectory")
     parents = (trajectory.seq,) if trajectory is not None else ()
     episode = ctx.simulate(result.timed, parents=parents)
-    return NavigationOutcome.from_episode(PLUGIN_ID, episode.result, result.metrics())
+    return NavigationOutcome.from_episode(PLUGIN_ID, episode.result,
+                                          {**result.metrics(), **reference_metrics(result.timed)})
+
+
+def reference_metrics(timed) -> dict[str, float]:
+    """T_ref, the duration of the reference trajectories, and L_lead, the length of the
+    team's longest move summed over the segments (how far a synchronized team's pace
+    setter goes): what `benchmarks/bench_timing.py` sets beside the single-disc bound."""
+    import numpy as np
+
+    steps = np.linalg.norm(np.diff(timed.plan.array, axis=0), axis=-1)
+    return {"T_ref": float(timed.duration), "L_lead": float(steps.max(axis=1, initial=0.0).sum())}
 
 
 navigate_with_eflux.version = __version__

@@ -407,9 +407,11 @@ class Runner:
 
     def __init__(self, registry, settings: Settings, cache: Cache, jobs: int, *,
                  on_progress: Callable[[Progress, EpisodeRecord], None] | None = None,
-                 episode_timeout: float = EPISODE_TIMEOUT) -> None:
+                 episode_timeout: float = EPISODE_TIMEOUT,
+                 adjust: Callable[[EpisodeSpec, Any], Any] | None = None) -> None:
         self.registry, self.settings, self.cache, self.jobs = registry, settings, cache, jobs
         self.on_progress = on_progress
+        self.adjust = adjust  # (spec, problem) -> problem: a study's own Θ, e.g. a margin sweep
         self.episode_timeout = episode_timeout
         self.progress = Progress(total=0)
         self.errors: list[tuple[EpisodeSpec, str]] = []
@@ -420,6 +422,8 @@ class Runner:
         pending: deque[tuple[int, EpisodeSpec, Any, str]] = deque()
         for k, spec in enumerate(specs):
             problem = episode_problem(spec, self.settings)
+            if self.adjust is not None:
+                problem = self.adjust(spec, problem)
             choices = stage_choices(spec, self.settings)
             key = episode_key(spec, problem, self.registry.select(choices))
             hit = self.cache.get(key)

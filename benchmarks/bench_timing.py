@@ -1,0 +1,192 @@
+"""Traversal time against the single-disc bound, and the tracking margin, measured.
+
+    python benchmarks/bench_timing.py [--trials 3] [-j 2] [--only NAME...]
+        [--fractions 0.8 0.9 0.95 1.0] [--no-margin] [-o DIR] [--save F] [--baseline F]
+
+1. The bound. For every built-in scenario (and every trial's jittered start): the exact
+   shortest path of one disc of radius r + δ from the start to the goal through the
+   obstacles (`eflux_core.numerics.shortest_path`, a tangent visibility graph), divided
+   by v_max. No robot of the team can arrive sooner.
+2. T_tr / bound of EFLUX's executed episodes with the old parameterization (`--use
+   timing=synchronized`: cruise at Θ.limits.cruise_fraction of the limits, segment by
+   segment) and the default (`time-optimal`), episodes exactly as `eflux bench` runs them
+   (trial k: seed 1 + k, actuation noise 0.02, start jitter 0.2 m, a fresh process each),
+   beside L_total / (N x shortest path), how close the robots' paths come to the
+   disc's. Averages over the successful trials; the target is T_tr <= 1.5 x bound.
+3. The tracking margin. EFLUX with Θ.limits.reference_fraction = f for every candidate f
+   on every built-in scenario: the largest f at which every episode succeeds, no MPC
+   solve falls back and the executed clearance stays above δ/2 (body to obstacle, that
+   is r + δ/2 from the centre) is the one to use; it is printed beside Θ's default.
+
+Episodes are cached under DIR/cache (default eflux-bench-timing/) like `eflux bench`'s,
+so a second run prints at once. The machine's load changes no figure (simulated time).
+"""
+
+from __future__ import annotations
+
+import math
+import statistics
+from functools import lru_cache
+from pathlib import Path
+
+from benchlib import Report, arguments
+from eflux_core.inputs import scenario
+from eflux_core.kernel.registry import Registry
+from eflux_core.numerics.shortest_path import shortest_disc_path
+from eflux_runtime.bench import benchmark as bench
+
+FRACTIONS = (0.8, 0.85, 0.9, 0.95, 1.0)
+TARGET = 1.5
+
+
+def specs(names, trials: int) -> list[bench.EpisodeSpec]:
+    return [bench.EpisodeSpec("main", name, "", "eflux", k, 1 + k, name)
+            for k in range(trials) for name in names]
+
+
+@lru_cache(maxsize=None)
+def disc_length(name: str, start: tuple[float, float]) -> float:
+    problem = bench.base_scenario(name)
+    path = shortest_disc_path(problem.workspace, problem.obstacles, start, problem.task.goal,
+                              problem.team.clearance)
+    return math.inf if path is None else path.length
+
+
+def bound_of(spec: bench.EpisodeSpec, settings: bench.Settings) -> tuple[float, float]:
+    """(shortest disc path, its time at v_max) from the episode's own jittered start."""
+    problem = bench.episode_problem(spec, settings)
+    length = disc_length(spec.scenario, tuple(problem.task.start))
+    return length, length / problem.params.limits.v_max
+
+
+def run(registry, settings, names, trials, jobs, cache, adjust=None):
+    runner = bench.Runner(registry, settings, cache, jobs, adjust=adjust,
+                          on_progress=lambda p, r: print(f"\r  {p.done}/{p.total} episodes",
+                                                         end="", flush=True))
+    records = runner.run(specs(names, trials))
+    print("\r", end="")
+    return records
+
+
+def ratios(records, settings) -> dict[str, dict[str, float]]:
+    """Per scenario: SR, mean T_tr / bound and L_total / (N x disc path) over successes."""
+    out: dict[str, dict[str, float]] = {}
+    for name in dict.fromkeys(r.spec.scenario for r in records):
+        rs = [r for r in records if r.spec.scenario == name]
+        ok = [r for r in rs if r.outcome.success]
+        n = bench.base_scenario(name).team.formation.count
+        row = {"SR": 100.0 * len(ok) / len(rs), "bound": statistics.mean(bound_of(r.spec, settings)[1] for r in rs)}
+        if ok:
+            row["T_tr"] = statistics.mean(r.outcome.metrics["T_tr"] for r in ok)
+            row["ratio"] = statistics.mean(r.outcome.metrics["T_tr"] / bound_of(r.spec, settings)[1]
+                                           for r in ok)
+            row["paths"] = statistics.mean(r.outcome.metrics["L_total"] / (n * bound_of(r.spec, settings)[0])
+                                           for r in ok)
+        if ok and all("T_ref" in r.outcome.metrics for r in ok):
+            row["reference"] = statistics.mean(r.outcome.metrics["T_ref"] / bound_of(r.spec, settings)[1]
+                                               for r in ok)
+            row["lead"] = statistics.mean(r.outcome.metrics["L_lead"] / bound_of(r.spec, settings)[0]
+                                          for r in ok)
+        out[name] = row
+    return out
+
+
+def print_bound_table(old, new) -> None:
+    """Per scenario: the bound, T_tr / bound before and after, and what the rest is made
+    of: L_lead / sp (the synchronized team's pace-setting path against the disc's) and
+    T_ref / bound (the reference itself, before tracking and the arrival tolerance)."""
+    print(f"{'scenario':24s} {'bound':>6s} {'T_tr old':>8s} {'/bound':>6s} {'T_tr new':>8s} "
+          f"{'/bound':>6s} {'SR new':>6s} {'L_total/(N sp)':>14s} {'L_lead/sp':>9s} "
+          f"{'T_ref/bound':>11s}")
+    for name, row in new.items():
+        before = old.get(name, {})
+        print(f"{name:24s} {row['bound']:5.2f}s {_f(before.get('T_tr'), 7, 's')} "
+              f"{_f(before.get('ratio'), 6)} {_f(row.get('T_tr'), 7, 's')} {_f(row.get('ratio'), 6)} "
+              f"{row['SR']:5.0f}% {_f(row.get('paths'), 14)} {_f(row.get('lead'), 9)} "
+              f"{_f(row.get('reference'), 11)}")
+
+
+def margin_study(registry, settings, names, trials, jobs, cache, fractions):
+    """Per candidate fraction: every episode's outcome, fallbacks, clearances."""
+    rows = []
+    for f in fractions:
+        def adjust(spec, problem, f=f):
+            return problem.with_params(problem.params.override("limits", reference_fraction=f))
+
+        print(f"  reference_fraction {f:g}:")
+        records = run(registry, settings, names, trials, jobs, cache, adjust)
+        metrics = [r.outcome.metrics for r in records]
+        ok = [r for r in records if r.outcome.success]
+        # body clearance above δ/2 of its scenario: the slack is what is left beyond that
+        slack = min((r.outcome.metrics.get("min_clearance", math.inf)
+                     - bench.base_scenario(r.spec.scenario).team.safety_margin / 2
+                     for r in records), default=math.inf)
+        worst = min((m.get("min_clearance", math.inf) for m in metrics), default=math.inf)
+        rows.append({
+            "f": f, "episodes": len(records), "successes": len(ok),
+            "fallbacks": int(sum(m.get("fallbacks", 0) for m in metrics)),
+            "clearance": worst, "slack": slack,
+            "separation": min((m.get("min_separation", math.inf) for m in metrics), default=math.inf),
+            "ratio": statistics.median(r.outcome.metrics["T_tr"] / bound_of(r.spec, settings)[1]
+                                       for r in ok) if ok else math.nan,
+            "failed": sorted({f"{r.spec.scenario} (seed {r.spec.seed}): {r.outcome.status}"
+                              for r in records if not r.outcome.success})})
+    print(f"{'fraction':>8s} {'episodes':>8s} {'success':>7s} {'fallbacks':>9s} "
+          f"{'min clearance':>13s} {'min separation':>14s} {'median T_tr/bound':>17s}  ok")
+    chosen = None
+    for row in rows:
+        good = row["successes"] == row["episodes"] and row["fallbacks"] == 0 and row["slack"] > 0
+        chosen = row["f"] if good else chosen
+        print(f"{row['f']:8.2f} {row['episodes']:8d} {row['successes']:7d} {row['fallbacks']:9d} "
+              f"{row['clearance']:12.3f}m {row['separation']:13.3f}m {row['ratio']:17.3f}  "
+              f"{'yes' if good else 'NO'}")
+        for line in row["failed"]:
+            print(f"{'':10s}{line}")
+    return rows, chosen
+
+
+def main() -> int:
+    parser = arguments(__doc__.splitlines()[0])
+    parser.add_argument("--trials", type=int, default=3, help="trials per scenario (seeds 1..N)")
+    parser.add_argument("-j", "--jobs", type=int, default=2, help="episodes run at once")
+    parser.add_argument("--only", nargs="*", help="built-in scenario names (default: all)")
+    parser.add_argument("--fractions", type=float, nargs="*", default=FRACTIONS,
+                        help="candidate Θ.limits.reference_fraction values")
+    parser.add_argument("--no-margin", action="store_true", help="skip the margin study")
+    parser.add_argument("-o", "--out", type=Path, default=Path("eflux-bench-timing"),
+                        help="folder of the episode cache")
+    args = parser.parse_args()
+    names = args.only or list(scenario.builtin_names())
+    registry = Registry.load(autoload=False)
+    cache = bench.Cache(args.out / "cache")
+    settings = bench.Settings(trials=args.trials)
+    old_settings = bench.Settings(trials=args.trials, uses={"timing": "synchronized"})
+    report = Report("traversal time against the single-disc bound", args.baseline)
+
+    print(f"# {len(names)} scenarios x {args.trials} trial(s): `synchronized` (before)")
+    old = ratios(run(registry, old_settings, names, args.trials, args.jobs, cache), old_settings)
+    print(f"# the same with the default `time-optimal` (after)")
+    new = ratios(run(registry, settings, names, args.trials, args.jobs, cache), settings)
+    print_bound_table(old, new)
+    for name, row in new.items():
+        report.add(f"{name}: T_tr / single-disc bound", row.get("ratio", math.inf), target=TARGET)
+    if not args.no_margin:
+        print(f"\n# tracking margin: every scenario x {args.trials} trial(s) per fraction; "
+              f"required: all succeed, no fallbacks, body clearance > δ/2")
+        _, chosen = margin_study(registry, settings, names, args.trials, args.jobs, cache,
+                                 args.fractions)
+        default = bench.base_scenario(names[0]).params.limits.reference_fraction
+        print(f"largest admissible fraction: {chosen}; Θ.limits.reference_fraction default: {default:g}")
+        report.add("chosen reference_fraction", chosen if chosen is not None else math.nan)
+    print()
+    failed = report.print(unit="x", scale=1.0)
+    report.save(args.save)
+    return 1 if failed else 0
+
+
+def _f(value, width: int, unit: str = "") -> str:
+    return f"{'--':>{width + len(unit)}s}" if value is None else f"{value:{width}.2f}{unit}"
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
