@@ -18,7 +18,7 @@
    solve falls back and the executed clearance stays above δ/2 (body to obstacle, that
    is r + δ/2 from the centre) is the one to use; it is printed beside Θ's default.
 
-Episodes are cached under DIR/cache (default eflux-bench-timing/) like `eflux bench`'s,
+Episodes are cached under DIR/cache (default eflux-bench/timing/) like `eflux bench`'s,
 so a second run prints at once. The machine's load changes no figure (simulated time).
 """
 
@@ -69,25 +69,30 @@ def run(registry, settings, names, trials, jobs, cache, adjust=None):
 
 
 def ratios(records, settings) -> dict[str, dict[str, float]]:
-    """Per scenario: SR, mean T_tr / bound and L_total / (N x disc path) over successes."""
+    """Per scenario: SR, the mean bound, and the means of `figures` over the successes."""
     out: dict[str, dict[str, float]] = {}
     for name in dict.fromkeys(r.spec.scenario for r in records):
         rs = [r for r in records if r.spec.scenario == name]
-        ok = [r for r in rs if r.outcome.success]
         n = bench.base_scenario(name).team.formation.count
-        row = {"SR": 100.0 * len(ok) / len(rs), "bound": statistics.mean(bound_of(r.spec, settings)[1] for r in rs)}
-        if ok:
-            row["T_tr"] = statistics.mean(r.outcome.metrics["T_tr"] for r in ok)
-            row["ratio"] = statistics.mean(r.outcome.metrics["T_tr"] / bound_of(r.spec, settings)[1]
-                                           for r in ok)
-            row["paths"] = statistics.mean(r.outcome.metrics["L_total"] / (n * bound_of(r.spec, settings)[0])
-                                           for r in ok)
-        if ok and all("T_ref" in r.outcome.metrics for r in ok):
-            row["reference"] = statistics.mean(r.outcome.metrics["T_ref"] / bound_of(r.spec, settings)[1]
-                                               for r in ok)
-            row["lead"] = statistics.mean(r.outcome.metrics["L_lead"] / bound_of(r.spec, settings)[0]
-                                          for r in ok)
+        row = {"SR": 100.0 * sum(r.outcome.success for r in rs) / len(rs),
+               "bound": statistics.mean(bound_of(r.spec, settings)[1] for r in rs)}
+        per_episode = [figures(r.outcome.metrics, *bound_of(r.spec, settings), n)
+                       for r in rs if r.outcome.success]
+        for key in dict.fromkeys(k for f in per_episode for k in f):
+            row[key] = statistics.mean(f[key] for f in per_episode if key in f)
         out[name] = row
+    return out
+
+
+def figures(metrics, length: float, seconds: float, robots: int) -> dict[str, float]:
+    """One successful episode's T_tr, T_tr / bound, L_total / (N x disc path) and, where
+    the navigator reports them, T_ref / bound and L_lead / disc path."""
+    out = {"T_tr": metrics["T_tr"], "ratio": metrics["T_tr"] / seconds,
+           "paths": metrics["L_total"] / (robots * length)}
+    if "T_ref" in metrics:
+        out["reference"] = metrics["T_ref"] / seconds
+    if "L_lead" in metrics:
+        out["lead"] = metrics["L_lead"] / length
     return out
 
 
@@ -101,9 +106,9 @@ def print_bound_table(old, new) -> None:
     for name, row in new.items():
         before = old.get(name, {})
         print(f"{name:24s} {row['bound']:5.2f}s {_f(before.get('T_tr'), 7, 's')} "
-              f"{_f(before.get('ratio'), 6)} {_f(row.get('T_tr'), 7, 's')} {_f(row.get('ratio'), 6)} "
-              f"{row['SR']:5.0f}% {_f(row.get('paths'), 14)} {_f(row.get('lead'), 9)} "
-              f"{_f(row.get('reference'), 11)}")
+              f"{_f(before.get('ratio'), 6)} {_f(row.get('T_tr'), 7, 's')} "
+              f"{_f(row.get('ratio'), 6)} {row['SR']:5.0f}% {_f(row.get('paths'), 14)} "
+              f"{_f(row.get('lead'), 9)} {_f(row.get('reference'), 11)}")
 
 
 def margin_study(registry, settings, names, trials, jobs, cache, fractions):
@@ -126,7 +131,8 @@ def margin_study(registry, settings, names, trials, jobs, cache, fractions):
             "f": f, "episodes": len(records), "successes": len(ok),
             "fallbacks": int(sum(m.get("fallbacks", 0) for m in metrics)),
             "clearance": worst, "slack": slack,
-            "separation": min((m.get("min_separation", math.inf) for m in metrics), default=math.inf),
+            "separation": min((m.get("min_separation", math.inf) for m in metrics),
+                              default=math.inf),
             "ratio": statistics.median(r.outcome.metrics["T_tr"] / bound_of(r.spec, settings)[1]
                                        for r in ok) if ok else math.nan,
             "failed": sorted({f"{r.spec.scenario} (seed {r.spec.seed}): {r.outcome.status}"
@@ -153,7 +159,7 @@ def main() -> int:
     parser.add_argument("--fractions", type=float, nargs="*", default=FRACTIONS,
                         help="candidate Θ.limits.reference_fraction values")
     parser.add_argument("--no-margin", action="store_true", help="skip the margin study")
-    parser.add_argument("-o", "--out", type=Path, default=Path("eflux-bench-timing"),
+    parser.add_argument("-o", "--out", type=Path, default=Path("eflux-bench") / "timing",
                         help="folder of the episode cache")
     args = parser.parse_args()
     names = args.only or list(scenario.builtin_names())
@@ -176,7 +182,8 @@ def main() -> int:
         _, chosen = margin_study(registry, settings, names, args.trials, args.jobs, cache,
                                  args.fractions)
         default = bench.base_scenario(names[0]).params.limits.reference_fraction
-        print(f"largest admissible fraction: {chosen}; Θ.limits.reference_fraction default: {default:g}")
+        print(f"largest admissible fraction: {chosen}; "
+              f"Θ.limits.reference_fraction default: {default:g}")
         report.add("chosen reference_fraction", chosen if chosen is not None else math.nan)
     print()
     failed = report.print(unit="x", scale=1.0)

@@ -71,7 +71,8 @@ class TimingLaw:
         self.lead = self.step.max(axis=1, initial=0.0)                        # (S-1,)
         self.moving = self.lead > STILL
         # a moving segment may have to go from rest to rest: at least one inner node
-        self.parts = np.where(self.moving, np.maximum(np.ceil(self.lead / SUB_STEP), 2), 1).astype(int)
+        self.parts = np.where(self.moving, np.maximum(np.ceil(self.lead / SUB_STEP), 2),
+                              1).astype(int)
         self.segment = np.repeat(np.arange(len(self.lead)), self.parts)
         self.sigma = np.concatenate([[0.0], self.segment + _within(self.parts)])
         self.rate = self._passes()
