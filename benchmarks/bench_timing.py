@@ -13,10 +13,11 @@
    (trial k: seed 1 + k, actuation noise 0.02, start jitter 0.2 m, a fresh process each),
    beside L_total / (N x shortest path), how close the robots' paths come to the
    disc's. Averages over the successful trials; the target is T_tr <= 1.5 x bound.
-3. The tracking margin. EFLUX with Θ.limits.reference_fraction = f for every candidate f
-   on every built-in scenario: the largest f at which every episode succeeds, no MPC
+3. The tracking margin. EFLUX with the setting time-optimal.reference_fraction = f (the
+   fraction of v_max, a_max and ω_max the references use; --option) for every candidate
+   f on every built-in scenario: the largest f at which every episode succeeds, no MPC
    solve falls back and the executed clearance stays above δ/2 (body to obstacle, that
-   is r + δ/2 from the centre) is the one to use; it is printed beside Θ's default.
+   is r + δ/2 from the centre) is the one to use; it is printed beside the default.
 
 Episodes are cached under DIR/cache (default eflux-bench/timing/) like `eflux bench`'s,
 so a second run prints at once. The machine's load changes no figure (simulated time).
@@ -26,14 +27,18 @@ from __future__ import annotations
 
 import math
 import statistics
-from functools import lru_cache
+from functools import cache
 from pathlib import Path
 
+import attrs
 from benchlib import Report, arguments
+
 from eflux_core.inputs import scenario
-from eflux_core.kernel.registry import Registry
 from eflux_core.numerics.shortest_path import shortest_disc_path
-from eflux_runtime.bench import benchmark as bench
+from eflux_plugins.time_optimal_timing import PLUGIN_ID, TimeOptimalSettings
+from eflux_runtime.bench import episodes as bench
+from eflux_runtime.bench.runner import Cache, Runner
+from eflux_runtime.plugins import load_registry
 
 FRACTIONS = (0.8, 0.85, 0.9, 0.95, 1.0)
 TARGET = 1.5
@@ -44,7 +49,7 @@ def specs(names, trials: int) -> list[bench.EpisodeSpec]:
             for k in range(trials) for name in names]
 
 
-@lru_cache(maxsize=None)
+@cache
 def disc_length(name: str, start: tuple[float, float]) -> float:
     problem = bench.base_scenario(name)
     path = shortest_disc_path(problem.workspace, problem.obstacles, start, problem.task.goal,
@@ -59,10 +64,10 @@ def bound_of(spec: bench.EpisodeSpec, settings: bench.Settings) -> tuple[float, 
     return length, length / problem.params.limits.v_max
 
 
-def run(registry, settings, names, trials, jobs, cache, adjust=None):
-    runner = bench.Runner(registry, settings, cache, jobs, adjust=adjust,
-                          on_progress=lambda p, r: print(f"\r  {p.done}/{p.total} episodes",
-                                                         end="", flush=True))
+def run(registry, settings, names, trials, jobs, cache):
+    runner = Runner(registry, settings, cache, jobs,
+                    on_progress=lambda p, r: print(f"\r  {p.done}/{p.total} episodes",
+                                                   end="", flush=True))
     records = runner.run(specs(names, trials))
     print("\r", end="")
     return records
@@ -115,11 +120,9 @@ def margin_study(registry, settings, names, trials, jobs, cache, fractions):
     """Per candidate fraction: every episode's outcome, fallbacks, clearances."""
     rows = []
     for f in fractions:
-        def adjust(spec, problem, f=f):
-            return problem.with_params(problem.params.override("limits", reference_fraction=f))
-
         print(f"  reference_fraction {f:g}:")
-        records = run(registry, settings, names, trials, jobs, cache, adjust)
+        with_f = attrs.evolve(settings, options=(f"{PLUGIN_ID}.reference_fraction={f!r}",))
+        records = run(registry, with_f, names, trials, jobs, cache)
         metrics = [r.outcome.metrics for r in records]
         ok = [r for r in records if r.outcome.success]
         # body clearance above δ/2 of its scenario: the slack is what is left beyond that
@@ -157,21 +160,21 @@ def main() -> int:
     parser.add_argument("-j", "--jobs", type=int, default=2, help="episodes run at once")
     parser.add_argument("--only", nargs="*", help="built-in scenario names (default: all)")
     parser.add_argument("--fractions", type=float, nargs="*", default=FRACTIONS,
-                        help="candidate Θ.limits.reference_fraction values")
+                        help="candidate values of the setting time-optimal.reference_fraction")
     parser.add_argument("--no-margin", action="store_true", help="skip the margin study")
     parser.add_argument("-o", "--out", type=Path, default=Path("eflux-bench") / "timing",
                         help="folder of the episode cache")
     args = parser.parse_args()
     names = args.only or list(scenario.builtin_names())
-    registry = Registry.load(autoload=False)
-    cache = bench.Cache(args.out / "cache")
+    registry = load_registry(autoload=False)
+    cache = Cache(args.out / "cache")
     settings = bench.Settings(trials=args.trials)
     old_settings = bench.Settings(trials=args.trials, uses={"timing": "synchronized"})
     report = Report("traversal time against the single-disc bound", args.baseline)
 
     print(f"# {len(names)} scenarios x {args.trials} trial(s): `synchronized` (before)")
     old = ratios(run(registry, old_settings, names, args.trials, args.jobs, cache), old_settings)
-    print(f"# the same with the default `time-optimal` (after)")
+    print("# the same with the default `time-optimal` (after)")
     new = ratios(run(registry, settings, names, args.trials, args.jobs, cache), settings)
     print_bound_table(old, new)
     for name, row in new.items():
@@ -181,9 +184,9 @@ def main() -> int:
               f"required: all succeed, no fallbacks, body clearance > δ/2")
         _, chosen = margin_study(registry, settings, names, args.trials, args.jobs, cache,
                                  args.fractions)
-        default = bench.base_scenario(names[0]).params.limits.reference_fraction
+        default = TimeOptimalSettings().reference_fraction
         print(f"largest admissible fraction: {chosen}; "
-              f"Θ.limits.reference_fraction default: {default:g}")
+              f"the default of {PLUGIN_ID}.reference_fraction: {default:g}")
         report.add("chosen reference_fraction", chosen if chosen is not None else math.nan)
     print()
     failed = report.print(unit="x", scale=1.0)

@@ -24,20 +24,20 @@ import time
 from pathlib import Path
 
 import numpy as np
-
 from benchlib import Report, arguments
+
 from eflux_core.inputs import scenario
 from eflux_core.kernel.pipeline import Planner
-from eflux_core.kernel.registry import Registry
+from eflux_runtime.plugins import load_registry
 
 DEFAULT = ("challenge-square", "dense-field-2-square", "challenge-square-8")
 
 
 def episode(registry, problem, folder: Path, k: int) -> dict:
     """One `eflux run` in process: planning, trackers, simulation, recording."""
-    from eflux_core.kernel.session import Run
-    from eflux_cli.run_command import execute
     from eflux_cli.reporter import TerminalReporter
+    from eflux_cli.run_command import execute
+    from eflux_core.kernel.session import Run
     from eflux_recordings.foxglove import FoxgloveScene
     from eflux_recordings.writer import McapRecorder
 
@@ -63,7 +63,7 @@ def main() -> int:
     parser.add_argument("--only", nargs="*", help="scenario names (default: "
                         + ", ".join(DEFAULT) + ")")
     args = parser.parse_args()
-    registry = Registry.load(autoload=False)
+    registry = load_registry(autoload=False)
     report = Report("execution: MPC trackers and simulator", args.baseline)
     print(f"{'scenario':24s} {'robots':>6s} {'solve med':>9s} {'p95':>6s} {'T_plan':>7s} "
           f"{'sim':>6s} {'wall':>6s} {'episode':>8s} {'RT':>6s}  outcome")

@@ -28,10 +28,10 @@ def add_to(subparsers) -> None:
 
 def run(args) -> int:
     from eflux_core.kernel.codec import to_data
-    from eflux_runtime.offline.compare import compare, first_difference
     from eflux_recordings.reader import read
+    from eflux_runtime.offline.compare import compare, first_difference
 
-    a, b = read(args.first), read(args.second)
+    a, b = read(args.first, args.registry.kinds), read(args.second, args.registry.kinds)
     for path, recording in ((args.first, a), (args.second, b)):
         if not recording.complete:
             common.err(f"eflux: warning: {path} is incomplete ({recording.damage}); comparing "

@@ -7,33 +7,32 @@ is what `eflux run` does, packaged so that `eflux bench` can set it beside the b
 
 from __future__ import annotations
 
-from eflux_core import __version__
+import numpy as np
+
+from eflux_core.kernel.contracts import NavigationContext, NavigationRequest, Registration
 from eflux_core.kernel.errors import PlanningFailed
 from eflux_core.kernel.hookspec import hookimpl
-from eflux_runtime.inprocess.navigation import NavigationContext, NavigationOutcome
+from eflux_core.kernel.pipeline import Planner
+from eflux_core.model.execution import NavigationOutcome
+from eflux_core.model.plan import TimedPlan
 
 PLUGIN_ID = "eflux"
 
 
 @hookimpl
-def eflux_register_navigators(register) -> None:
-    register(PLUGIN_ID, navigate_with_eflux,
-             description="EFLUX: Algorithm 1 over the selected stages, then one tracker per robot")
+def eflux_register_navigators() -> list[Registration]:
+    return [Registration(PLUGIN_ID, navigate_with_eflux,
+                         "EFLUX: Algorithm 1 over the selected stages, then one tracker per robot")]
 
 
-def navigate_with_eflux(problem, ctx: NavigationContext) -> NavigationOutcome:
-    from eflux_core.kernel.pipeline import Planner
-
-    planner = Planner(problem, ctx.stages, ctx.bus, options=ctx.all_options,
-                      on_progress=ctx.on_progress)
+def navigate_with_eflux(request: NavigationRequest, ctx: NavigationContext) -> NavigationOutcome:
+    planner = Planner(request.problem, ctx.stages, ctx.bus, on_progress=ctx.on_progress)
     try:
         result = planner.run()
     except PlanningFailed as exc:  # no path, or a stage that gave up
         return NavigationOutcome.no_plan(PLUGIN_ID, exc.message, planner.result.metrics())
     if not result.admissible or result.timed is None:
-        from eflux_core.kernel.verdict import Verdict
-
-        verdict: Verdict | None = result.final.verdict if result.final else None
+        verdict = result.final.verdict if result.final else None
         blocking = verdict.blocking if verdict is not None else 0
         return NavigationOutcome.no_plan(
             PLUGIN_ID, f"no admissible plan in {result.attempts} attempt(s); the best candidate "
@@ -45,14 +44,9 @@ def navigate_with_eflux(problem, ctx: NavigationContext) -> NavigationOutcome:
                                           {**result.metrics(), **reference_metrics(result.timed)})
 
 
-def reference_metrics(timed) -> dict[str, float]:
+def reference_metrics(timed: TimedPlan) -> dict[str, float]:
     """T_ref, the duration of the reference trajectories, and L_lead, the length of the
     team's longest move summed over the segments (how far a synchronized team's pace
     setter goes): what `benchmarks/bench_timing.py` sets beside the single-disc bound."""
-    import numpy as np
-
     steps = np.linalg.norm(np.diff(timed.plan.array, axis=0), axis=-1)
     return {"T_ref": float(timed.duration), "L_lead": float(steps.max(axis=1, initial=0.0).sum())}
-
-
-navigate_with_eflux.version = __version__

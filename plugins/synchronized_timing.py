@@ -13,22 +13,22 @@ from __future__ import annotations
 
 import numpy as np
 
+from eflux_core.kernel.contracts import Registration, StageContext, TimingRequest
 from eflux_core.kernel.hookspec import hookimpl
-from eflux_core.model.problem import Problem
 from eflux_core.model.plan import TimedPlan, WaypointPlan
-from eflux_core.kernel.contracts import StageContext
 
 MIN_SEGMENT_TIME = 0.05  # s, so station times always increase
 
 
 @hookimpl
-def eflux_register_time_parameterizers(register) -> None:
-    register("synchronized", parameterize,
-             description="synchronized stations at the cruise pace (Θ.limits.cruise_fraction of "
-                         "v_max and ω_max), segment by segment: the baselines' pace")
+def eflux_register_time_parameterizers() -> list[Registration]:
+    return [Registration("synchronized", parameterize,
+                         "synchronized stations at the cruise pace (Θ.limits.cruise_fraction of "
+                         "v_max and ω_max), segment by segment: the baselines' pace")]
 
 
-def parameterize(problem: Problem, plan: WaypointPlan, ctx: StageContext) -> TimedPlan:
+def parameterize(request: TimingRequest, ctx: StageContext) -> TimedPlan:
+    plan = request.plan
     limits = ctx.params.limits
     times = station_times(plan.array, limits.v_max * limits.cruise_fraction,
                           limits.omega_max * limits.cruise_fraction, limits.a_max)

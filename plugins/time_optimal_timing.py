@@ -16,8 +16,8 @@ time-optimal one under, for every robot i with step L_ik on segment k:
 - its speed change at a station, from L_i,k-1 σ̇ to L_ik σ̇, spread over the same time:
   |L_ik - L_i,k-1| σ̇² <= f a_max;
 
-from rest at the first station to rest at the last; f = Θ.limits.reference_fraction (the
-tracking margin). One forward pass (accelerate as hard as allowed) and one backward pass
+from rest at the first station to rest at the last; f = the setting `reference_fraction`
+(the tracking margin). One forward pass (accelerate as hard as allowed) and one backward pass
 (brake as late as allowed) over the whole plan, on sub-steps of at most SUB_STEP metres
 of the longest move, give the optimal σ̇ at every node, σ̈ constant on each sub-step.
 The trajectory records σ(t) every PROGRESS_STEP seconds and at every station time
@@ -27,11 +27,12 @@ The trajectory records σ(t) every PROGRESS_STEP seconds and at every station ti
 from __future__ import annotations
 
 import numpy as np
+from attrs import frozen
 
-from eflux_core.kernel.contracts import StageContext
+from eflux_core.kernel.contracts import Registration, StageContext, TimingRequest
 from eflux_core.kernel.hookspec import hookimpl
+from eflux_core.model.params import param
 from eflux_core.model.plan import TimedPlan, WaypointPlan
-from eflux_core.model.problem import Problem
 from eflux_plugins.synchronized_timing import turn_angles
 
 PLUGIN_ID = "time-optimal"
@@ -41,16 +42,33 @@ WAIT = 0.05           # s: a segment in which no robot moves is a wait, at rest
 STILL = 1e-9          # m: steps shorter than this are no motion
 
 
+@frozen
+class TimeOptimalSettings:
+    """The time-optimal timing."""
+
+    reference_fraction: float = param(
+        1.0, "fraction of v_max, a_max and ω_max the reference trajectories use (the tracking "
+        "margin: what trackers keep to correct errors); the largest at which the MPC ran every "
+        "built-in scenario under the benchmark's noise without contact or fallback, body "
+        "clearance above δ/2 (benchmarks/bench_timing.py)", exclusive_minimum=0, maximum=1)
+
+
 @hookimpl
-def eflux_register_time_parameterizers(register) -> None:
-    register(PLUGIN_ID, parameterize,
-             description="time-optimal synchronized stations within every robot's v_max, a_max "
-                         "and turn rate (forward-backward pass over the whole plan)")
+def eflux_register_time_parameterizers() -> list[Registration]:
+    return [Registration(PLUGIN_ID, parameterize,
+                         "time-optimal synchronized stations within every robot's v_max, a_max "
+                         "and turn rate (forward-backward pass over the whole plan)")]
 
 
-def parameterize(problem: Problem, plan: WaypointPlan, ctx: StageContext) -> TimedPlan:
+@hookimpl
+def eflux_plugin_settings() -> dict[str, type]:
+    return {PLUGIN_ID: TimeOptimalSettings}
+
+
+def parameterize(request: TimingRequest, ctx: StageContext) -> TimedPlan:
+    plan = request.plan
     limits = ctx.params.limits
-    f = limits.reference_fraction
+    f = (ctx.settings or TimeOptimalSettings()).reference_fraction
     law = TimingLaw(plan.array, v=f * limits.v_max, omega=f * limits.omega_max,
                     a=f * limits.a_max)
     times = law.station_times()

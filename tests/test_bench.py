@@ -8,13 +8,13 @@ import json
 import signal
 import subprocess
 import sys
-import time
 
 import numpy as np
 import pytest
-
-from eflux_runtime.bench import benchmark as b
 from conftest import run_eflux
+from waiting import wait_until
+
+from eflux_runtime.bench import episodes as b
 
 pytestmark = pytest.mark.slow
 
@@ -53,9 +53,9 @@ def test_quick_main_comparison_fills_every_cell_and_writes_every_file(tmp_path):
 
 
 def test_every_installed_navigator_gets_its_row(tmp_path):
-    from eflux_core.kernel.registry import Registry
+    from eflux_runtime.plugins import load_registry
 
-    methods = Registry.load().ids("navigation")
+    methods = load_registry().ids("navigation")
     out = tmp_path / "bench"
     result = bench(out, "--suite", "main", "--quick", "--methods", ",".join(methods),
                    "--scenarios", "corridor-1.2", "--formations", "triangle")
@@ -85,9 +85,7 @@ def test_an_interrupted_run_says_how_to_resume_and_continues_from_its_cache(tmp_
             "--scenarios", "corridor-1.2", "--formations", "triangle", "--trials", "6", "-j", "1"]
     process = subprocess.Popen([sys.executable, "-m", "eflux_cli.main", *args], cwd=tmp_path,
                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    deadline = time.monotonic() + 120
-    while time.monotonic() < deadline and len(list((out / "cache").glob("*.json"))) < 1:
-        time.sleep(0.1)
+    wait_until(lambda: list((out / "cache").glob("*.json")), 120, what="a first cached episode")
     process.send_signal(signal.SIGINT)
     _, err = process.communicate(timeout=60)
     done = len(list((out / "cache").glob("*.json")))
@@ -156,7 +154,7 @@ def test_bad_input_is_one_paragraph_and_exit_2(tmp_path, args, words):
     assert not (tmp_path / "bench" / "cache").exists() or not list((tmp_path / "bench" / "cache").iterdir())
 
 
-def test_team_sizes_on_the_square_footprint_and_a_jittered_start_that_fits():
+def test_team_sizes_on_the_square_footprint_and_a_jittered_start_that_fits(registry):
     for n in b.ROBOT_COUNTS:
         formation = b.square_footprint(n, 1.5, 0.5)
         assert formation.count == n
@@ -167,4 +165,7 @@ def test_team_sizes_on_the_square_footprint_and_a_jittered_start_that_fits():
     assert problem == b.episode_problem(spec, settings)
     assert b.start_is_clear(problem)
     assert problem.task.start != b.base_scenario("dense-field-3-square").task.start
-    assert problem.params.path.seed == problem.params.sim.seed == 7
+    assert problem.params.sim.seed == 7
+    stages = b.episode_stages(registry, spec, settings, problem)
+    ompl = stages.settings["ompl"]
+    assert (ompl.seed, ompl.time_budget, ompl.simplify_time) == (7, b.PATH_TIME_CAP, b.SIMPLIFY_CAP)

@@ -13,7 +13,7 @@ from eflux_core.kernel.contracts import STAGES
 def _commands() -> list[str]:
     """Every command and sub-command of the real parser, so new ones are covered."""
     from eflux_cli.main import build_parser
-    from eflux_core.kernel.registry import Registry
+    from eflux_runtime.plugins import load_registry
 
     out = []
 
@@ -23,7 +23,7 @@ def _commands() -> list[str]:
                 out.append(f"{prefix} {name}".strip())
                 walk(sub, f"{prefix} {name}")
 
-    walk(build_parser(Registry.load(autoload=False)), "")
+    walk(build_parser(load_registry(autoload=False)), "")
     return out
 
 
@@ -109,6 +109,7 @@ def test_unknown_plugin_id_is_exit_2_listing_the_known(eflux, corridor_file):
 
 def test_an_impossible_task_fails_with_exit_1_and_is_recorded(eflux, write_scenario, tmp_path):
     from conftest import CORRIDOR
+
     from eflux_recordings.reader import read
 
     dam = '[[obstacles]]\nid = "dam"\nrectangle = { center = [14.0, 4.0], size = [0.6, 8.0] }\n'

@@ -10,15 +10,15 @@ import numpy as np
 import pytest
 
 from eflux_core.inputs import scenario
+from eflux_core.kernel.contracts import AnalysisRequest, RefineRequest, ValidationRequest
 from eflux_core.kernel.events import EventBus
-from eflux_core.model.path import CentroidPath
 from eflux_core.kernel.pipeline import Planner, repair_mode
-from eflux_core.kernel.registry import Registry
-from eflux_core.kernel.contracts import RefineRequest
+from eflux_core.model.path import CentroidPath
 from eflux_recordings.reader import read
 from eflux_recordings.writer import McapRecorder
+from eflux_runtime.plugins import load_registry
 
-REGISTRY = Registry.load(autoload=False)
+REGISTRY = load_registry(autoload=False)
 
 
 def plan_recorded(name: str, path, **overrides):
@@ -28,7 +28,7 @@ def plan_recorded(name: str, path, **overrides):
     for section, values in overrides.items():
         problem = problem.with_params(problem.params.override(section, **values))
     recorder = McapRecorder(path, {"scenario": name})
-    registry = Registry.load(autoload=False, extra=[recorder])
+    registry = load_registry(autoload=False, extra=[recorder])
     bus = EventBus(registry.notify)
     result = Planner(problem, registry.select({}), bus).run()
     recorder.close()
@@ -37,7 +37,7 @@ def plan_recorded(name: str, path, **overrides):
 
 @pytest.mark.parametrize("name", scenario.builtin_names())
 def test_every_benchmark_scenario_plans_admissibly(name, tmp_path):
-    problem, result, recording = plan_recorded(name, tmp_path / "run.mcap")
+    problem, _, recording = plan_recorded(name, tmp_path / "run.mcap")
     final = recording.last("plan").payload
     assert final.admissible, final.verdict.summary()
     assert recording.last("trajectory") is not None
@@ -47,7 +47,7 @@ def test_every_benchmark_scenario_plans_admissibly(name, tmp_path):
     x = final.plan.array
     assert np.allclose(x[0], problem.start_positions(), atol=1e-6)
     assert np.linalg.norm(x[-1].mean(axis=0) - problem.task.goal) < 1e-6
-    assert result.total_time < 30  # a sanity bound; the speed target lives in benchmarks/
+    # how fast it plans is benchmarks/bench_planning.py's to measure, not a test's
 
 
 def _stations_where(plan, predicate):
@@ -156,7 +156,7 @@ def test_the_refiner_repairs_small_violations_within_its_trust_region(tmp_path):
     result = planner.run()
     assert not result.admissible
     candidate, verdict = result.final.plan, result.final.verdict
-    validator = planner.call("validation", problem, path)
+    validator = planner.call("validation", ValidationRequest(problem, path))
     refined = planner.call("refine", RefineRequest(problem, candidate, verdict, validator))
     after = validator.validate(refined.plan)
     assert refined.status == "solved" and after.admissible and after.score < verdict.score
@@ -185,14 +185,14 @@ def test_repair_mode_is_local_for_nearly_feasible_candidates():
 
 def test_the_synchronized_parameterization_cruises_within_the_limits(tmp_path):
     """The old `synchronized` plugin (the default is `time-optimal`, tests/test_timing.py)."""
-    from eflux_core.kernel.contracts import StageContext
+    from eflux_core.kernel.contracts import StageContext, TimingRequest
     from eflux_plugins import synchronized_timing
 
     problem, result, _ = plan_recorded("challenge-square", tmp_path / "r.mcap")
     limits = problem.params.limits
     ctx = StageContext(problem=problem, stage="timing", plugin_id="synchronized",
                        plugin_version="", bus=EventBus(REGISTRY.notify))
-    timed = synchronized_timing.parameterize(problem, result.final.plan, ctx)
+    timed = synchronized_timing.parameterize(TimingRequest(problem, result.final.plan), ctx)
     times = timed.plan.times
     x = timed.plan.array
     dt = np.diff(times)
@@ -217,8 +217,10 @@ class _SequentialStrategist:
     from eflux_core.kernel.hookspec import hookimpl
 
     @hookimpl
-    def eflux_register_adaptation_strategies(self, register):
-        register("pairs-in-turn", self.adapt)
+    def eflux_register_adaptation_strategies(self):
+        from eflux_core.kernel.contracts import Registration
+
+        return [Registration("pairs-in-turn", self.adapt)]
 
     @staticmethod
     def adapt(request, ctx):
@@ -241,7 +243,7 @@ class _SequentialStrategist:
 
 def test_a_sequential_split_from_another_strategist_is_planned():
     problem = scenario.load("corridor-1.2-square")
-    registry = Registry.load(autoload=False, extra=[_SequentialStrategist()])
+    registry = load_registry(autoload=False, extra=[_SequentialStrategist()])
     bus = EventBus(lambda e: None)
     result = Planner(problem, registry.select({"strategy": "pairs-in-turn"}), bus).run()
     assert result.admissible
@@ -261,13 +263,13 @@ def test_regions_whose_holds_would_overlap_for_a_long_team_adapt_once():
     """Twelve robots on the challenge map: in single file the team is longer than the gap
     between the 1.2 m and 0.7 m corridors, so it would hold both shapes at once; Stage II
     merges the two adaptations instead of failing its own consistency check."""
-    from eflux_runtime.bench.benchmark import with_team_size
     from eflux_core.kernel.contracts import PathQuery, SceneRequest, StrategyRequest
+    from eflux_runtime.bench.episodes import with_team_size
 
     problem = with_team_size(scenario.load("challenge-square"), 12, 1.5)
-    planner = Planner(problem, Registry.load(autoload=False).select({}), EventBus(lambda e: None))
+    planner = Planner(problem, load_registry(autoload=False).select({}), EventBus(lambda e: None))
     path = planner.call("path", PathQuery.for_centroid(problem))
-    records = planner.call("analysis", problem, path)
+    records = planner.call("analysis", AnalysisRequest(problem, path))
     scene = planner.call("scene", SceneRequest(problem, path, records))
     strategy = planner.call("strategy", StrategyRequest(problem, path, records, scene))
     assert [a.regions for a in strategy.adaptations] == [("NR1",), ("NR2", "NR3")]

@@ -2,23 +2,24 @@
 
 from __future__ import annotations
 
+import json
 import os
 import subprocess
 import sys
 
 import pytest
+from conftest import CORRIDOR, REPO
 
 from eflux_core.inputs import scenario
+from eflux_core.kernel.contracts import DEFAULT_IDS, STAGES, Registration
 from eflux_core.kernel.errors import PluginError
 from eflux_core.kernel.hookspec import hookimpl
-from eflux_core.kernel.registry import AUTOLOAD_ENV, Registry
-from eflux_core.kernel.contracts import DEFAULT_IDS, STAGES
-
-from conftest import REPO, CORRIDOR
+from eflux_core.kernel.registry import AUTOLOAD_ENV
+from eflux_runtime.plugins import load_registry
 
 
 def test_every_stage_has_its_default_registered():
-    registry = Registry.load(autoload=False)
+    registry = load_registry(autoload=False)
     selected = registry.select({})
     for stage in STAGES:
         assert selected[stage] is not None, stage
@@ -26,7 +27,7 @@ def test_every_stage_has_its_default_registered():
 
 
 def test_unknown_id_lists_the_known_ones():
-    registry = Registry.load(autoload=False)
+    registry = load_registry(autoload=False)
     with pytest.raises(PluginError) as info:
         registry.select({"path": "omlp"})
     assert "unknown path implementation 'omlp'" in info.value.message
@@ -36,7 +37,7 @@ def test_unknown_id_lists_the_known_ones():
 
 def test_unknown_stage_is_an_error():
     with pytest.raises(PluginError) as info:
-        Registry.load(autoload=False).select({"scenes": "geometric"})
+        load_registry(autoload=False).select({"scenes": "geometric"})
     assert "unknown stage 'scenes'" in info.value.message and "Did you mean 'scene'" in info.value.message
 
 
@@ -44,34 +45,66 @@ class _Twin:
     """A runtime plugin that registers an id the built-ins already use."""
 
     @hookimpl
-    def eflux_register_path_planners(self, register):
-        register("ompl", lambda query, ctx: None)
+    def eflux_register_path_planners(self):
+        return [Registration("ompl", lambda query, ctx: None)]
 
 
 def test_a_second_registration_of_an_id_names_both_plugins():
     with pytest.raises(PluginError) as info:
-        Registry.load(autoload=False, extra=[_Twin()])
+        load_registry(autoload=False, extra=[_Twin()])
     assert "'ompl_path'" in info.value.message and "both register the path implementation 'ompl'" in info.value.message
 
 
 class _Alternative:
     @hookimpl
-    def eflux_register_scene_interpreters(self, register):
-        register("alt", lambda request, ctx: None, description="another interpreter")
+    def eflux_register_scene_interpreters(self):
+        return [Registration("alt", lambda request, ctx: None, "another interpreter")]
 
 
 def test_selection_does_not_depend_on_registration_order():
-    registry = Registry.load(autoload=False, extra=[_Alternative()])
+    registry = load_registry(autoload=False, extra=[_Alternative()])
     assert registry.select({})["scene"].id == "geometric"
     chosen = registry.select({"scene": "alt"})["scene"]
     assert (chosen.plugin, chosen.description) == ("_Alternative", "another interpreter")
 
 
+class _Auditor:
+    """A pluggy wrapper around a registration hook: it sees every plugin's list."""
+
+    def __init__(self) -> None:
+        self.seen: list[str] = []
+
+    @hookimpl(wrapper=True)
+    def eflux_register_scene_interpreters(self):
+        lists = yield
+        self.seen = sorted(r.id for registrations in lists for r in registrations)
+        return lists
+
+
+def test_registration_goes_through_pluggys_hook_caller_so_wrappers_see_it():
+    auditor = _Auditor()
+    registry = load_registry(autoload=False, extra=[auditor])
+    assert auditor.seen == sorted(registry.implementations["scene"]) == [
+        "anthropic", "geometric", "none", "recorded"]
+    assert registry.implementations["scene"]["geometric"].plugin == "geometric_scene"
+
+
+def test_a_registration_hook_must_return_a_list():
+    class Forgetful:
+        @hookimpl
+        def eflux_register_refiners(self):
+            Registration("mine", lambda request, ctx: None)  # no return
+
+    with pytest.raises(PluginError, match="must return its registrations as a list"):
+        load_registry(autoload=False, extra=[Forgetful()])
+
+
 def test_choices_merge_command_line_over_scenario_over_project(tmp_path):
-    from eflux_core.kernel.session import merge_choices, project_choices
+    from eflux_core.inputs.project import find_project
+    from eflux_runtime.selection import merge_choices
 
     (tmp_path / "eflux.toml").write_text('[plugins]\nscene = "alt"\nstrategy = "alt"\n')
-    project = project_choices(tmp_path)
+    project = find_project(tmp_path).choices
     problem = scenario.loads(CORRIDOR + '[plugins]\nstrategy = "from-scenario"\nwaypoints = "w"\n')
     merged = merge_choices(problem, {"waypoints": "cli"}, project)
     assert merged == {"scene": "alt", "strategy": "from-scenario", "waypoints": "cli"}
@@ -94,13 +127,14 @@ def with_example(site) -> dict:
 def test_an_installed_plugin_is_listed_with_its_version(eflux, installed_example):
     result = eflux("plugins", env=with_example(installed_example))
     assert result.returncode == 0, result.stderr
-    assert "straight" in result.stdout and "0.2.0" in result.stdout
+    assert "straight" in result.stdout and "0.3.0" in result.stdout
     assert "entry point of eflux-straight" in result.stdout
     assert "register_path_planners" in result.stdout
+    assert "[plugins.straight]" in result.stdout and "samples = 20 (≥ 2)" in result.stdout
 
 
 def test_an_installed_plugin_is_selected_by_the_scenario(eflux, installed_example, write_scenario, tmp_path):
-    path = write_scenario(CORRIDOR.replace("[task]", "[plugins]\npath = \"straight\"\n\n[task]"))
+    path = write_scenario(CORRIDOR + '[plugins]\npath = "straight"\n[plugins.straight]\nsamples = 7\n')
     run = tmp_path / "run.mcap"
     result = eflux("plan", path, "-o", run, env=with_example(installed_example))
     assert result.returncode == 0, result.stderr
@@ -109,7 +143,22 @@ def test_an_installed_plugin_is_selected_by_the_scenario(eflux, installed_exampl
     recording = read(run)
     assert recording.last("path").plugin == "straight"
     assert recording.last("path").payload.planner == "straight"
+    assert len(recording.last("path").payload.points) == 7  # its own setting reached it
+    # its own event, decoded where the plugin is installed, with a generated schema
+    listed = eflux("inspect", run, "--kind", "straight_check", "--json",
+                   env=with_example(installed_example))
+    (check,) = json.loads(listed.stdout)
+    assert check["plugin"] == "straight" and check["payload"]["required"] == pytest.approx(0.25)
+    from mcap.reader import make_reader
+
+    with open(run, "rb") as handle:
+        schemas = {s.name: s for s in make_reader(handle).get_summary().schemas.values()}
+    assert "eflux.straight_check.v1" in schemas
+    assert recording.last("run_started").payload.settings["straight"] == {"samples": 7, "margin": 0.0}
     assert recording.last("plan").payload.admissible
+    bad = eflux("plan", path, "--no-record", "--option", "straight.margin=-1",
+                env=with_example(installed_example))
+    assert bad.returncode == 2 and "straight.margin: must be at least 0" in bad.stderr
 
 
 def test_autoload_can_be_switched_off(eflux, installed_example, corridor_file):

@@ -9,7 +9,6 @@ import pytest
 from eflux_core.inputs import scenario
 from eflux_core.kernel.events import EventBus
 from eflux_core.kernel.pipeline import Planner
-from eflux_core.kernel.registry import Registry
 from eflux_core.numerics.replanning import (
     Trigger,
     rendezvous,
@@ -17,8 +16,9 @@ from eflux_core.numerics.replanning import (
     resized_team,
     take_snapshot,
 )
+from eflux_runtime.plugins import load_registry
 
-REGISTRY = Registry.load(autoload=False)
+REGISTRY = load_registry(autoload=False)
 
 
 @pytest.fixture(scope="module")

@@ -8,12 +8,11 @@ import json
 import pytest
 
 import eflux_schemas
+from eflux_core.inputs import scenario
 from eflux_core.kernel.events import EventBus, event_kinds, event_to_data
 from eflux_core.kernel.pipeline import Planner
-from eflux_core.kernel.registry import Registry
+from eflux_runtime.plugins import load_registry
 from eflux_runtime.tools.schemagen import stale_files
-from eflux_core.kernel.contracts import STAGES
-from eflux_core.inputs import scenario
 
 
 def test_generated_schemas_are_current():
@@ -21,19 +20,19 @@ def test_generated_schemas_are_current():
     assert not stale, f"regenerate with `python -m eflux_runtime.tools.schemagen --write`: {stale}"
 
 
-def test_every_event_kind_has_a_versioned_schema_file():
-    for kind in event_kinds().values():
+def test_every_event_kind_has_a_versioned_schema_file(registry):
+    assert registry.event_kinds and set(registry.event_kinds) <= set(event_kinds())
+    for kind in registry.event_kinds.values():  # the built-ins' (other tests add their own)
         schema = eflux_schemas.load(kind.schema_file)
         assert schema["$id"].endswith(kind.schema_file)
         assert schema["properties"]["kind"]["const"] == kind.name
         assert f"v{kind.version}" in schema["title"]
 
 
-def test_the_scenario_schema_knows_the_stages_and_formations():
+def test_the_scenario_schema_knows_the_formations():
     from eflux_core.model.formations import template_names
 
     schema = eflux_schemas.load("scenario.schema.json")
-    assert schema["properties"]["plugins"]["propertyNames"]["enum"] == list(STAGES)
     assert schema["properties"]["team"]["properties"]["formation"]["enum"] == template_names()
 
 
@@ -49,7 +48,7 @@ def test_every_builtin_scenario_validates_against_the_scenario_schema():
 @pytest.fixture(scope="module")
 def events():
     problem = scenario.load("large-obstacle-triangle")
-    registry = Registry.load(autoload=False)
+    registry = load_registry(autoload=False)
     bus = EventBus(lambda event: None)
     Planner(problem, registry.select({}), bus).run()
     return bus.events
@@ -78,3 +77,13 @@ def test_events_chain_b_to_c_to_a_to_plan(events):
     first = by_kind["candidate"][0]
     assert strategy.seq in first.derived_from
     assert by_kind["verdict"][0].derived_from == (first.seq,)
+
+
+def test_the_parameter_docs_are_current():
+    from conftest import REPO
+
+    from eflux_runtime.tools.paramdoc import render
+
+    written = (REPO / "docs" / "parameters.md").read_text(encoding="utf-8")
+    assert written == render(), ("regenerate with `python -m eflux_runtime.tools.paramdoc > "
+                                 "docs/parameters.md`")

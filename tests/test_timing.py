@@ -16,17 +16,17 @@ import numpy as np
 import pytest
 
 from eflux_core.inputs import scenario
-from eflux_core.kernel.contracts import StageContext
+from eflux_core.kernel.contracts import StageContext, TimingRequest
 from eflux_core.kernel.events import EventBus
 from eflux_core.kernel.pipeline import Planner
-from eflux_core.kernel.registry import Registry
 from eflux_core.model.problem import Obstacle, Workspace
 from eflux_core.numerics.reference import robot_references
 from eflux_core.numerics.shortest_path import shortest_disc_path, traversal_bound
 from eflux_plugins import synchronized_timing, time_optimal_timing
-from eflux_plugins.time_optimal_timing import TimingLaw
+from eflux_plugins.time_optimal_timing import TimeOptimalSettings, TimingLaw
+from eflux_runtime.plugins import load_registry
 
-REGISTRY = Registry.load(autoload=False)
+REGISTRY = load_registry(autoload=False)
 ROOM = Workspace.from_size(10.0, 10.0)
 
 
@@ -175,7 +175,7 @@ def challenge():
     assert result.admissible
     ctx = StageContext(problem=problem, stage="timing", plugin_id="synchronized",
                        plugin_version="", bus=EventBus(REGISTRY.notify))
-    old = synchronized_timing.parameterize(problem, result.final.plan, ctx)
+    old = synchronized_timing.parameterize(TimingRequest(problem, result.final.plan), ctx)
     return problem, result.timed, old
 
 
@@ -190,7 +190,7 @@ def _sampled(timed):
 def test_every_limit_holds_at_every_sample_from_rest_to_rest(challenge):
     problem, timed, _ = challenge
     limits = problem.params.limits
-    f = limits.reference_fraction
+    f = TimeOptimalSettings().reference_fraction
     times, xy = _sampled(timed)
     dt = np.diff(times)
     move = np.diff(xy, axis=0)
@@ -212,7 +212,7 @@ def test_every_limit_holds_at_every_sample_from_rest_to_rest(challenge):
 def test_turns_and_step_changes_at_stations_keep_the_limits(challenge):
     problem, timed, _ = challenge
     limits = problem.params.limits
-    f = limits.reference_fraction
+    f = TimeOptimalSettings().reference_fraction
     x = timed.plan.array
     step = np.linalg.norm(np.diff(x, axis=0), axis=-1)                  # (S-1, N)
     lead = step.max(axis=1)

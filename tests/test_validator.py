@@ -7,17 +7,19 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, assume, given, settings, strategies as st
+from conftest import scenario_text
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 from shapely.geometry import LineString, Point, Polygon
 
 from eflux_core.inputs import scenario
+from eflux_core.kernel.contracts import PathQuery, ValidationRequest
 from eflux_core.kernel.events import EventBus
 from eflux_core.kernel.pipeline import Planner
 from eflux_core.model.plan import WaypointPlan
-from eflux_core.kernel.registry import Registry
-from eflux_core.kernel.contracts import PathQuery
+from eflux_runtime.plugins import load_registry
 
-REGISTRY = Registry.load(autoload=False)
+REGISTRY = load_registry(autoload=False)
 
 
 @pytest.fixture(scope="module")
@@ -27,7 +29,7 @@ def planned():
     planner = Planner(problem, REGISTRY.select({}), EventBus(lambda e: None))
     result = planner.run()
     assert result.admissible
-    validator = planner.call("validation", problem, result.path)
+    validator = planner.call("validation", ValidationRequest(problem, result.path))
     return problem, result, validator
 
 
@@ -132,27 +134,10 @@ def _team_plan(problem, xs, groups=None) -> WaypointPlan:
 
 @pytest.fixture(scope="module")
 def open_room():
-    text = """
-name = "open"
-[workspace]
-size = [20.0, 10.0]
-[team]
-robot_radius = 0.15
-safety_margin = 0.1
-[[team.robots]]
-id = "a"
-offset = [0.0, 0.5]
-[[team.robots]]
-id = "b"
-offset = [0.0, -0.5]
-[task]
-start = [2.0, 5.0]
-goal = [18.0, 5.0]
-"""
-    problem = scenario.loads(text)
+    problem = scenario.loads(scenario_text("pair-in-the-open"))
     planner = Planner(problem, REGISTRY.select({}), EventBus(lambda e: None))
     path = planner.call("path", PathQuery.for_centroid(problem))
-    return problem, planner.call("validation", problem, path)
+    return problem, planner.call("validation", ValidationRequest(problem, path))
 
 
 def straight_stations(problem, count=17):
@@ -214,29 +199,9 @@ def test_the_first_and_last_stations_must_be_the_start_and_the_nominal_goal(open
 
 
 def test_a_subgroup_disconnected_under_its_topology_is_blocking():
-    problem = scenario.loads("""
-name = "chain"
-[workspace]
-size = [20.0, 10.0]
-[team]
-robot_radius = 0.15
-safety_margin = 0.1
-edges = [["a", "b"], ["b", "c"]]
-[[team.robots]]
-id = "a"
-offset = [0.0, 1.0]
-[[team.robots]]
-id = "b"
-offset = [0.0, 0.0]
-[[team.robots]]
-id = "c"
-offset = [0.0, -1.0]
-[task]
-start = [2.0, 5.0]
-goal = [18.0, 5.0]
-""")
+    problem = scenario.loads(scenario_text("chain"))
     planner = Planner(problem, REGISTRY.select({}), EventBus(lambda e: None))
-    validator = planner.call("validation", problem, planner.call("path", PathQuery.for_centroid(problem)))
+    validator = planner.call("validation", ValidationRequest(problem, planner.call("path", PathQuery.for_centroid(problem))))
     x = np.linspace(2.0, 18.0, 9)
     xs = np.stack([np.column_stack([x, np.full(9, y)]) for y in (6.0, 5.0, 4.0)], axis=1)
     groups = [[["a", "b", "c"]]] * 2 + [[["a", "c"], ["b"]]] * 5 + [[["a", "b", "c"]]] * 2
@@ -306,15 +271,15 @@ def test_robots_exactly_two_r_plus_delta_apart_are_not_rejected_by_rounding():
     along γ some pairs are 0.4999999999999964 m apart in floating point. The scenario
     loader accepts that formation, so the validator must too; a micrometre closer is not
     rounding."""
-    from eflux_runtime.bench.benchmark import with_team_size
+    from eflux_runtime.bench.episodes import with_team_size
 
     problem = with_team_size(scenario.load("challenge-square"), 12, 1.5)
     turned = problem.team.formation.placed(problem.task.goal, 0.3)
     d = np.linalg.norm(turned[:, None] - turned[None], axis=-1)[np.triu_indices(12, 1)]
     assert d.min() < problem.team.separation  # the rounding case this test is about
-    planner = Planner(problem, Registry.load(autoload=False).select({}), EventBus(lambda e: None))
+    planner = Planner(problem, load_registry(autoload=False).select({}), EventBus(lambda e: None))
     path = planner.call("path", PathQuery.for_centroid(problem))
-    validator = planner.call("validation", problem, path)
+    validator = planner.call("validation", ValidationRequest(problem, path))
     ids = problem.team.robot_ids
     assert validator.check_snapshot(dict(zip(ids, turned.tolist())))["ok"]
     pair = np.unravel_index(np.argmin(np.linalg.norm(turned[:, None] - turned[None], axis=-1)

@@ -19,30 +19,39 @@ from __future__ import annotations
 
 import logging
 import time
-from typing import Any, Callable, Mapping
+from collections.abc import Callable, Mapping
+from typing import TYPE_CHECKING, Any
 
+import attrs
 from attrs import define, field
 
-from eflux_core.kernel.errors import PlanningFailed, StageMissing
-from eflux_core.kernel.events import Event, EventBus
-from eflux_core.model.problem import Problem
-from eflux_core.model.path import CentroidPath
-from eflux_core.model.plan import TimedPlan, WaypointPlan
-from eflux_core.model.regions import EnvironmentRecords
-from eflux_core.kernel.registry import Implementation
-from eflux_core.kernel.records import FinalPlan, RefinedPlan, StageFailure
-from eflux_core.model.scene import SceneContext
 from eflux_core.kernel.contracts import (
+    AnalysisRequest,
     PathQuery,
+    Preflighted,
     RefineRequest,
     SceneRequest,
+    Selection,
     StageContext,
     StrategyRequest,
+    TimingRequest,
+    ValidationRequest,
     Validator,
     WaypointRequest,
 )
-from eflux_core.model.strategy import AdaptationStrategy
+from eflux_core.kernel.errors import PlanningFailed, StageMissing
+from eflux_core.kernel.events import Event, EventBus
+from eflux_core.kernel.records import FinalPlan, RefinedPlan, StageFailure
+from eflux_core.kernel.registry import Implementation
 from eflux_core.kernel.verdict import Feedback, RepairMode, Verdict
+
+if TYPE_CHECKING:
+    from eflux_core.model.path import CentroidPath
+    from eflux_core.model.plan import TimedPlan, WaypointPlan
+    from eflux_core.model.problem import Problem
+    from eflux_core.model.regions import EnvironmentRecords
+    from eflux_core.model.scene import SceneContext
+    from eflux_core.model.strategy import AdaptationStrategy
 
 log = logging.getLogger("eflux.pipeline")
 
@@ -112,14 +121,12 @@ def repair_mode(best: Verdict | None, max_local_violations: int) -> RepairMode:
 class Planner:
     """Runs Algorithm 1 once for a problem over the selected implementations."""
 
-    def __init__(self, problem: Problem, stages: Mapping[str, Implementation | None],
-                 bus: EventBus, *, options: Mapping[str, Mapping[str, Any]] | None = None,
+    def __init__(self, problem: Problem, stages: Selection, bus: EventBus, *,
                  on_progress: Callable[[str, str], None] | None = None,
-                 path: CentroidPath | None = None, given: "Given | None" = None) -> None:
+                 path: CentroidPath | None = None, given: Given | None = None) -> None:
         self.problem = problem
         self.stages = stages
         self.bus = bus
-        self.options = options or {}
         self.on_progress = on_progress
         self.given_path = path
         self.given = given or Given()
@@ -130,8 +137,7 @@ class Planner:
     def context(self, stage: str, parents: tuple[int, ...] = ()) -> StageContext:
         self.require(stage)
         return StageContext.for_stage(self.problem, self.stages, self.bus, stage,
-                                      options=self.options, on_progress=self.on_progress,
-                                      parents=parents)
+                                      on_progress=self.on_progress, parents=parents)
 
     def require(self, stage: str) -> Implementation:
         impl = self.stages.get(stage)
@@ -147,12 +153,14 @@ class Planner:
         self.bus.emit("stage_failed", StageFailure(stage=stage, reason=reason, message=message),
                       stage=stage)
 
-    def call(self, stage: str, *args: Any, parents: tuple[int, ...] = ()) -> Any:
+    def call(self, stage: str, request: Any, parents: tuple[int, ...] = ()) -> Any:
+        """The selected implementation of `stage` on `request`, timed; a failure is
+        emitted as `stage_failed` naming the stage."""
         impl = self.require(stage)
         ctx = self.context(stage, parents)
         start = time.perf_counter()
         try:
-            return impl.function(*args, ctx)
+            return impl.function(request, ctx)
         except PlanningFailed as exc:
             self.fail(stage, type(exc).__name__, exc.message)
             exc.stage = stage  # the run's outcome names the stage that gave up
@@ -177,12 +185,8 @@ class Planner:
 
     def preflight(self) -> None:
         """Let every selected implementation reject the run before any work is done (a
-        missing API key, say): an implementation may carry a `preflight(problem, options)`
-        attribute that raises an EfluxError."""
-        for stage, impl in self.stages.items():
-            check = getattr(impl.function, "preflight", None) if impl is not None else None
-            if check is not None:
-                check(self.problem, self.options.get(impl.id, {}))
+        missing API key, say): see `preflight`."""
+        preflight(self.problem, self.stages)
 
     def run(self) -> PlanningResult:
         self.preflight()
@@ -201,53 +205,63 @@ class Planner:
         problem, result = self.problem, self.result
 
         # line 1: (γ, B) ← EnvironmentAnalysis(I, Θ)
+        path: CentroidPath
         if self.given.get("path") is not None:
-            result.path, path_event = self._reuse("path")
-            self._replan_reused_path(result.path)
+            path, path_event = self._reuse("path")
+            self._replan_reused_path(path)
         elif self.given_path is None:
             self.progress("path", "planning the centroid path γ")
-            result.path = self.call("path", PathQuery.for_centroid(problem))
-            path_event = self.emit("path", "path", result.path)
+            path = self.call("path", PathQuery.for_centroid(problem))
+            path_event = self.emit("path", "path", path)
         else:
-            result.path = self.given_path
-            path_event = self.bus.emit("path", result.path, stage="path", plugin="given")
+            path = self.given_path
+            path_event = self.bus.emit("path", path, stage="path", plugin="given")
+        result.path = path
+        records: EnvironmentRecords
         if self.given.get("regions") is not None:
-            result.records, records_event = self._reuse("regions")
+            records, records_event = self._reuse("regions")
         else:
             self.progress("analysis", "measuring corridor widths and formation margins")
-            result.records = self.call("analysis", problem, result.path,
-                                       parents=(path_event.seq,))
-            records_event = self.emit("analysis", "regions", result.records, (path_event.seq,))
+            records = self.call("analysis", AnalysisRequest(problem, path),
+                                parents=(path_event.seq,))
+            records_event = self.emit("analysis", "regions", records, (path_event.seq,))
+        result.records = records
 
         # line 2: M ← Validator(I, Θ)
-        validator: Validator = self.call("validation", problem, result.path,
+        validator: Validator = self.call("validation", ValidationRequest(problem, path),
                                          parents=(path_event.seq,))
 
         # lines 3-4: C ← SceneAnalysis(B, γ, O); A ← AdaptationStrategy(C, γ, F, Θ)
+        scene: SceneContext
         if self.given.get("scene") is not None:
-            result.scene, scene_event = self._reuse("scene")
+            scene, scene_event = self._reuse("scene")
         else:
-            self.progress("scene", f"interpreting {len(result.records.regions)} narrow region(s)")
-            result.scene = self.call("scene", SceneRequest(problem, result.path, result.records),
-                                     parents=(records_event.seq,))
-            scene_event = self.emit("scene", "scene", result.scene, (records_event.seq,))
+            self.progress("scene", f"interpreting {len(records.regions)} narrow region(s)")
+            scene = self.call("scene", SceneRequest(problem, path, records),
+                              parents=(records_event.seq,))
+            scene_event = self.emit("scene", "scene", scene, (records_event.seq,))
+        result.scene = scene
+        strategy: AdaptationStrategy
         if self.given.get("strategy") is not None:
-            result.strategy, strategy_event = self._reuse("strategy")
+            strategy, strategy_event = self._reuse("strategy")
         else:
             self.progress("strategy", "choosing adaptations")
-            result.strategy = self.call(
-                "strategy", StrategyRequest(problem, result.path, result.records, result.scene),
-                parents=(scene_event.seq,))
-            strategy_event = self.emit("strategy", "strategy", result.strategy,
+            strategy = self.call("strategy", StrategyRequest(problem, path, records, scene),
+                                 parents=(scene_event.seq,))
+            strategy_event = self.emit("strategy", "strategy", strategy,
                                        (records_event.seq, scene_event.seq))
+        result.strategy = strategy
 
-        self._attempts(validator, (records_event.seq, scene_event.seq, strategy_event.seq))
-        if result.admissible:
-            self._time_parameterize()
+        upstream = WaypointRequest(problem=problem, path=path, records=records, scene=scene,
+                                   strategy=strategy, validator=validator, attempt=0)
+        self._attempts(upstream, (records_event.seq, scene_event.seq, strategy_event.seq))
+        if result.final is not None and result.final.admissible:
+            self._time_parameterize(result.final)
 
     def _reuse(self, kind: str) -> tuple[Any, Event]:
         """A given upstream result, emitted again under the plugin that produced it."""
         recorded = self.given.get(kind)
+        assert recorded is not None, kind
         source = () if self.given.source is None else (self.given.source,)
         self.progress(recorded.stage, f"reusing the recorded {kind} (event {recorded.seq})")
         event = self.bus.emit(kind, recorded.payload, stage=recorded.stage,
@@ -278,8 +292,10 @@ class Planner:
                         "or version); the replay keeps the recorded one, but subgroup routes "
                         "may differ from the recorded run's")
 
-    def _attempts(self, validator: Validator, context_events: tuple[int, ...]) -> None:
-        problem, result = self.problem, self.result
+    def _attempts(self, upstream: WaypointRequest, context_events: tuple[int, ...]) -> None:
+        """Lines 5-12: K attempts of Stage III, each validated and refined, with C and A
+        (in `upstream`) fixed and Π*, its verdict and H carried from attempt to attempt."""
+        problem, result, validator = self.problem, self.result, upstream.validator
         planning = problem.params.planning
         best: WaypointPlan | None = None
         best_verdict: Verdict | None = None
@@ -289,10 +305,8 @@ class Planner:
         for k in range(1, planning.attempts + 1):
             result.attempts = k
             self.progress("waypoints", f"attempt {k}/{planning.attempts}: generating stations")
-            request = WaypointRequest(
-                problem=problem, path=result.path, records=result.records, scene=result.scene,
-                strategy=result.strategy, validator=validator, attempt=k, best=best,
-                best_verdict=best_verdict, feedback=tuple(feedback))
+            request = attrs.evolve(upstream, attempt=k, best=best, best_verdict=best_verdict,
+                                   feedback=tuple(feedback))
             candidate = self.call("waypoints", request,
                                   parents=context_events + tuple(feedback_events[-1:]))
             candidate_event = self.emit("waypoints", "candidate", candidate,
@@ -314,10 +328,11 @@ class Planner:
             feedback_events.append(self.emit("planning", "feedback", entry, (verdict_event,)).seq)
             self.progress("validation", f"attempt {k}: {verdict.blocking} blocking violation(s); "
                           f"next: {mode}")
+        assert best is not None and best_verdict is not None  # K >= 1 attempts were made
         self._finish(FinalPlan(False, planning.attempts, best, best_verdict), best_events)
 
     def _validate_and_refine(self, validator: Validator, candidate: WaypointPlan,
-                             candidate_event: Event, attempt: int) -> "_Checked":
+                             candidate_event: Event, attempt: int) -> _Checked:
         verdict = self._validate(validator, candidate)
         verdict_event = self.emit("validation", "verdict", verdict, (candidate_event.seq,))
         unrefined = _Checked(candidate, verdict, candidate_event.seq, verdict_event.seq,
@@ -355,10 +370,19 @@ class Planner:
         self.result.final = final
         self.emit("planning", "plan", final, tuple(parents or ()))
 
-    def _time_parameterize(self) -> None:
+    def _time_parameterize(self, final: FinalPlan) -> None:
         plan_event = self.bus.last("plan")
+        assert plan_event is not None
         self.progress("timing", "time-parameterizing the stations")
-        timed = self.call("timing", self.problem, self.result.final.plan,
+        timed = self.call("timing", TimingRequest(self.problem, final.plan),
                           parents=(plan_event.seq,))
         self.result.timed = timed
         self.emit("timing", "trajectory", timed, (plan_event.seq,))
+
+
+def preflight(problem: Problem, stages: Selection) -> None:
+    """Every selected implementation with a `preflight(problem, settings)` (contract
+    `Preflighted`) may reject the run with an EfluxError before any stage runs."""
+    for impl in stages.values():
+        if impl is not None and isinstance(impl.function, Preflighted):
+            impl.function.preflight(problem, stages.settings.get(impl.id))

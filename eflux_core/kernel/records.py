@@ -1,16 +1,24 @@
-"""Payloads of the run lifecycle: what a recording says before and after the stages."""
+"""Payloads of the run lifecycle and of Algorithm 1's own decisions: what a recording says
+before and after the stages, and the refinements and final plan the pipeline records.
+
+Fields typed with model values (Θ, Π) are annotated under TYPE_CHECKING only, so the
+kernel imports nothing of the model: the codec resolves them against the value types the
+model registers (`eflux_value_types`)."""
 
 from __future__ import annotations
 
-from typing import Literal
+from typing import TYPE_CHECKING, Any, Literal
 
 from attrs import field, frozen
 
-from eflux_core.model.params import Params
-from eflux_core.model.plan import WaypointPlan
+from eflux_core.kernel.fields import to_tuple
 from eflux_core.kernel.verdict import Verdict
 
-Outcome = Literal["admissible", "no_admissible_plan", "no_path", "stage_missing", "stage_failed",
+if TYPE_CHECKING:  # model types, resolved by the codec against the registered value types
+    from eflux_core.model.params import Params
+    from eflux_core.model.plan import WaypointPlan
+
+RunOutcome = Literal["admissible", "no_admissible_plan", "no_path", "stage_missing", "stage_failed",
                   "input_error", "interrupted", "internal_error",
                   "success", "contact", "deadlock", "time_limit"]
 
@@ -33,8 +41,12 @@ class RunStarted:
     scenario: str
     scenario_text: str = field(metadata={"doc": "the scenario file as written"})
     params: Params
-    stages: tuple[StageChoice, ...] = field(converter=tuple)
+    stages: tuple[StageChoice, ...] = field(converter=to_tuple)
     eflux_version: str
+    settings: dict[str, dict[str, Any]] = field(factory=dict, metadata={
+        "doc": "plugin id -> its settings as this run resolved them (defaults, eflux.toml, "
+               "the scenario's [plugins.<id>] tables, --option), for every selected id that "
+               "declares settings"})
 
     def summary(self) -> str:
         chosen = ", ".join(f"{c.stage}={c.id}" for c in self.stages)
@@ -61,7 +73,7 @@ class ReplaySource:
     parent_run_id: str
     parent_head: str = field(metadata={"doc": "digest of the parent's last event"})
     from_stage: str
-    reused: tuple[ReusedEvent, ...] = field(converter=tuple)
+    reused: tuple[ReusedEvent, ...] = field(converter=to_tuple)
     changed: dict[str, str] = field(metadata={"doc": "stage -> id where this run differs from the parent's choice"})
 
     def summary(self) -> str:
@@ -122,7 +134,7 @@ class RefinedPlan:
 class RunFinished:
     """The last event of every run."""
 
-    outcome: Outcome
+    outcome: RunOutcome
     exit_code: int
     message: str
     stage_times: dict[str, float] = field(metadata={"doc": "wall time spent in each stage", "unit": "s"})

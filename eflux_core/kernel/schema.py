@@ -10,12 +10,13 @@ from __future__ import annotations
 
 import collections.abc
 import enum
-import json
 import types
 import typing
 from typing import Any, Literal, Union
 
 import attrs
+
+from eflux_core.kernel.codec import field_types
 
 SCHEMA_DIALECT = "https://json-schema.org/draft/2020-12/schema"
 SCHEMA_BASE = "https://eflux.dev/schemas/"
@@ -69,7 +70,7 @@ class _Builder:
         return {"$ref": f"#/$defs/{name}"}
 
     def _object(self, cls: type) -> dict:
-        hints = typing.get_type_hints(cls)
+        hints = field_types(cls)
         properties, required = {}, []
         for f in attrs.fields(cls):
             if f.name.startswith("_"):
@@ -83,7 +84,7 @@ class _Builder:
             for key in ("minimum", "exclusiveMinimum", "maximum"):
                 if key in meta:
                     prop[key] = meta[key]
-            if f.default is not attrs.NOTHING and not isinstance(f.default, attrs.Factory):
+            if f.default is not attrs.NOTHING and not hasattr(f.default, "factory"):
                 if isinstance(f.default, (int, float, str, bool)) or f.default is None:
                     prop["default"] = f.default
             properties[f.name] = prop

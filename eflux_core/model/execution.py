@@ -1,22 +1,25 @@
 """Payloads of execution: what the trackers command, where the robots are, how an
-episode ended, and the stable `--trajectory-json` file."""
+episode ended, how a navigator's episode ended, and the stable `--trajectory-json` file."""
 
 from __future__ import annotations
 
+from collections.abc import Iterable, Mapping, Sequence
 from typing import Literal
 
 from attrs import field, frozen
 
+from eflux_core.kernel.fields import to_tuple
 from eflux_core.model.problem import Point, to_point
 
 CommandStatus = Literal["ok", "late", "failed"]
 EpisodeOutcome = Literal["success", "contact", "deadlock", "time_limit"]
 ContactKind = Literal["obstacle", "boundary", "robot"]
+NavigationStatus = Literal["success", "contact", "deadlock", "time_limit", "no_plan"]
 
 Pose = tuple[float, float, float]
 
 
-def to_poses(values) -> tuple[Pose, ...]:
+def to_poses(values: Iterable[Sequence[float]]) -> tuple[Pose, ...]:
     return tuple((float(x), float(y), float(theta)) for x, y, theta in values)
 
 
@@ -46,7 +49,7 @@ class TeamState:
     """Every robot's pose at one control step: what each robot broadcasts."""
 
     t: float = field(metadata={"doc": "simulated time since the episode started", "unit": "s"})
-    robots: tuple[str, ...] = field(converter=tuple)
+    robots: tuple[str, ...] = field(converter=to_tuple)
     poses: tuple[Pose, ...] = field(converter=to_poses, metadata={"doc": "[x, y, θ] per robot, in `robots` order", "unit": "m, m, rad"})
 
     def summary(self) -> str:
@@ -62,8 +65,8 @@ class TeamCommand:
     """Every tracker's command at one control step."""
 
     t: float = field(metadata={"unit": "s"})
-    robots: tuple[str, ...] = field(converter=tuple)
-    commands: tuple[TrackerCommand, ...] = field(converter=tuple)
+    robots: tuple[str, ...] = field(converter=to_tuple)
+    commands: tuple[TrackerCommand, ...] = field(converter=to_tuple)
 
     def summary(self) -> str:
         fallbacks = sum(c.fallback for c in self.commands)
@@ -95,13 +98,48 @@ class EpisodeResult:
     success: bool
     message: str
     duration: float = field(metadata={"doc": "simulated time when it ended", "unit": "s"})
-    contacts: tuple[Contact, ...] = field(converter=tuple)
+    contacts: tuple[Contact, ...] = field(converter=to_tuple)
     metrics: dict[str, float] = field(metadata={"doc": "T_tr, e_sim, L_total, clearances, solve times, fallbacks"})
 
     def summary(self) -> str:
         keys = ("T_tr", "e_sim", "L_total", "min_clearance")
         shown = ", ".join(f"{k}={self.metrics[k]:.3g}" for k in keys if k in self.metrics)
         return f"{self.outcome} at t={self.duration:.1f} s" + (f": {shown}" if shown else "")
+
+
+@frozen
+class NavigationOutcome:
+    """How one episode of one navigation method ended, with the paper's metrics.
+
+    `metrics` holds the episode metrics (T_tr only on success, e_sim, L_total, contacts,
+    clearances) and the planning metrics the method has (T_plan, N_att, V_1st)."""
+
+    method: str = field(metadata={"doc": "the navigator id"})
+    status: NavigationStatus
+    message: str
+    metrics: dict[str, float] = field(factory=dict)
+    episode: EpisodeResult | None = field(default=None, metadata={"doc": "None when no plan was found"})
+
+    @property
+    def success(self) -> bool:
+        return self.status == "success"
+
+    @classmethod
+    def from_episode(cls, method: str, episode: EpisodeResult,
+                     planning: Mapping[str, float] | None = None) -> NavigationOutcome:
+        return cls(method=method, status=episode.outcome, message=episode.message,
+                   metrics={**dict(planning or {}), **episode.metrics}, episode=episode)
+
+    @classmethod
+    def no_plan(cls, method: str, message: str,
+                planning: Mapping[str, float] | None = None) -> NavigationOutcome:
+        return cls(method=method, status="no_plan", message=message,
+                   metrics=dict(planning or {}))
+
+    def summary(self) -> str:
+        keys = ("T_tr", "e_sim", "L_total")
+        shown = ", ".join(f"{k}={self.metrics[k]:.3g}" for k in keys if k in self.metrics)
+        return f"{self.method}: {self.status}" + (f" ({shown})" if shown else "")
 
 
 @frozen

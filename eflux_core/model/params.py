@@ -11,16 +11,55 @@ overrides any of them, section by section:
 
 from __future__ import annotations
 
+import json
 from typing import Any, Literal
 
 import attrs
 from attrs import field, frozen
 
 
+@frozen
+class ParameterRow:
+    """One parameter as the documentation and `eflux plugins` show it (the default as
+    TOML writes it)."""
+
+    name: str
+    default: str
+    unit: str
+    allowed: str
+    doc: str
+
+
+def parameter_rows(cls: type) -> list[ParameterRow]:
+    """The fields of a parameter class (a section of Θ, or a plugin's settings): default,
+    unit, what values are allowed (bounds, choices) and the documentation."""
+    from typing import get_args, get_origin
+
+    from eflux_core.kernel.codec import field_types
+
+    types = field_types(cls)
+    rows = []
+    for f in attrs.fields(cls):
+        meta = f.metadata
+        factory = getattr(f.default, "factory", None)  # a field(factory=...) default
+        default = factory() if callable(factory) else f.default
+        shown = json.dumps(list(default) if isinstance(default, tuple) else default,
+                           ensure_ascii=False)  # as TOML writes it
+        allowed = []
+        if get_origin(types[f.name]) is Literal:
+            allowed.append("one of " + ", ".join(map(str, get_args(types[f.name]))))
+        for key, op in (("minimum", "≥"), ("exclusiveMinimum", ">"), ("maximum", "≤")):
+            if key in meta:
+                allowed.append(f"{op} {meta[key]:g}")
+        rows.append(ParameterRow(f.name, shown, meta.get("unit", ""), ", ".join(allowed),
+                                 meta.get("doc", "")))
+    return rows
+
+
 def param(default: Any, doc: str, *, unit: str = "", minimum: float | None = None,
           exclusive_minimum: float | None = None, maximum: float | None = None) -> Any:
     """A parameter field: its default, one sentence of documentation, unit and bounds."""
-    meta = {"doc": doc, "unit": unit}
+    meta: dict[str, Any] = {"doc": doc, "unit": unit}
     if minimum is not None:
         meta["minimum"] = minimum
     if exclusive_minimum is not None:
@@ -32,24 +71,9 @@ def param(default: Any, doc: str, *, unit: str = "", minimum: float | None = Non
 
 @frozen
 class PathParams:
-    """Centroid reference path γ (the `path` stage)."""
+    """Centroid reference path γ (the `path` stage): how densely γ is sampled. The search
+    itself is the path planner's (the `ompl` plugin's settings)."""
 
-    planner: Literal["bitstar", "rrtstar", "informed_rrtstar", "prmstar", "rrtconnect"] = param(
-        "bitstar", "OMPL planner (BIT* is asymptotically optimal and stops early at "
-        "`cost_threshold`)")
-    iterations: int = param(3000, "planner iterations: the budget that keeps γ reproducible for "
-                            "a seed (planners without an iteration count use `time_budget`)",
-                            minimum=1)
-    time_budget: float = param(1.0, "hard cap on planning time; a plan stopped by it depends on "
-                               "the machine's speed", unit="s", exclusive_minimum=0)
-    simplify_time: float = param(1.0, "cap on OMPL's path simplification, which stops when it "
-                                 "converges (within tens of ms on the built-in maps); a cap it "
-                                 "reaches, as a short one can on a loaded machine, makes γ "
-                                 "depend on the load", unit="s", minimum=0)
-    cost_threshold: float = param(1.02, "stop early once the path is at most this factor "
-                                  "longer than the straight line", minimum=1)
-    seed: int = param(1, "seed of OMPL's random number generator; the same seed gives the same path",
-                      minimum=0)
     turn_spacing: float = param(0.25, "sample spacing of the resampled γ at sharp turns", unit="m",
                                 exclusive_minimum=0)
     straight_spacing: float = param(1.0, "sample spacing of the resampled γ on straight runs",
@@ -149,12 +173,6 @@ class LimitParams:
     cruise_fraction: float = param(0.5, "fraction of v_max and ω_max the `synchronized` timing "
                                    "(and the SF baseline) cruise at, so trackers keep headroom "
                                    "to correct errors", exclusive_minimum=0, maximum=1)
-    reference_fraction: float = param(
-        1.0, "fraction of v_max, a_max and ω_max the time-optimal reference trajectories use "
-        "(the tracking margin: what trackers keep to correct errors); the largest at which "
-        "the MPC ran every built-in scenario under the benchmark's noise without contact or "
-        "fallback, body clearance above δ/2 (benchmarks/bench_timing.py)",
-        exclusive_minimum=0, maximum=1)
 
 
 @frozen
@@ -206,23 +224,6 @@ class SimParams:
 
 
 @frozen
-class LlmParams:
-    """The LLM client of the `anthropic` stage plugins."""
-
-    model: str = param("claude-sonnet-4-5", "model name")
-    temperature: float = param(0.2, "sampling temperature of the paper; not sent, because the "
-                               "API version of the anthropic SDK 2.x (2026-10-21) rejects "
-                               "sampling parameters", minimum=0, maximum=1)
-    max_tokens: int = param(8192, "largest reply", minimum=1)
-    timeout: float = param(120.0, "time allowed for one request", unit="s", exclusive_minimum=0)
-    retries: int = param(2, "retries of rate-limited, failed or timed-out requests", minimum=0)
-    tool_rounds: int = param(8, "largest number of tool-calling rounds in one Stage III attempt",
-                             minimum=0)
-    corrections: int = param(2, "times Stage I (per region) or Stage II asks again after an "
-                             "answer that is unusable or inconsistent with B", minimum=0)
-
-
-@frozen
 class Params:
     """Θ: every tunable of the pipeline, one section per stage."""
 
@@ -236,8 +237,27 @@ class Params:
     limits: LimitParams = field(factory=LimitParams)
     tracking: TrackingParams = field(factory=TrackingParams)
     sim: SimParams = field(factory=SimParams)
-    llm: LlmParams = field(factory=LlmParams)
 
-    def override(self, section: str, **values: Any) -> "Params":
+    def override(self, section: str, **values: Any) -> Params:
         """A copy with some fields of one section replaced."""
         return attrs.evolve(self, **{section: attrs.evolve(getattr(self, section), **values)})
+
+
+#: Θ keys that only one plugin read and that moved to its settings: (section, key or "*"
+#: for the whole section) -> the plugin id whose [plugins.<id>] table holds them now.
+MOVED: dict[tuple[str, str], str] = {
+    **{("path", key): "ompl" for key in ("planner", "iterations", "time_budget",
+                                         "simplify_time", "cost_threshold", "seed")},
+    ("llm", "*"): "anthropic",
+}
+
+
+def moved_to(section: str, key: str) -> str | None:
+    """Where Θ.section.key went, as one sentence for an error; None if it did not move."""
+    for owner_key in (key, "*"):
+        plugin = MOVED.get((section, owner_key))
+        if plugin is not None:
+            return (f"Θ.{section}.{key} is no longer a planner parameter: it is a setting of "
+                    f"the {plugin!r} plugin now. Write it in a [plugins.{plugin}] table "
+                    f"(or --option {plugin}.{key}=VALUE); `eflux plugins` lists its settings.")
+    return None

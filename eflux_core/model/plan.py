@@ -2,20 +2,22 @@
 
 from __future__ import annotations
 
+from collections.abc import Iterable, Mapping, Sequence
 from functools import cached_property
-from typing import Mapping
+from typing import Any
 
 import numpy as np
 from attrs import field, frozen
 
+from eflux_core.kernel.fields import to_tuple
 from eflux_core.model.problem import Point, to_point
 
 
-def to_positions(value: Mapping[str, object]) -> dict[str, Point]:
+def to_positions(value: Mapping[str, Sequence[float]]) -> dict[str, Point]:
     return {str(k): to_point(v) for k, v in value.items()}
 
 
-def to_groups(value) -> tuple[tuple[str, ...], ...]:
+def to_groups(value: Iterable[Iterable[str]]) -> tuple[tuple[str, ...], ...]:
     return tuple(tuple(str(r) for r in group) for group in value)
 
 
@@ -32,14 +34,15 @@ class Station:
 class WaypointPlan:
     """Π: synchronized stations for every robot of the team, from start to goal."""
 
-    robots: tuple[str, ...] = field(converter=tuple)
-    stations: tuple[Station, ...] = field(converter=tuple)
+    robots: tuple[str, ...] = field(converter=to_tuple)
+    stations: tuple[Station, ...] = field(converter=to_tuple)
     attempt: int = field(default=0, metadata={"doc": "the Stage III attempt that produced it (0: not from an attempt)"})
     note: str = field(default="", metadata={"doc": "what the generator did, e.g. which feedback it addressed"})
 
     @classmethod
-    def from_array(cls, robots, positions: np.ndarray, groups_per_station, *, times=None,
-                   attempt: int = 0, note: str = "") -> "WaypointPlan":
+    def from_array(cls, robots: Iterable[str], positions: np.ndarray,
+                   groups_per_station: Sequence[Any], *, times: Any = None,
+                   attempt: int = 0, note: str = "") -> WaypointPlan:
         """From an (S, N, 2) array in `robots` order and one partition per station."""
         robots = tuple(robots)
         xy = np.asarray(positions, dtype=float)
@@ -63,7 +66,7 @@ class WaypointPlan:
             return None
         return np.array([s.t for s in self.stations], dtype=float)
 
-    def with_array(self, positions: np.ndarray, *, note: str | None = None) -> "WaypointPlan":
+    def with_array(self, positions: np.ndarray, *, note: str | None = None) -> WaypointPlan:
         """The same plan (groups, times, attempt) with new positions."""
         return WaypointPlan.from_array(
             self.robots, positions, [s.groups for s in self.stations], times=self.times,
@@ -77,6 +80,10 @@ class WaypointPlan:
 
 
 
+def to_progress(rows: Iterable[Sequence[float]]) -> tuple[tuple[float, float], ...]:
+    return tuple((float(t), float(s)) for t, s in rows)
+
+
 @frozen
 class TimedPlan:
     """Synchronized reference trajectories: the admissible plan with a time at every
@@ -87,7 +94,7 @@ class TimedPlan:
     peak_speed: float = field(metadata={"doc": "fastest any robot moves", "unit": "m/s"})
     peak_turn_rate: float = field(metadata={"unit": "rad/s"})
     progress: tuple[tuple[float, float], ...] = field(
-        default=(), converter=lambda rows: tuple((float(t), float(s)) for t, s in rows),
+        default=(), converter=to_progress,
         metadata={"doc": "samples [t, σ] of the team's progress along the stations (σ = k at "
                          "station k; every robot moves linearly in σ between two stations), "
                          "linear in time between samples; empty: every robot moves at "
@@ -107,12 +114,12 @@ class PlanFile:
     admissible: bool
     robot_radius: float
     safety_margin: float
-    robots: tuple[str, ...] = field(converter=tuple)
-    stations: tuple[Station, ...] = field(converter=tuple)
+    robots: tuple[str, ...] = field(converter=to_tuple)
+    stations: tuple[Station, ...] = field(converter=to_tuple)
 
     @classmethod
     def from_plan(cls, scenario: str, admissible: bool, robot_radius: float,
-                  safety_margin: float, plan: WaypointPlan) -> "PlanFile":
+                  safety_margin: float, plan: WaypointPlan) -> PlanFile:
         return cls(scenario=scenario, admissible=admissible, robot_radius=robot_radius,
                    safety_margin=safety_margin, robots=plan.robots, stations=plan.stations)
 

@@ -8,14 +8,16 @@ Polygons are stored counter-clockwise whatever orientation the user wrote.
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable, Mapping, Sequence
 from functools import cached_property
 from itertools import combinations
-from typing import Iterable, Literal, Sequence
+from typing import Any, Literal
 
 import attrs
 import numpy as np
 from attrs import field, frozen
 
+from eflux_core.kernel.fields import to_tuple
 from eflux_core.model.params import Params
 
 Point = tuple[float, float]
@@ -58,11 +60,11 @@ class Obstacle:
     CIRCLE_SEGMENTS = 16
 
     @classmethod
-    def from_polygon(cls, id: str, vertices: Iterable[Sequence[float]]) -> "Obstacle":
+    def from_polygon(cls, id: str, vertices: Iterable[Sequence[float]]) -> Obstacle:
         return cls(id=id, vertices=vertices)
 
     @classmethod
-    def from_circle(cls, id: str, center: Sequence[float], radius: float) -> "Obstacle":
+    def from_circle(cls, id: str, center: Sequence[float], radius: float) -> Obstacle:
         n = cls.CIRCLE_SEGMENTS
         circumradius = radius / math.cos(math.pi / n)
         angles = np.arange(n) * (2 * math.pi / n)
@@ -74,7 +76,7 @@ class Obstacle:
 
     @classmethod
     def from_rectangle(cls, id: str, center: Sequence[float], size: Sequence[float],
-                       angle: float = 0.0) -> "Obstacle":
+                       angle: float = 0.0) -> Obstacle:
         cx, cy = to_point(center)
         w, h = to_point(size)
         corners = np.array([[-w / 2, -h / 2], [w / 2, -h / 2], [w / 2, h / 2], [-w / 2, h / 2]])
@@ -92,7 +94,7 @@ class Obstacle:
 
     def describe(self) -> str:
         """A short human (and LLM) readable description of the obstacle's shape."""
-        if self.shape == "circle":
+        if self.shape == "circle" and self.center is not None:
             return f"circle r={self.radius:.2f} at ({self.center[0]:.2f}, {self.center[1]:.2f})"
         lo, hi = self.array.min(axis=0), self.array.max(axis=0)
         return (f"{self.shape} spanning x {lo[0]:.2f}..{hi[0]:.2f}, "
@@ -106,7 +108,7 @@ class Workspace:
     boundary: tuple[Point, ...] = field(converter=to_ccw)
 
     @classmethod
-    def from_size(cls, width: float, height: float) -> "Workspace":
+    def from_size(cls, width: float, height: float) -> Workspace:
         return cls(boundary=[(0.0, 0.0), (width, 0.0), (width, height), (0.0, height)])
 
     @cached_property
@@ -120,7 +122,8 @@ class Workspace:
 
 
 def to_edges(values: Iterable[Sequence[str]]) -> tuple[tuple[str, str], ...]:
-    return tuple(sorted(tuple(sorted((str(a), str(b)))) for a, b in values))
+    pairs = ((str(a), str(b)) for a, b in values)
+    return tuple(sorted((min(a, b), max(a, b)) for a, b in pairs))
 
 
 @frozen
@@ -129,7 +132,7 @@ class Formation:
     topology E_nom (the complete graph unless the scenario lists edges)."""
 
     name: str
-    robot_ids: tuple[str, ...] = field(converter=tuple)
+    robot_ids: tuple[str, ...] = field(converter=to_tuple)
     offsets: tuple[Point, ...] = field(converter=to_points)
     edges: tuple[tuple[str, str], ...] = field(converter=to_edges)
     size: float | None = None
@@ -137,7 +140,7 @@ class Formation:
     @classmethod
     def from_offsets(cls, name: str, robot_ids: Sequence[str], offsets: Iterable[Sequence[float]],
                      edges: Iterable[Sequence[str]] | None = None,
-                     size: float | None = None) -> "Formation":
+                     size: float | None = None) -> Formation:
         """A formation from offsets in any frame position: the centroid is moved to the origin."""
         xy = np.asarray(list(offsets), dtype=float).reshape(-1, 2)
         xy = xy - xy.mean(axis=0)
@@ -175,7 +178,8 @@ class Formation:
     def placed(self, center: Sequence[float], heading: float) -> np.ndarray:
         """World positions (N, 2) with the centroid at `center`, x axis along `heading`."""
         c, s = math.cos(heading), math.sin(heading)
-        return self.array @ np.array([[c, s], [-s, c]]) + np.asarray(center, dtype=float)
+        placed: np.ndarray = self.array @ np.array([[c, s], [-s, c]]) + np.asarray(center, dtype=float)
+        return placed
 
 
 @frozen
@@ -206,7 +210,7 @@ class Team:
         return self.formation.lateral_extent() + 2.0 * self.robot_radius
 
 
-def to_robot_points(value) -> dict[str, Point] | None:
+def to_robot_points(value: Mapping[str, Sequence[float]] | None) -> dict[str, Point] | None:
     return None if value is None else {str(k): to_point(v) for k, v in value.items()}
 
 
@@ -228,8 +232,9 @@ class Task:
         return math.atan2(self.goal[1] - self.start[1], self.goal[0] - self.start[0])
 
 
-def to_plugin_choices(value: dict[str, str] | Iterable[tuple[str, str]]) -> tuple[tuple[str, str], ...]:
-    items = value.items() if isinstance(value, dict) else value
+def to_plugin_choices(value: Mapping[str, str] | Iterable[tuple[str, str]]
+                      ) -> tuple[tuple[str, str], ...]:
+    items = value.items() if isinstance(value, Mapping) else value
     return tuple(sorted((str(k), str(v)) for k, v in items))
 
 
@@ -239,12 +244,15 @@ class Problem:
 
     name: str
     workspace: Workspace
-    obstacles: tuple[Obstacle, ...] = field(converter=tuple)
+    obstacles: tuple[Obstacle, ...] = field(converter=to_tuple)
     team: Team
     task: Task
     params: Params = field(factory=Params)
     plugins: tuple[tuple[str, str], ...] = field(default=(), converter=to_plugin_choices)
     description: str = ""
+    #: plugin id -> its settings as the scenario writes them ([plugins.<id>] tables),
+    #: checked against the plugin's settings class when a run selects its stages
+    settings: dict[str, dict[str, Any]] = field(factory=dict)
     source: str = ""  # the scenario text as written, kept for recordings
 
     def obstacle(self, obstacle_id: str) -> Obstacle:
@@ -253,7 +261,7 @@ class Problem:
                 return obstacle
         raise KeyError(obstacle_id)
 
-    def with_params(self, params: Params) -> "Problem":
+    def with_params(self, params: Params) -> Problem:
         return attrs.evolve(self, params=params)
 
     def start_positions(self) -> np.ndarray:

@@ -15,17 +15,18 @@ the whole team replans.
 from __future__ import annotations
 
 import math
-from typing import Literal, Mapping, Sequence
+from collections.abc import Mapping, Sequence
+from typing import Literal
 
 import attrs
 import numpy as np
 from attrs import field, frozen
 
 from eflux_core.model.formations import TEMPLATES, allowed_counts, from_template
-from eflux_core.numerics.geometry import World
-from eflux_core.model.problem import Formation, Obstacle, Point, Problem, Task, Team, to_point
 from eflux_core.model.path import CentroidPath
 from eflux_core.model.plan import TimedPlan, WaypointPlan
+from eflux_core.model.problem import Formation, Obstacle, Point, Problem, Task, Team, to_point
+from eflux_core.numerics.geometry import World
 
 TriggerKind = Literal["robot_failed", "robot_joined", "goal_changed", "formation_changed"]
 
@@ -190,3 +191,17 @@ def switched_formation(old: Formation, name: str) -> Formation:
         raise ValueError(f"the {name} template takes {' or '.join(map(str, counts))} robots, "
                          f"not {old.count}")
     return from_template(name, old.size or 1.5, old.count, robot_ids=list(old.robot_ids))
+
+
+def rendezvous_problem(problem: Problem, poses, robot: str, meet) -> Problem:
+    """A one-robot problem: the joining robot from where it stands to its rendezvous,
+    around the obstacles and the stopped team (each member a disk of radius r)."""
+    r = problem.team.robot_radius
+    members = tuple(Obstacle.from_circle(f"robot-{rid}", pose[:2], r)
+                    for rid, pose in poses.items() if rid != robot)
+    x, y, theta = poses[robot]
+    team = Team(robot_radius=r, safety_margin=problem.team.safety_margin,
+                formation=Formation.from_offsets("single", [robot], [(0.0, 0.0)]))
+    task = Task(start=(x, y), goal=tuple(meet), heading=theta, positions={robot: (x, y)})
+    return attrs.evolve(problem, name=f"{problem.name}-rendezvous-{robot}", team=team,
+                        obstacles=tuple(problem.obstacles) + members, task=task)

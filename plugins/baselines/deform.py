@@ -31,71 +31,75 @@ from __future__ import annotations
 import numpy as np
 from attrs import field, frozen
 
-from eflux_core import __version__
+from eflux_core.kernel.contracts import NavigationContext, NavigationRequest, Registration
+from eflux_core.kernel.hookspec import hookimpl
+from eflux_core.model.execution import NavigationOutcome
+from eflux_core.model.params import param
+from eflux_core.model.plan import WaypointPlan
+from eflux_core.numerics.geometry import World
+from eflux_core.numerics.shapes import footprint_width, line_offsets, min_separation
 from eflux_plugins.baselines.common import (
+    Planned,
     VirtualClock,
     lateral_widths,
-    options_into,
+    navigate_along_gamma,
     placed,
     station_frames,
     team_positions,
     time_parameterize,
 )
-from eflux_core.kernel.errors import NoPathFound
-from eflux_core.numerics.geometry import World
-from eflux_core.kernel.hookspec import hookimpl
-from eflux_runtime.inprocess.navigation import NavigationContext, NavigationOutcome
-from eflux_core.model.plan import WaypointPlan
-from eflux_core.numerics.shapes import footprint_width, line_offsets, min_separation
 
 PLUGIN_ID = "deform"
 
 
 @frozen
-class DeformParams:
+class DeformSettings:
     """Template switching of the DEFORM baseline (chosen by the sweep in docs/baselines.md)."""
 
-    lookahead: float = field(default=2.0, metadata={"doc": "how far beyond the team the width is estimated", "unit": "m"})
-    width_step: float = field(default=0.1, metadata={"doc": "arc-length spacing of the width samples", "unit": "m"})
-    margin: float = field(default=0.0, metadata={"doc": "room kept beyond r + δ on each side of a template", "unit": "m"})
+    lookahead: float = param(2.0, "how far beyond the team the width is estimated", unit="m", minimum=0)
+    width_step: float = param(0.1, "arc-length spacing of the width samples", unit="m", exclusive_minimum=0)
+    margin: float = param(0.0, "room kept beyond r + δ on each side of a template", unit="m", minimum=0)
     compress_levels: tuple[float, ...] = field(default=(0.75, 0.5, 0.35), converter=tuple,
                                                metadata={"doc": "lateral scale factors of the compressed template, widest first"})
-    line_spacing: float = field(default=0.5, metadata={"doc": "distance between consecutive robots of the line template", "unit": "m"})
-    feedback_gain: float = field(default=2.0, metadata={"doc": "k_F of the leader's formation feedback", "unit": "1/m^2"})
-    station_spacing: float = field(default=0.4, metadata={"doc": "arc length between the leader's stations", "unit": "m"})
-    turn_window: float = field(default=1.5, metadata={"doc": "arc length over which the leader's heading is averaged", "unit": "m"})
+    line_spacing: float = param(0.5, "distance between consecutive robots of the line template", unit="m", exclusive_minimum=0)
+    feedback_gain: float = param(2.0, "k_F of the leader's formation feedback", unit="1/m^2", minimum=0)
+    station_spacing: float = param(0.4, "arc length between the leader's stations", unit="m", exclusive_minimum=0)
+    turn_window: float = param(1.5, "arc length over which the leader's heading is averaged", unit="m", minimum=0)
 
 
 @hookimpl
-def eflux_register_navigators(register) -> None:
-    register(PLUGIN_ID, navigate_with_deform,
-             description="baseline DEFORM: templates (nominal, compressed, line) switched by "
-                         "the width ahead, one MPC per robot")
+def eflux_register_navigators() -> list[Registration]:
+    return [Registration(PLUGIN_ID, navigate_with_deform,
+                         "baseline DEFORM: templates (nominal, compressed, line) switched by "
+                         "the width ahead, one MPC per robot")]
 
 
-def navigate_with_deform(problem, ctx: NavigationContext) -> NavigationOutcome:
-    params = options_into(DeformParams, ctx.options)
-    try:
-        path = ctx.centroid_path()
-    except NoPathFound as exc:
-        return NavigationOutcome.no_plan(PLUGIN_ID, exc.message)
-    world = World(problem.workspace, tuple(problem.obstacles))
-    templates = Templates.of(problem, params)
-    timed, leader = planned_templates(problem, path, world, templates, params, ctx)
-    event = ctx.emit("trajectory", timed)
-    inner = ctx.trackers(timed.plan.robots, parents=(event.seq,))
-    trackers = {rid: DeformTracker(rid, problem, timed.plan.robots, inner[rid], leader,
-                                   templates, world, path, params)
-                for rid in timed.plan.robots}
-    episode = ctx.simulate(timed, trackers, parents=(event.seq,))
-    return NavigationOutcome.from_episode(PLUGIN_ID, episode.result, {"T_plan": path.solve_time})
+@hookimpl
+def eflux_plugin_settings() -> dict[str, type]:
+    return {PLUGIN_ID: DeformSettings}
 
 
-navigate_with_deform.version = __version__
+def navigate_with_deform(request: NavigationRequest, ctx: NavigationContext) -> NavigationOutcome:
+    problem, params = request.problem, ctx.settings or DeformSettings()
+
+    def plan(path) -> Planned:
+        world = World(problem.workspace, tuple(problem.obstacles))
+        templates = Templates.of(problem, params)
+        timed, leader = planned_templates(problem, path, world, templates, params, ctx)
+
+        def trackers(parents: tuple[int, ...]) -> dict:
+            inner = ctx.trackers(timed.plan.robots, parents=parents)
+            return {rid: DeformTracker(rid, problem, timed.plan.robots, inner[rid], leader,
+                                       templates, world, path, params)
+                    for rid in timed.plan.robots}
+
+        return Planned(timed, trackers)
+
+    return navigate_along_gamma(PLUGIN_ID, ctx, plan)
 
 
-def planned_templates(problem, path, world: World, templates: "Templates",
-                      params: DeformParams, ctx) -> tuple:
+def planned_templates(problem, path, world: World, templates: Templates,
+                      params: DeformSettings, ctx) -> tuple:
     """The template schedule DEFORM expects along γ (what a team on its slots would
     choose at each station), time-parameterized at the baselines' cruise pace: the
     `trajectory` it records, and the timing of its virtual leader. The robots still
@@ -114,8 +118,8 @@ def planned_templates(problem, path, world: World, templates: "Templates",
     return timed, Leader(path, timed.plan.times, arcs, np.unwrap(headings))
 
 
-def free_width(world: World, path, arcs: np.ndarray, templates: "Templates",
-               params: DeformParams) -> np.ndarray:
+def free_width(world: World, path, arcs: np.ndarray, templates: Templates,
+               params: DeformSettings) -> np.ndarray:
     """For a team centred at each arc length (S,) of γ: twice the smaller side room of γ
     over the stretch the team occupies and `lookahead` beyond it (S,), the widest
     template centred on γ that fits there."""
@@ -151,7 +155,7 @@ class Templates:
     extent: float  # the longest template's length along the direction of travel
 
     @classmethod
-    def of(cls, problem, params: DeformParams) -> "Templates":
+    def of(cls, problem, params: DeformSettings) -> Templates:
         nominal = problem.team.formation.array
         clearance = problem.team.clearance + params.margin
         separation = problem.team.separation
@@ -182,7 +186,7 @@ class DeformTracker:
     """One robot: the template decision, its slot, and its own MPC."""
 
     def __init__(self, robot_id: str, problem, robots, inner, leader: Leader,
-                 templates: Templates, world: World, path, params: DeformParams) -> None:
+                 templates: Templates, world: World, path, params: DeformSettings) -> None:
         self.index = tuple(robots).index(robot_id)
         self.inner, self.leader, self.templates = inner, leader, templates
         self.world, self.path, self.params = world, path, params

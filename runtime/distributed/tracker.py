@@ -24,10 +24,12 @@ import math
 import queue
 import threading
 import time
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 
+from eflux_core.model.params import Params
 from eflux_runtime.distributed.messages import (
     Keys,
     MissionState,
@@ -36,7 +38,6 @@ from eflux_runtime.distributed.messages import (
     RobotReference,
     RobotState,
 )
-from eflux_core.model.params import Params
 from eflux_runtime.distributed.transport import Transport, probe
 
 log = logging.getLogger("eflux.tracker")
@@ -54,7 +55,7 @@ class TrackerNode:
     """One robot's tracker on the Zenoh network."""
 
     def __init__(self, transport: Transport, keys: Keys, robot: str,
-                 make_tracker: Callable[[str, Any, Any], Any], *,
+                 make_tracker: Callable[[str, Any], Any], *,
                  say: Callable[[str], None] = print, report_every: float = 5.0) -> None:
         self.transport = transport
         self.keys = keys
@@ -197,7 +198,7 @@ class TrackerNode:
 
     def install(self, reference: RobotReference) -> None:
         start = time.perf_counter()
-        self.tracker = self.make_tracker(self.robot, self.plan.problem, None)
+        self.tracker = self.make_tracker(self.robot, self.plan.problem)
         self.tracker.set_reference(np.asarray(reference.times), np.asarray(reference.positions))
         self.reference = reference
         self.say(f"tracker {self.robot}: following plan {reference.plan_id} ({self.plan.kind}, "

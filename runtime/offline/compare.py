@@ -7,7 +7,7 @@ runs have one. The first stage that differs is where to look.
 
 from __future__ import annotations
 
-from typing import Callable, Sequence
+from collections.abc import Callable, Sequence
 
 import numpy as np
 from attrs import frozen
@@ -157,7 +157,7 @@ def _attempts(a, b, pa, pb) -> list[str]:
 
 def _verdicts(recording) -> list:
     """The verdict Algorithm 1 kept per attempt (after refinement, if any)."""
-    from eflux_runtime.offline.audit import planning_rounds
+    from eflux_recordings.rounds import planning_rounds
 
     rounds = planning_rounds(recording.events)
     if not rounds:
