@@ -49,7 +49,7 @@ def test_a_run_renders_as_svg(recordings):
 
 def test_a_run_renders_as_an_animated_gif(recordings):
     folder, run, _ = recordings
-    out = run_eflux("render", run, "-o", folder / "run.gif", "--speed", "8", "--fps", "4")
+    out = run_eflux("render", run, "-o", folder / "run.gif", "--speed", "4", "--fps", "4")
     assert out.returncode == 0, out.stderr
     gif = Image.open(folder / "run.gif")
     assert gif.n_frames >= 10

@@ -100,7 +100,9 @@ def check_against_recomputation(name: str, data: dict) -> None:
 def quick_run(tmp_path_factory):
     folder = tmp_path_factory.mktemp("run")
     mcap, traj = folder / "run.mcap", folder / "traj.json"
-    out = run_eflux("run", QUICK, "-o", mcap, "--trajectory-json", traj, cwd=folder)
+    # a solve is never late in simulated time: a loaded machine must not add fallbacks
+    out = run_eflux("run", QUICK, "-o", mcap, "--trajectory-json", traj,
+                    "--param", "tracking.late_after=10", cwd=folder)
     return out, mcap, traj
 
 

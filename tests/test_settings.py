@@ -15,6 +15,7 @@ from eflux_core.inputs.project import find_project
 from eflux_core.inputs.settings import option_layer
 from eflux_core.kernel.errors import InputError
 from eflux_plugins.ompl_path import OmplSettings
+from eflux_plugins.time_optimal_timing import TimeOptimalSettings
 from eflux_recordings.reader import read
 from eflux_runtime.selection import select_stages
 
@@ -22,7 +23,9 @@ from eflux_runtime.selection import select_stages
 def test_defaults_come_from_the_declared_class(registry):
     stages = eflux.select(scenario.loads(CORRIDOR), registry=registry)
     assert stages.settings_of("path") == OmplSettings()
-    assert set(stages.settings) == {"ompl"}  # only the selected ids that declare settings
+    assert stages.settings_of("timing") == TimeOptimalSettings()
+    # only the selected ids that declare settings
+    assert set(stages.settings) == {"ompl", "time-optimal"}
 
 
 def test_option_over_scenario_over_project_key_by_key(registry, tmp_path):
