@@ -505,7 +505,14 @@ def test_a_tracker_refuses_foreign_references_and_older_plans(tmp_path):
         assert command.status == "ok" and command.plan_id == 2 and command.v > 0
         node.on_mission(MissionState(team="unit", plan_id=2, mode="hold", t=0.5))
         held = node.command(RobotState(robot="r1", t=0.6, pose=(*start[0], 0.0), v=0.5))
-        assert held.status == "hold" and held.v == pytest.approx(0.4) and held.omega == 0.0
+        limits = problem.params.limits
+        assert held.status == "hold" and abs(held.v - command.v) <= limits.a_max * 0.1 + 1e-9
+        # it brakes along the plan: its reference stops v_max / a_max after the hold began,
+        # where the plan would have been half that time later (0.5 m/s from t = 0.5 s)
+        slowed = node.tracker.reference
+        assert slowed.times[-1] == pytest.approx(0.5 + limits.v_max / limits.a_max, abs=0.05)
+        assert np.allclose(slowed.positions[-1], start[0] + [0.5 * (0.5 + 0.5 * 2.2), 0.0],
+                           atol=0.03)
         # a teammate's token goes: hold at once, until a newer plan
         node.on_plan(message(3))
         node.on_reference(robot_reference("unit", 3, 0.0, "r1", timed))

@@ -131,6 +131,18 @@ class Reference:
         return np.array([x, y, float(self.heading(self.times[0]))])
 
 
+def braked(reference: Reference, at: float, duration: float, step: float = 0.05) -> Reference:
+    """The same path with its progress slowed linearly to a stop over `duration` from time
+    `at`: the reference's own time runs at the rate 1 - (t - at) / duration, so it stops
+    where the plan would have been duration / 2 later. Robots that all brake this way
+    from the same time keep their synchronized formation on the validated paths."""
+    before = reference.times[reference.times < at]
+    s = np.arange(0.0, duration + step / 2, step)
+    own = at + s - s ** 2 / (2 * duration)
+    times = np.concatenate([before, at + s])
+    return Reference(times, reference.position(np.concatenate([before, own])))
+
+
 def robot_references(timed: TimedPlan) -> dict[str, Reference]:
     """Every robot's reference from the synchronized plan: at the station times, and at
     the samples of the team's progress where the plan has them."""

@@ -9,11 +9,14 @@ it come and go.
 
 What it accepts: a plan newer than the one it follows (plan ids increase; an older or
 repeated one is ignored) and, for that plan, a reference for its own robot id (one for
-another robot, or for another team, is refused). It holds (brakes to a stop at a_max
-and stands) when the coordinator says hold or done, when the plan in force does not move
-it, and, without waiting for the coordinator, as soon as the token of a robot of its plan
+another robot, or for another team, is refused). It holds when the coordinator says hold and,
+without waiting for the coordinator, as soon as the token of a robot of its plan
 disappears (the team stops where the failure happened; the coordinator's next plan moves
-it again). It is idle until it has a plan at all, and again when the coordinator's token
+it again): its reference slows to a stop along the plan's path in v_max / a_max from the
+moment the hold began (`reference.braked`), so a team braking from full speed keeps its
+validated formation instead of every robot running straight on for up to 2.4 m; once
+stopped it stands. It brakes straight to a stop at a_max when the coordinator says done
+and when the plan in force does not move it. It is idle until it has a plan at all, and again when the coordinator's token
 disappears: a new coordinator may then start its plan ids afresh.
 """
 
@@ -44,6 +47,8 @@ log = logging.getLogger("eflux.tracker")
 
 #: Neighbour states older than this (world time) are not passed to the MPC.
 NEIGHBOUR_AGE = 1.0
+#: A robot slower than this has stopped (m/s).
+STANDING = 0.02
 
 
 def brake(v: float, a_max: float, dt: float) -> float:
@@ -73,6 +78,8 @@ class TrackerNode:
         self.pending: dict[int, RobotReference] = {}
         self.coordinator_alive = False
         self.halted_at: int | None = None  # plan id during which a teammate disappeared
+        self.hold_began: float | None = None  # world time the hold of the plan in force began
+        self._braking: tuple[float, Any] | None = None  # (hold began, the slowed reference)
         self.commands = 0
         self.rejected = 0
         self._answered_t = -math.inf
@@ -146,6 +153,7 @@ class TrackerNode:
             if not alive and robot != self.robot and self.plan is not None and \
                     robot in self.plan.robots and self.halted_at != self.plan_id:
                 self.halted_at = self.plan_id
+                self._hold_from(self.own.t if self.own is not None else None)
                 self.say(f"tracker {self.robot}: the tracker of {robot} disappeared; holding "
                          f"until a new plan")
         return None
@@ -155,6 +163,7 @@ class TrackerNode:
         self.plan, self.reference, self.tracker, self.mission = None, None, None, None
         self.pending.clear()
         self.halted_at = None
+        self.hold_began, self._braking = None, None
 
     @property
     def plan_id(self) -> int:
@@ -171,6 +180,7 @@ class TrackerNode:
         self.plan = plan
         self._params = plan.problem.params
         self.tracker, self.reference = None, None
+        self.hold_began, self._braking = None, None
         for old in [p for p in self.pending if p < plan.plan_id]:
             del self.pending[old]
         if self.robot in plan.robots:
@@ -211,10 +221,16 @@ class TrackerNode:
         if self.mission is None or mission.plan_id >= self.mission.plan_id:
             changed = self.mission is None or mission.mode != self.mission.mode
             self.mission = mission
+            if changed and mission.mode == "hold" and mission.plan_id >= self.plan_id:
+                self._hold_from(mission.t)
             if changed and mission.mode in ("hold", "done"):
                 here = f", own state at t={self.own.t:.2f} s" if self.own is not None else ""
                 self.say(f"tracker {self.robot}: {mission.mode} (plan {mission.plan_id}; sent at "
                          f"t={mission.t:.2f} s{here})")
+
+    def _hold_from(self, t: float | None) -> None:
+        if self.hold_began is None and t is not None:
+            self.hold_began = t
 
     def refuse(self, why: str) -> None:
         self.rejected += 1
@@ -242,17 +258,44 @@ class TrackerNode:
         params = self._params
         dt = 1.0 / params.tracking.rate
         if self.tracker is None or self.holding():
+            along = self.brake_along_plan(state) if self.tracker is not None else None
+            if along is not None:
+                return along
             status = "idle" if self.plan is None else "hold"
             return RobotCommand(robot=self.robot, plan_id=self.plan_id, t=state.t,
                                 v=brake(state.v, params.limits.a_max, dt), omega=0.0,
                                 status=status)
+        return self.track(state, status=None)
+
+    def track(self, state: RobotState, status: str | None) -> RobotCommand:
+        """The tracker's command for `state` (under `status`, or the tracker's own)."""
         neighbours = [s.position_at(state.t) for rid, s in self.neighbours.items()
                       if state.t - s.t <= NEIGHBOUR_AGE]
         neighbours = np.array(neighbours, dtype=float).reshape(-1, 2)
         cmd = self.tracker.step(state.t - self.reference.t0, np.asarray(state.pose), neighbours)
         return RobotCommand(robot=self.robot, plan_id=self.plan_id, t=state.t, v=cmd.v,
-                            omega=cmd.omega, status=cmd.status, solve_time=cmd.solve_time,
-                            iterations=cmd.iterations, note=cmd.note)
+                            omega=cmd.omega, status=status or cmd.status,
+                            solve_time=cmd.solve_time, iterations=cmd.iterations, note=cmd.note)
+
+    def brake_along_plan(self, state: RobotState) -> RobotCommand | None:
+        """While holding: the tracker's command on the reference slowed to a stop along the
+        plan's path from when the hold began; None once stopped (or with no hold to brake
+        from: done, or a plan that does not move this robot)."""
+        if self.hold_began is None or self.reference is None:
+            return None
+        limits = self._params.limits
+        if self._braking is None or self._braking[0] != self.hold_began:
+            from eflux_core.numerics.reference import Reference, braked
+
+            own = Reference.from_stations(self.reference.times, self.reference.positions)
+            duration = limits.v_max / limits.a_max
+            slowed = braked(own, self.hold_began - self.reference.t0, duration)
+            self.tracker.set_reference(slowed.times, slowed.positions)
+            self._braking = (self.hold_began, slowed)
+        slowed = self._braking[1]
+        if abs(state.v) <= STANDING and slowed.speed(state.t - self.reference.t0) <= STANDING:
+            return None  # stopped where the reference stops (or never moved): stand
+        return self.track(state, status="hold")
 
     def report_waiting(self) -> None:
         if self.plan is not None and self.own is not None:
