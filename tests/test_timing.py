@@ -276,3 +276,22 @@ def test_the_mpc_follows_it_under_noise(challenge):
     assert metrics["fallbacks"] == 0
     assert metrics["min_clearance"] > problem.team.safety_margin / 2
     assert metrics["T_tr"] < 0.75 * old.duration
+
+
+def test_a_held_reference_slows_to_a_stop_on_its_path():
+    """What a distributed tracker follows on a hold: the same path, stopped within a_max."""
+    from eflux_core.numerics.reference import Reference, braked
+
+    v, a = 2.2, 1.0
+    corner = Reference([0.0, 5.0, 10.0], [[0.0, 0.0], [11.0, 0.0], [11.0, 11.0]])
+    slowed = braked(corner, 4.0, v / a)
+    t = slowed.times
+    assert np.allclose(slowed.position(t[t <= 4.0]), corner.position(t[t <= 4.0]))
+    # it stops where the plan would have been (v / a) / 2 later, on the path round the corner
+    assert np.allclose(slowed.positions[-1], corner.position(4.0 + v / a / 2))
+    assert np.any(np.all(np.isclose(slowed.positions, [11.0, 0.0]), axis=1))  # the corner
+    speed = np.linalg.norm(np.diff(slowed.positions, axis=0), axis=1) / np.diff(t)
+    after = t[:-1] >= 4.0
+    assert np.all(np.diff(speed[after]) <= 1e-9)                           # never speeds up
+    middle = 0.5 * (t[:-1] + t[1:])[after]
+    assert np.max(-np.diff(speed[after]) / np.diff(middle)) <= a * (1 + 1e-6)

@@ -133,11 +133,16 @@ class Reference:
 
 def braked(reference: Reference, at: float, duration: float, step: float = 0.05) -> Reference:
     """The same path with its progress slowed linearly to a stop over `duration` from time
-    `at`: the reference's own time runs at the rate 1 - (t - at) / duration, so it stops
-    where the plan would have been duration / 2 later. Robots that all brake this way
-    from the same time keep their synchronized formation on the validated paths."""
+    `at`, sampled every `step` seconds and at the reference's own times: the reference's
+    own time runs at the rate 1 - (t - at) / duration, so it stops where the plan would
+    have been duration / 2 later. Robots that all brake this way from the same time keep their synchronized formation on the validated paths."""
     before = reference.times[reference.times < at]
-    s = np.arange(0.0, duration + step / 2, step)
+    # every `step`, and exactly when the slowed time passes one of the reference's
+    # own times (its corners stay corners: a chord across one could cut into the clearance)
+    passed = reference.times[(reference.times >= at) & (reference.times < at + duration / 2)]
+    corners = duration * (1.0 - np.sqrt(1.0 - 2.0 * (passed - at) / duration))
+    s = np.union1d(np.arange(0.0, duration + step / 2, step), corners)
+    s = s[np.concatenate([[True], np.diff(s) > 1e-9])]
     own = at + s - s ** 2 / (2 * duration)
     times = np.concatenate([before, at + s])
     return Reference(times, reference.position(np.concatenate([before, own])))
