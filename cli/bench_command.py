@@ -27,6 +27,7 @@ examples:
   eflux bench --suite main -j 2             the full main comparison: 800 episodes
   eflux bench --suite main --methods vrb,eflux --scenarios corridor-0.7 --formations square
   eflux bench --suite scalability --robots 4,6,8 --trials 5
+  eflux bench --suite maps --trials 2       the four methods on the MRPB maps
 
 The same command again continues an interrupted run from its cache (DIR/cache); --fresh
 runs every episode again. The paper's figures are printed beside ours, labelled "paper":
@@ -46,8 +47,9 @@ def add_to(subparsers) -> None:
                     "scenarios x {triangle, square} x trials x navigators DEFORM, VRB, SF, "
                     "EFLUX: SR, T_tr, e_sim, L_total), ablation (EFLUX's pipeline without "
                     "Stage II, without Stages I and II, open loop, without refinement, on the "
-                    "challenge map: SR, T_plan, N_att, V_1st, N_tok) and scalability (EFLUX "
-                    "with N robots on a 1.5 m x 1.5 m square footprint on the challenge map). "
+                    "challenge map: SR, T_plan, N_att, V_1st, N_tok, cost), scalability (EFLUX "
+                    "with N robots on a 1.5 m x 1.5 m square footprint on the challenge map) and "
+                    "maps (the four navigators on three MRPB occupancy grids, as in main). "
                     "Trial k uses seed SEED+k for the path planner's sampling, the actuation "
                     "noise and the start jitter; the same seed gives the same numbers.",
         epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -94,8 +96,8 @@ def add_to(subparsers) -> None:
     how.add_argument("--llm", metavar="ID",
                      help="EFLUX's reasoning stages (scene, strategy, waypoints) by this "
                           "implementation, e.g. --llm anthropic (needs ANTHROPIC_API_KEY; "
-                          "N_tok then counts its tokens; LLM answers make trials differ run "
-                          "to run)")
+                          "N_tok and cost then count its tokens and their price; LLM answers "
+                          "make trials differ run to run)")
     common.add_option_argument(how)
     out = parser.add_argument_group("output")
     out.add_argument("-o", "--output", type=Path, default=DEFAULT_OUTPUT, metavar="DIR",
@@ -312,5 +314,3 @@ class ProgressBar:
             self.stream.write("\n")
             self.stream.flush()
             self.shown = False
-
-

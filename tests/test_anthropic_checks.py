@@ -12,8 +12,9 @@ from eflux_core.inputs import scenario
 from eflux_core.kernel.contracts import SceneRequest
 from eflux_core.model.strategy import AdaptationStrategy, Deformation
 from eflux_core.numerics.strategy_checks import check_strategy
-from eflux_plugins import anthropic_llm as llm
 from eflux_plugins import prompts
+from eflux_plugins.anthropic import AnthropicSettings
+from eflux_plugins.anthropic import scene as stage_i
 
 
 def deterministic(name: str):
@@ -23,14 +24,17 @@ def deterministic(name: str):
     return g, scene, request, strategy
 
 
-@pytest.mark.parametrize("name", scenario.builtin_names())
+# the synthetic built-ins: on the real maps (mrpb-*) γ alone takes seconds to plan
+@pytest.mark.parametrize("name", [n for n in scenario.builtin_names() if not n.startswith("mrpb-")])
 def test_the_deterministic_answers_pass_the_checks(name):
     g, scene, request, strategy = deterministic(name)
     template = prompts.load("scene")
     for k, (region, context) in enumerate(zip(g.records.regions, scene.regions)):
         previous = g.records.regions[k - 1].relation_to_next if k else None
-        system, user = llm.scene_prompt(template, SceneRequest(g.problem, g.path, g.records), region)
-        assert llm.region_consistency(context, region, previous, g.problem, system + user) == []
+        system, parts = stage_i.scene_prompt(template, SceneRequest(g.problem, g.path, g.records),
+                                             region, AnthropicSettings())
+        prompt = system + "".join(parts)
+        assert stage_i.region_consistency(context, region, previous, g.problem, prompt) == []
     problems, checks = check_strategy(strategy, request.records, request.problem.team, request.path.length)
     assert problems == [] and checks[0].startswith("every narrow region is covered")
 

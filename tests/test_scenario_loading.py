@@ -115,12 +115,14 @@ def test_boundary_in_either_orientation():
     assert problem.workspace.bounds == (0.0, 0.0, 20.0, 8.0)
 
 
-def test_non_convex_obstacle_is_named():
+def test_non_convex_obstacle_loads_and_bad_holes_are_named():
     arrow = 'polygon = [[5.0, 1.0], [7.0, 1.0], [6.0, 1.5], [7.0, 2.0], [5.0, 2.0]]'
-    text = replace('rectangle = { center = [10.0, 1.825], size = [6.0, 3.65] }', arrow)
-    message = error_of(text)
-    assert "obstacles[1].polygon" in message and "'wall-south'" in message
-    assert "not convex" in message and "[6, 1.5]" in message
+    problem = scenario.loads(replace('rectangle = { center = [10.0, 1.825], size = [6.0, 3.65] }', arrow))
+    assert problem.obstacle("wall-south").vertices[2] == (6.0, 1.5)
+    crossing = arrow + '\nholes = [[[5.5, 1.2], [6.8, 1.2], [6.8, 1.8], [5.5, 1.8]]]'
+    message = error_of(replace('rectangle = { center = [10.0, 1.825], size = [6.0, 3.65] }', crossing))
+    assert "obstacles[1].holes" in message and "'wall-south'" in message
+    assert "inside the outline" in message
 
 
 def test_obstacle_outside_the_workspace():
@@ -192,7 +194,8 @@ def test_start_or_goal_outside_the_workspace(key):
 
 
 def test_nominal_formation_colliding_at_the_start():
-    message = error_of(replace("start = [2.5, 4.0]", "start = [6.5, 4.0]"))
+    # in the 0.7 m corridor's mouth: the 1.5 m square fits at no heading
+    message = error_of(replace("start = [2.5, 4.0]", "start = [7.5, 4.0]"))
     assert "task.start" in message and "does not fit at the start" in message
     assert "wall-" in message
 
@@ -223,9 +226,35 @@ def test_circles_are_conservative_polygons():
 def test_cli_check_prints_one_line_or_the_error(eflux, corridor_file, write_scenario):
     ok = eflux("scenario", "check", corridor_file)
     assert ok.returncode == 0 and ok.stdout.startswith("ok: test-corridor: 4 robots")
-    assert len(ok.stdout.strip().splitlines()) == 1
+    lines = ok.stdout.strip().splitlines()
+    assert len(lines) == 2 and lines[1].strip().startswith("narrowest passage between start and goal:")
     bad = write_scenario(replace("robot_radius", "robot_radious"), "bad.toml")
     result = eflux("scenario", "check", bad)
     assert result.returncode == 2
     assert "bad.toml: line 12: team.robot_radious" in result.stderr
     assert "Traceback" not in result.stderr
+
+
+def test_a_team_that_does_not_fit_facing_the_goal_turns_until_it_fits():
+    text = """
+name = "corridor-start"
+[workspace]
+size = [20.0, 20.0]
+[[obstacles]]
+polygon = [[0, 0], [4.3, 0], [4.3, 15], [0, 15]]
+[[obstacles]]
+polygon = [[5.7, 0], [20, 0], [20, 15], [5.7, 15]]
+[team]
+robot_radius = 0.15
+safety_margin = 0.1
+formation = "line"
+size = 2.0
+count = 3
+[task]
+start = [5.0, 3.0]
+goal = [15.0, 18.0]
+"""
+    problem = scenario.loads(text)  # facing the goal (56°) the 2 m line sticks into the walls
+    assert problem.task.heading == pytest.approx(math.atan2(15, 10) + math.pi / 12)
+    with pytest.raises(ScenarioError, match="does not fit at the start"):
+        scenario.loads(text + "heading = 0.0\n")

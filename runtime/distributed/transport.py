@@ -165,6 +165,12 @@ class Transport:
         self._keep.append(pub)
         return lambda obj: pub.put(codec.dumps(obj))
 
+    def raw_publisher(self, key: str) -> Callable[[bytes], None]:
+        """A put function of raw bytes for one key expression (ROS 2 CDR, say)."""
+        pub = self.session.declare_publisher(key)
+        self._keep.append(pub)
+        return pub.put
+
     # ---- receiving ----------------------------------------------------------------------
 
     def subscribe(self, key: str, cls: type[T], handler: Callable[[T, str], None]) -> None:
@@ -195,8 +201,17 @@ class Transport:
 
     # ---- liveliness ---------------------------------------------------------------------
 
-    def token(self, key: str) -> None:
-        self._keep.append(self.session.liveliness().declare_token(key))
+    def token(self, key: str) -> Any:
+        """Declare a liveliness token; it lives with the session unless `withdraw`n."""
+        token = self.session.liveliness().declare_token(key)
+        self._keep.append(token)
+        return token
+
+    def withdraw(self, token: Any) -> None:
+        """Undeclare a token declared with `token`: watchers see it disappear."""
+        if token in self._keep:
+            self._keep.remove(token)
+            token.undeclare()
 
     def watch(self, pattern: str, handler: Callable[[str, bool], None]) -> None:
         """handler(key, alive) for every token matching `pattern`: those already there,

@@ -148,32 +148,23 @@ def _figure(scene):
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
+    from eflux_runtime.offline.map_figure import frame
+
     x0, y0, x1, y1 = scene.problem.workspace.bounds
     width = 11.0
     height = max(3.0, min(9.0, 0.8 * width * (y1 - y0) / max(x1 - x0, 1e-9) + 1.0))
     fig = Figure(figsize=(width, height), layout="constrained")
     FigureCanvasAgg(fig)
     ax = fig.add_subplot()
-    ax.set_aspect("equal")
-    ax.set_xlim(x0 - 0.3, x1 + 0.3)
-    ax.set_ylim(y0 - 0.3, y1 + 0.3)
-    ax.set_xlabel("x (m)")
-    ax.set_ylabel("y (m)")
+    frame(ax, scene.problem.workspace.bounds)
     return fig, ax
 
 
 def _draw_map(ax, scene) -> None:
-    from matplotlib.patches import Polygon
+    from eflux_runtime.offline.map_figure import draw_endpoints, draw_workspace
 
-    problem = scene.problem
-    ax.add_patch(Polygon(problem.workspace.array, closed=True, fill=False, edgecolor="black",
-                         linewidth=1.5))
-    for obstacle in problem.obstacles:
-        ax.add_patch(Polygon(obstacle.array, closed=True, facecolor="0.6", edgecolor="0.25",
-                             linewidth=0.8))
-    (sx, sy), (gx, gy) = problem.task.start, problem.task.goal
-    ax.plot([sx], [sy], marker="o", color="tab:green", markersize=7, zorder=5, label="start")
-    ax.plot([gx], [gy], marker="*", color="tab:red", markersize=12, zorder=5, label="goal")
+    draw_workspace(ax, scene.problem)
+    draw_endpoints(ax, scene.problem)
 
 
 def _draw_regions(ax, scene) -> None:
