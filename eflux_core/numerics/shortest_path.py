@@ -1,6 +1,6 @@
 """The exact shortest path of one disc through the obstacles: the single-disc bound.
 
-A disc of radius ρ (for the team: r + δ) among convex obstacles in a polygonal workspace
+A disc of radius ρ (for the team: r + δ) among obstacles (each split into its convex parts) in a polygonal workspace
 moves its centre in the free space {p : every obstacle and the boundary at least ρ away}.
 Its boundary is made of straight pieces (obstacle edges pushed out by ρ, boundary edges
 pushed in) and circular arcs of radius ρ around obstacle vertices and around the
@@ -27,8 +27,8 @@ import numpy as np
 from attrs import frozen
 
 from eflux_core.model.problem import Obstacle, Workspace
+from eflux_core.numerics.convex import convex_parts
 from eflux_core.numerics.geometry import (
-    ConvexPolygon,
     inside_polygon,
     point_segment_distance,
     segment_segment_distance,
@@ -36,6 +36,43 @@ from eflux_core.numerics.geometry import (
 
 TOLERANCE = 1e-7   # m a tangent may come closer than ρ by rounding alone
 ARC_STEP = 0.02    # rad between the samples an arc is checked at
+
+
+class ConvexPolygon:
+    """One convex part of an obstacle: its edges, outward normals and bounding circle."""
+
+    def __init__(self, vertices: np.ndarray) -> None:
+        self.a = np.asarray(vertices, dtype=float)
+        self.b = np.roll(self.a, -1, axis=0)
+        edge = self.b - self.a
+        normal = np.column_stack([edge[:, 1], -edge[:, 0]])  # outward for CCW vertices
+        self.normal = normal / np.maximum(np.linalg.norm(normal, axis=1, keepdims=True), 1e-18)
+        self.offset = np.einsum("ij,ij->i", self.normal, self.a)
+        self.center = self.a.mean(axis=0)
+        self.radius = float(np.linalg.norm(self.a - self.center, axis=1).max())
+
+    def side(self, p: np.ndarray) -> np.ndarray:
+        """Signed distance (P, V) of points to each edge's supporting line (positive outside)."""
+        return p @ self.normal.T - self.offset
+
+    def signed_distance(self, p: np.ndarray) -> np.ndarray:
+        d = point_segment_distance(p, self.a, self.b).min(axis=1)
+        inside = self.side(p).max(axis=1) < 0
+        return np.where(inside, -d, d)
+
+    def segment_signed_distance(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        """Smallest signed distance along each segment a[s]-b[s]: exact when the segment
+        stays outside; for a segment that enters, minus its deepest penetration (sampled)."""
+        d = segment_segment_distance(a, b, self.a, self.b).min(axis=1)
+        entering = (d <= 0) | (self.side(a).max(axis=1) < 0)
+        if entering.any():
+            tau = np.linspace(0.0, 1.0, 33)
+            pa, pb = a[entering], b[entering]
+            pts = pa[:, None, :] + tau[None, :, None] * (pb - pa)[:, None, :]
+            depth = -self.side(pts.reshape(-1, 2)).max(axis=1).reshape(len(pa), len(tau))
+            d = d.copy()
+            d[entering] = -np.maximum(depth.max(axis=1), 0.0)
+        return d
 
 
 @frozen(eq=False)
@@ -55,7 +92,8 @@ class FreeSpace:
     def __init__(self, workspace: Workspace, obstacles: Sequence[Obstacle], rho: float) -> None:
         self.rho = float(rho)
         self.boundary = workspace.array
-        self.polygons = [ConvexPolygon(o.array) for o in obstacles if o.shape != "circle"]
+        self.polygons = [ConvexPolygon(part) for o in obstacles if o.shape != "circle"
+                         for part in convex_parts(o)]
         discs = [o for o in obstacles if o.shape == "circle"]
         self.disc_centres = np.array([o.center for o in discs], dtype=float).reshape(-1, 2)
         self.disc_radii = np.array([o.radius for o in discs], dtype=float)
