@@ -1,14 +1,15 @@
 """The exact shortest path of one disc through the obstacles: the single-disc bound.
 
-A disc of radius ρ (for the team: r + δ) among obstacles (each split into its convex parts) in a polygonal workspace
-moves its centre in the free space {p : every obstacle and the boundary at least ρ away}.
-Its boundary is made of straight pieces (obstacle edges pushed out by ρ, boundary edges
-pushed in) and circular arcs of radius ρ around obstacle vertices and around the
-workspace's reflex corners (radius R + ρ around a circular obstacle of radius R). A
-shortest path is taut: straight segments tangent to those circles, joined by arcs along
-them. So the tangent visibility graph (start, goal and every tangent point of every
-circle; every free tangent segment between them; every free arc between neighbouring
-tangent points on a circle) holds it, and Dijkstra's algorithm finds it.
+A disc of radius ρ (for the team: r + δ) among obstacles (each split into its convex
+parts) in a polygonal workspace moves its centre in the free space {p : every obstacle
+and the boundary at least ρ away}. Its boundary is made of straight pieces (obstacle
+edges pushed out by ρ, boundary edges pushed in) and circular arcs of radius ρ around
+obstacle vertices and around the workspace's reflex corners (radius R + ρ around a
+circular obstacle of radius R). A shortest path is taut: straight segments tangent to
+those circles, joined by arcs along them. So the tangent visibility graph (start, goal
+and every tangent point of every circle; every free tangent segment between them; every
+free arc between neighbouring tangent points on a circle) holds it, and Dijkstra's
+algorithm finds it.
 
 Circular obstacles are taken as the true circles, not the circumscribed polygons the
 rest of EFLUX checks against, so the length is a lower bound for both. Segments are
