@@ -108,6 +108,13 @@ def print_episode(episode, metrics, wall, record_to, args) -> None:
     else:
         print(f"  e_sim {metrics['e_sim']:.4f}, L_total {metrics['L_total']:.2f} m (no T_tr: "
               f"the episode failed)", file=out)
+    if "T_tr_ratio" in metrics:
+        print(f"  T_tr / single-disc bound {metrics['T_tr_ratio']:.2f} (bound "
+              f"{metrics['T_bound']:.2f} s: the {metrics['L_disc']:.2f} m shortest path of one "
+              f"r+δ disc at v_max)", file=out)
+    elif "T_bound" in metrics:
+        print(f"  single-disc bound {metrics['T_bound']:.2f} s (the {metrics['L_disc']:.2f} m "
+              f"shortest path of one r+δ disc at v_max)", file=out)
     separation = metrics.get("min_separation")
     between = f", min separation {separation:.3f} m" if separation is not None else ""
     print(f"  contacts {metrics['contacts']:.0f}, min clearance {metrics['min_clearance']:.3f} m"

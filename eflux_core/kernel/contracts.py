@@ -65,7 +65,7 @@ DEFAULT_IDS: dict[str, str] = {
     "strategy": "geometric",
     "waypoints": "geometric",
     "refine": "casadi",
-    "timing": "synchronized",
+    "timing": "time-optimal",
     "tracking": "mpc",
     "navigation": "eflux",
 }

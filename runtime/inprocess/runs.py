@@ -196,6 +196,7 @@ def _plan_and_execute(problem: Problem, stages: Selection, session: Run,
     episode, wall = execute(planner, session, say, pace)
     ended = episode.result
     metrics = {**result.metrics(), **ended.metrics}
+    metrics.update(bound_metrics(problem, metrics))
     return _Ended(result, episode, metrics, {**result.stage_times, "tracking": wall}, wall,
                   ended.outcome, 0 if ended.success else 1,
                   "" if ended.success else ended.message)
@@ -236,5 +237,24 @@ def _navigate(problem: Problem, stages: Selection, session: Run, on_progress: Pr
         return _Ended(None, None, dict(outcome.metrics), times, wall, "no_admissible_plan", 1,
                       outcome.message, outcome)
     code = 0 if outcome.success else 1
-    return _Ended(None, ctx.episodes[-1], dict(outcome.metrics), times, wall, outcome.status,
+    metrics = dict(outcome.metrics)
+    metrics.update(bound_metrics(problem, metrics))
+    return _Ended(None, ctx.episodes[-1], metrics, times, wall, outcome.status,
                   code, "" if outcome.success else outcome.message, outcome)
+
+
+def bound_metrics(problem: Problem, metrics: Mapping[str, float]) -> dict[str, float]:
+    """The single-disc bound: L_disc, the shortest path of one disc of radius r + δ from
+    the start to the goal; T_bound, its time at v_max; T_tr_ratio = T_tr / T_bound where
+    the episode succeeded. Empty when no such path exists."""
+    import math
+
+    from eflux_core.numerics.shortest_path import traversal_bound
+
+    length, seconds = traversal_bound(problem)
+    if not math.isfinite(seconds) or seconds <= 0:
+        return {}
+    out = {"L_disc": length, "T_bound": seconds}
+    if "T_tr" in metrics:
+        out["T_tr_ratio"] = metrics["T_tr"] / seconds
+    return out
