@@ -33,6 +33,7 @@ def add_to(subparsers) -> None:
                         help="write the executed trajectories, the nominal offsets and the "
                              "metrics in the stable JSON form other tools read")
     common.add_recording_arguments(parser)
+    common.add_live_argument(parser, pace=True)
     common.add_stage_arguments(parser)
     common.add_planning_arguments(parser)
     parser.set_defaults(func=run)
@@ -41,14 +42,20 @@ def add_to(subparsers) -> None:
 def run(args) -> int:
     from eflux_runtime.inprocess.runs import run_problem
 
+    pace = common.pace_of(args)
     prep = plan_command.prepare(args, "run")
     problem, record_to = prep.problem, prep.record_to
     failures = failures_of(args.fail, problem)
-    with plan_command.reporting_failures(record_to):
-        done = run_problem(args.registry, problem, prep.stages, command="run",
-                           observers=[prep.reporter], record=record_to,
-                           on_progress=prep.reporter.progress, say=prep.reporter.line,
-                           failures=failures)
+    live = common.live_view(args, f"eflux run {problem.name}")
+    try:
+        with plan_command.reporting_failures(record_to):
+            done = run_problem(args.registry, problem, prep.stages, command="run",
+                               observers=[prep.reporter, *([live] if live else [])],
+                               record=record_to, on_progress=prep.reporter.progress,
+                               say=prep.reporter.line, pace=pace, failures=failures)
+    finally:
+        if live is not None:
+            live.close()
     if done.episode is not None and args.trajectory_json:
         write_trajectory_json(args.trajectory_json, problem, done.episode, done.metrics)
     print_run(problem, done, args)
@@ -121,6 +128,13 @@ def print_episode(episode, metrics, wall, record_to, args) -> None:
     else:
         print(f"  e_sim {metrics['e_sim']:.4f}, L_total {metrics['L_total']:.2f} m (no T_tr: "
               f"the episode failed)", file=out)
+    if "T_tr_ratio" in metrics:
+        print(f"  T_tr / single-disc bound {metrics['T_tr_ratio']:.2f} (bound "
+              f"{metrics['T_bound']:.2f} s: the {metrics['L_disc']:.2f} m shortest path of one "
+              f"r+δ disc at v_max)", file=out)
+    elif "T_bound" in metrics:
+        print(f"  single-disc bound {metrics['T_bound']:.2f} s (the {metrics['L_disc']:.2f} m "
+              f"shortest path of one r+δ disc at v_max)", file=out)
     separation = metrics.get("min_separation")
     between = f", min separation {separation:.3f} m" if separation is not None else ""
     print(f"  contacts {metrics['contacts']:.0f}, min clearance {metrics['min_clearance']:.3f} m"

@@ -100,7 +100,9 @@ def check_against_recomputation(name: str, data: dict) -> None:
 def quick_run(tmp_path_factory):
     folder = tmp_path_factory.mktemp("run")
     mcap, traj = folder / "run.mcap", folder / "traj.json"
-    out = run_eflux("run", QUICK, "-o", mcap, "--trajectory-json", traj, cwd=folder)
+    # a solve is never late in simulated time: a loaded machine must not add fallbacks
+    out = run_eflux("run", QUICK, "-o", mcap, "--trajectory-json", traj,
+                    "--param", "tracking.late_after=10", cwd=folder)
     return out, mcap, traj
 
 
@@ -108,6 +110,7 @@ def test_run_succeeds_and_prints_the_metrics(quick_run):
     out, mcap, traj = quick_run
     assert out.returncode == 0, out.stderr
     for words in ("admissible plan", "episode: success", "T_tr", "e_sim", "L_total",
+                  "T_tr / single-disc bound",
                   "contacts 0", "min clearance", "solve median", "fallbacks 0",
                   f"recorded to {mcap}", f"trajectories written to {traj}"):
         assert words in out.stdout
@@ -117,28 +120,24 @@ def test_run_succeeds_and_prints_the_metrics(quick_run):
 
 def test_exported_metrics_agree_with_an_independent_recomputation(quick_run):
     _, _, traj = quick_run
-    check_against_recomputation(QUICK, json.loads(traj.read_text()))
+    data = json.loads(traj.read_text())
+    check_against_recomputation(QUICK, data)
+    # the corridor is straight from (2.5, 4) to (17.5, 4): one disc would need 15 m at 2.2 m/s
+    metrics = data["metrics"]
+    assert metrics["L_disc"] == pytest.approx(15.0, abs=1e-9)
+    assert metrics["T_bound"] == pytest.approx(15.0 / 2.2, abs=1e-9)
+    assert metrics["T_tr_ratio"] == pytest.approx(metrics["T_tr"] / metrics["T_bound"])
 
 
 def test_the_recording_holds_states_commands_the_episode_and_a_foxglove_scene(quick_run):
-    from jsonschema import Draft202012Validator
-    from mcap.reader import make_reader
+    from recording_checks import decode_all
 
     _, mcap, traj = quick_run
     data = json.loads(traj.read_text())
     samples = len(next(iter(data["robots"].values())))
-    counts: dict[str, int] = {}
-    invalid = []
-    with open(mcap, "rb") as handle:
-        reader = make_reader(handle)
-        validators = {}
-        for schema, channel, message in reader.iter_messages():
-            assert schema is not None and schema.encoding == "jsonschema"
-            counts[channel.topic] = counts.get(channel.topic, 0) + 1
-            validator = validators.setdefault(schema.name,
-                                              Draft202012Validator(json.loads(schema.data)))
-            invalid += [channel.topic for _ in validator.iter_errors(json.loads(message.data))]
-    assert invalid == []
+    decoded, problems = decode_all(mcap)
+    assert problems == []
+    counts = {topic: len(messages) for topic, messages in decoded.items()}
     assert counts["/eflux/simulation/team_state"] == samples
     assert counts["/eflux/tracking/team_command"] == samples - 1
     assert counts["/eflux/simulation/episode"] == 1
@@ -146,6 +145,9 @@ def test_the_recording_holds_states_commands_the_episode_and_a_foxglove_scene(qu
                   "/foxglove/trails"):
         assert counts.get(topic, 0) >= 1, topic
     assert counts["/foxglove/robots"] == samples and counts["/foxglove/poses"] == samples
+    last = decoded["/foxglove/poses"][-1][1]
+    final = [p[-1][1:3] for p in data["robots"].values()]
+    assert np.allclose([(p.position.x, p.position.y) for p in last.poses], final)
     listing = run_eflux("inspect", mcap, "--kind", "episode", "--kind", "run_finished")
     assert listing.returncode == 0
     assert "episode: success" in listing.stdout and "run_finished: success (exit 0)" in listing.stdout

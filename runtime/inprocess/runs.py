@@ -93,16 +93,18 @@ def observers_of(observers: Iterable[Any], problem: Problem, stages: Selection, 
                  run_id: str, record: str | Path | None,
                  metadata: Mapping[str, str] | None = None) -> list[Any]:
     """The run's observers: the given ones (plugin objects with `eflux_event`, or plain
-    functions of an Event), and for `record` the MCAP recorder with its Foxglove scene."""
+    functions of an Event), and for `record` the MCAP recorder with its Foxglove scene and
+    the executed motion as ROS 2 messages."""
     out = [o if hasattr(o, "eflux_event") else _Callback(o, f"callback-{k}")
            for k, o in enumerate(observers)]
     if record is not None:
         from eflux_recordings.foxglove import FoxgloveScene
+        from eflux_recordings.ros2 import Ros2Motion
         from eflux_recordings.writer import McapRecorder
 
         recorder = McapRecorder(Path(record), {**run_metadata(problem, stages, command, run_id),
                                                **(metadata or {})})
-        out += [recorder, FoxgloveScene(recorder)]
+        out += [recorder, FoxgloveScene(recorder), Ros2Motion(recorder)]
     return out
 
 
@@ -147,13 +149,14 @@ def run_problem(registry: Registry, problem: Problem, stages: Selection, *,
                 command: str = "run", observers: Iterable[Any] = (),
                 record: str | Path | None = None, on_progress: Progress | None = None,
                 say: Callable[[str], None] | None = None, run_id: str | None = None,
-                failures: Sequence[Failure] = ()) -> ExecutedRun:
+                pace: float = 0.0, failures: Sequence[Failure] = ()) -> ExecutedRun:
     """One executed run: Algorithm 1 and one episode of its synchronized plan with the
     selected trackers, or, when the navigation stage is not `eflux`, that navigator's
-    episode. `say` receives the notable lines (what is about to be simulated). With
-    `failures` the robots they name stop dead at their times and the survivors replan
-    from where they stand (`eflux_runtime.inprocess.failures`); the episode returned is
-    the last stretch, the one that reached the goal or did not."""
+    episode. `say` receives the notable lines (what is about to be simulated); `pace` > 0
+    plays the episode at that many times real time (for a live view). With `failures`
+    the robots they name stop dead at their times and the survivors replan from where
+    they stand (`eflux_runtime.inprocess.failures`); the episode returned is the last
+    stretch, the one that reached the goal or did not."""
     run_id = run_id or new_run_id()
     say = say or (lambda text: None)
     watching = observers_of(observers, problem, stages, command, run_id, record)
@@ -162,9 +165,9 @@ def run_problem(registry: Registry, problem: Problem, stages: Selection, *,
     with Run(registry, problem, command=command, stages=stages, observers=watching,
              run_id=run_id) as session:
         if navigator is not None and navigator.id != "eflux":
-            run = _navigate(problem, stages, session, on_progress, say)
+            run = _navigate(problem, stages, session, on_progress, say, pace)
         else:
-            run = _plan_and_execute(problem, stages, session, on_progress, say, failures)
+            run = _plan_and_execute(problem, stages, session, on_progress, say, pace, failures)
         session.finish(run.outcome, run.exit_code, run.message,
                        stage_times=run.stage_times, metrics=run.metrics)
         trajectory = session.bus.last("trajectory")
@@ -188,7 +191,7 @@ class _Ended:
 
 def _plan_and_execute(problem: Problem, stages: Selection, session: Run,
                       on_progress: Progress | None, say: Callable[[str], None],
-                      failures: Sequence[Failure] = ()) -> _Ended:
+                      pace: float = 0.0, failures: Sequence[Failure] = ()) -> _Ended:
     planner = Planner(problem, stages, session.bus, on_progress=on_progress)
     result = planner.run()
     if not result.admissible or result.timed is None:
@@ -196,15 +199,17 @@ def _plan_and_execute(problem: Problem, stages: Selection, session: Run,
                       "no_admissible_plan", 1, no_plan_message(result))
     if failures:
         return _execute_failing(planner, session, failures, say)
-    episode, wall = execute(planner, session, say)
+    episode, wall = execute(planner, session, say, pace)
     ended = episode.result
     metrics = {**result.metrics(), **ended.metrics}
+    metrics.update(bound_metrics(problem, metrics))
     return _Ended(result, episode, metrics, {**result.stage_times, "tracking": wall}, wall,
                   ended.outcome, 0 if ended.success else 1,
                   "" if ended.success else ended.message)
 
 
-def execute(planner: Planner, session: Run, say: Callable[[str], None]) -> tuple[Episode, float]:
+def execute(planner: Planner, session: Run, say: Callable[[str], None],
+            pace: float = 0.0) -> tuple[Episode, float]:
     """One episode of the planner's synchronized plan; (episode, wall seconds)."""
     tracker_impl = planner.require("tracking")
     trajectory = session.bus.last("trajectory")
@@ -219,7 +224,8 @@ def execute(planner: Planner, session: Run, say: Callable[[str], None]) -> tuple
         f"trajectories with {len(trackers)} {tracker_impl.id} trackers")
     episode = run_episode(problem, timed, trackers, session.bus, parents=parents,
                           commander=(tracker_impl.id, tracker_impl.version),
-                          on_progress=lambda t, message: say(f"{'simulation':>10} . {message}"))
+                          on_progress=lambda t, message: say(f"{'simulation':>10} . {message}"),
+                          pace=pace)
     return episode, time.perf_counter() - start
 
 
@@ -243,11 +249,11 @@ def _execute_failing(planner: Planner, session: Run, failures: Sequence[Failure]
 
 
 def _navigate(problem: Problem, stages: Selection, session: Run, on_progress: Progress | None,
-              say: Callable[[str], None]) -> _Ended:
+              say: Callable[[str], None], pace: float = 0.0) -> _Ended:
     """One episode of a navigator other than `eflux`, through the navigation contract."""
     navigator = stages["navigation"]
     assert navigator is not None
-    ctx = navigation_context(problem, stages, session.bus, on_progress=on_progress)
+    ctx = navigation_context(problem, stages, session.bus, on_progress=on_progress, pace=pace)
     say(f"{'navigation':>10} . navigator {navigator.id}: {navigator.description}")
     outcome = run_navigator(ctx)
     wall = outcome.metrics.get("T_wall", 0.0)
@@ -256,5 +262,24 @@ def _navigate(problem: Problem, stages: Selection, session: Run, on_progress: Pr
         return _Ended(None, None, dict(outcome.metrics), times, wall, "no_admissible_plan", 1,
                       outcome.message, outcome)
     code = 0 if outcome.success else 1
-    return _Ended(None, ctx.episodes[-1], dict(outcome.metrics), times, wall, outcome.status,
+    metrics = dict(outcome.metrics)
+    metrics.update(bound_metrics(problem, metrics))
+    return _Ended(None, ctx.episodes[-1], metrics, times, wall, outcome.status,
                   code, "" if outcome.success else outcome.message, outcome)
+
+
+def bound_metrics(problem: Problem, metrics: Mapping[str, float]) -> dict[str, float]:
+    """The single-disc bound: L_disc, the shortest path of one disc of radius r + δ from
+    the start to the goal; T_bound, its time at v_max; T_tr_ratio = T_tr / T_bound where
+    the episode succeeded. Empty when no such path exists."""
+    import math
+
+    from eflux_core.numerics.shortest_path import traversal_bound
+
+    length, seconds = traversal_bound(problem)
+    if not math.isfinite(seconds) or seconds <= 0:
+        return {}
+    out = {"L_disc": length, "T_bound": seconds}
+    if "T_tr" in metrics:
+        out["T_tr_ratio"] = metrics["T_tr"] / seconds
+    return out
