@@ -79,11 +79,23 @@ def test_a_failure_in_single_file_inside_the_0_7_m_corridor_ends_saying_why(plan
     assert "closes the way" in run.message
 
 
-@pytest.mark.parametrize("fraction", [0.2, 0.5])
-def test_a_failure_while_split_around_the_block_or_between_the_corridors(planned, fraction):
-    """At 0.2 the team is split around the block (its centroid inside it): each survivor
-    keeps its side; at 0.5 two survivors stopped closer than 2(r+δ): the plan may start
-    there and parts them."""
+def test_a_failure_while_split_around_the_block(planned):
+    """r2 stops while the team is split around the block (the planned centroid is inside
+    it): each survivor keeps its side of the block, and they merge behind it."""
+    from shapely import Point, Polygon
+
+    problem, _, _, result = planned("challenge-square")
+    block = Polygon(problem.obstacle("block").vertices)
+    plan = result.timed.plan
+    inside = [k for k, x in enumerate(plan.array) if block.contains(Point(x.mean(axis=0)))]
+    assert inside
+    fraction = plan.times[inside[len(inside) // 2]] / result.timed.duration
+    problem, run = fail(planned, "challenge-square", fraction)
+    assert_survivors_at_the_goal(problem, run, "r2")
+
+
+@pytest.mark.parametrize("fraction", [0.45, 0.65])
+def test_a_failure_before_and_after_the_1_2_m_corridor(planned, fraction):
     problem, run = fail(planned, "challenge-square", fraction)
     assert_survivors_at_the_goal(problem, run, "r2")
 
@@ -98,9 +110,9 @@ def test_eflux_run_fail_replans_records_and_draws_the_survivors(tmp_path):
     from conftest import run_eflux
 
     run = tmp_path / "fail.mcap"
-    result = run_eflux("run", "challenge-square", "--fail", "r2@8.8", "-o", run, cwd=tmp_path)
+    result = run_eflux("run", "challenge-square", "--fail", "r2@6.6", "-o", run, cwd=tmp_path)
     assert result.returncode == 0, result.stderr
-    assert "r2 fails at t=8.8 s" in result.stderr and "3 robots in a triangle" in result.stderr
+    assert "r2 fails at t=6.6 s" in result.stderr and "3 robots in a triangle" in result.stderr
     assert "episode: success" in result.stdout
     audit = run_eflux("audit", run, cwd=tmp_path)
     assert audit.returncode == 0 and "clean" in audit.stdout, audit.stdout + audit.stderr
@@ -112,7 +124,8 @@ def test_eflux_run_fail_replans_records_and_draws_the_survivors(tmp_path):
 def test_eflux_run_fail_says_why_when_nothing_can_pass_and_refuses_unknown_robots(tmp_path):
     from conftest import run_eflux
 
-    blocked = run_eflux("run", "corridor-0.7-square", "--fail", "r2@8", "--no-record", cwd=tmp_path)
+    blocked = run_eflux("run", "corridor-0.7-square", "--fail", "r2@4.7", "--no-record",
+                        cwd=tmp_path)
     assert blocked.returncode == 1
     assert "no admissible motion exists" in blocked.stderr and "closes the way" in blocked.stderr
     for spec, words in (("r9@3", "has no robot 'r9'"), ("r2 at 3", "ROBOT@SECONDS")):

@@ -287,3 +287,25 @@ def test_robots_exactly_two_r_plus_delta_apart_are_not_rejected_by_rounding():
     closer = turned.copy()
     closer[pair[1]] += 1e-6 * (turned[pair[0]] - turned[pair[1]]) / d.min()
     assert not validator.check_snapshot(dict(zip(ids, closer.tolist())))["ok"]
+
+
+def test_a_given_start_closer_than_the_separation_may_only_open_up(planned):
+    """Robots stopped by a failure may stand closer than 2(r+δ) (tracking error): a plan
+    from there is admissible while they part, never when they close in further."""
+    import attrs
+
+    problem, result, _ = planned
+    x = result.final.plan.array.copy()
+    x[0, 1] = x[0, 0] + (x[0, 1] - x[0, 0]) * 0.45 / np.linalg.norm(x[0, 1] - x[0, 0])
+    given = attrs.evolve(problem, task=attrs.evolve(problem.task, positions=dict(
+        zip(result.final.plan.robots, map(tuple, x[0])))))
+    validator = Planner(given, REGISTRY.select({}), EventBus(lambda e: None)).call(
+        "validation", ValidationRequest(given, result.path))
+    x[1] = 0.5 * (x[0] + x[2])  # halfway from where they stand to the old plan: parting
+    parting = validator.validate(WaypointPlan.from_array(result.final.plan.robots, x,
+                                                         [[list(result.final.plan.robots)]] * len(x)))
+    assert not [v for v in parting.blocking_violations if v.kind == "separation"]
+    x[1, 1] = x[1, 0] + (x[0, 1] - x[0, 0]) * 0.9  # closer still: 0.405 m
+    closing = validator.validate(WaypointPlan.from_array(result.final.plan.robots, x,
+                                                         [[list(result.final.plan.robots)]] * len(x)))
+    assert [v.stations for v in closing.blocking_violations if v.kind == "separation"] == [(1, 1)]

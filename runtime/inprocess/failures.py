@@ -32,9 +32,15 @@ from eflux_core.numerics.replanning import (
     replanning_problems,
     take_snapshot,
 )
+from eflux_core.numerics.reference import Reference, braked, robot_references
 from eflux_core.numerics.simulator import Episode, Simulator
 
-HOLD = 2.5  # s the survivors get to brake and stand still before the snapshot
+MIN_BRAKING = 0.5  # s, the shortest slowing of a reference to rest
+#: the references slow to rest in this share of the time a_max takes: the trackers (whose
+#: commands are bounded by a_max) then brake at a_max from the first step, not lagging
+#: behind a reference that brakes exactly as hard as the failed robot ahead of them
+BRAKING_SHARE = 0.85
+HOLD = 2.5  # s at least that the team gets to brake and stand still before the snapshot
 
 
 @frozen
@@ -121,7 +127,7 @@ def execute_with_failures(problem: Problem, stages: Selection, bus: EventBus,
             return run
         pending.remove(failure)
         say(f"{'failure':>10} . {failure.summary()}: the others stop and replan")
-        stopped, hold = _stop(problem, timed, trackers, episode, failure, emit)
+        stopped, hold = _stop(problem, timed, trackers, episode, failure, t0, emit)
         run.episodes.append(hold)
         if hold.result.outcome not in ("stopped", "success"):
             run.outcome, run.message = hold.result.outcome, hold.result.message
@@ -150,26 +156,50 @@ def execute_with_failures(problem: Problem, stages: Selection, bus: EventBus,
 
 
 def _stop(problem: Problem, timed: TimedPlan, trackers: dict, episode: Episode,
-          failure: Failure, emit) -> tuple[dict[str, tuple[float, float, float]], Episode]:
-    """Every robot brakes to a stop at a_max along its heading, as the Zenoh world brakes
-    a robot whose tracker stopped and the trackers hold: the failed one because nothing
-    commands it any more, the others because the team holds to replan. Their poses when
-    they stand, and the hold."""
+          failure: Failure, t0: float, emit) -> tuple[dict[str, tuple[float, float, float]], Episode]:
+    """Every robot brakes to a stop, as in the Zenoh world: the failed one at a_max
+    straight on, because nothing commands it any more; the others on their own
+    references slowed to a stop along the plan (`reference.braked`, as the distributed
+    trackers hold, but as hard as the failed robot brakes), so they keep their validated
+    paths and formation while they brake.
+    Their poses when they stand, and the hold."""
     robots = list(episode.robots)
     last = episode.poses[-1]
     speed = _speeds(episode)
     limits = problem.params.limits
     dt = 1.0 / problem.params.tracking.rate
+    # s over which the references slow to rest: the fastest survivor at least at a_max,
+    # like the failed robot (a file behind it must not run into it)
+    fastest = max((float(v) for r, v in zip(robots, speed) if r != failure.robot), default=0.0)
+    braking = max(BRAKING_SHARE * fastest / limits.a_max, MIN_BRAKING)
+    hold_time = max(HOLD, braking + 1.0)
     plan = WaypointPlan.from_array(robots, np.stack([last[:, :2], last[:, :2]]),
-                                   [[robots]] * 2, times=np.array([0.0, HOLD]))
-    hold_plan = TimedPlan(plan=plan, duration=HOLD, peak_speed=0.0, peak_turn_rate=0.0)
+                                   [[robots]] * 2, times=np.array([0.0, hold_time]))
+    hold_plan = TimedPlan(plan=plan, duration=hold_time, peak_speed=0.0, peak_turn_rate=0.0)
     t = float(episode.times[-1])
-    brakes = {r: Braking(float(speed[i]), limits.a_max, dt) for i, r in enumerate(robots)}
-    hold = Simulator(problem, hold_plan, brakes, emit=emit,
+    references = robot_references(timed)
+    holders: dict = {r: HeldTracker(trackers[r], braked(references[r], t - t0, braking), t0)
+                     for r in robots if r != failure.robot}
+    holders[failure.robot] = Braking(float(speed[robots.index(failure.robot)]), limits.a_max, dt)
+    hold = Simulator(problem, hold_plan, holders, emit=emit,
                      initial={r: tuple(last[i]) for i, r in enumerate(robots)},
-                     until=t + HOLD, t0=t).run()
+                     until=t + hold_time, t0=t).run()
     poses = {r: tuple(float(v) for v in hold.poses[-1][i]) for i, r in enumerate(robots)}
     return poses, hold
+
+
+class HeldTracker:
+    """A robot's tracker on its reference slowed to a stop (times from `t0` on), whatever
+    reference the hold's own plan would give it."""
+
+    def __init__(self, tracker, slowed: Reference, t0: float) -> None:
+        self.tracker, self.slowed, self.t0 = tracker, slowed, t0
+
+    def set_reference(self, times: np.ndarray, positions: np.ndarray) -> None:
+        self.tracker.set_reference(self.slowed.times + self.t0, self.slowed.positions)
+
+    def step(self, t: float, state: np.ndarray, neighbours: np.ndarray) -> TrackerCommand:
+        return self.tracker.step(t, state, neighbours)
 
 
 class Braking:
