@@ -26,13 +26,13 @@ from eflux_core.kernel.pipeline import Planner, PlanningResult
 from eflux_core.model.execution import TrackerCommand
 from eflux_core.model.plan import TimedPlan, WaypointPlan
 from eflux_core.model.problem import Problem
+from eflux_core.numerics.reference import Reference, braked, robot_references
 from eflux_core.numerics.replanning import (
     Trigger,
     no_way_through,
     replanning_problems,
     take_snapshot,
 )
-from eflux_core.numerics.reference import Reference, braked, robot_references
 from eflux_core.numerics.simulator import Episode, Simulator
 
 MIN_BRAKING = 0.5  # s, the shortest slowing of a reference to rest
