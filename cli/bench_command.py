@@ -48,7 +48,8 @@ def add_to(subparsers) -> None:
                     "EFLUX: SR, T_tr, e_sim, L_total), ablation (EFLUX's pipeline without "
                     "Stage II, without Stages I and II, open loop, without refinement, on the "
                     "challenge map: SR, T_plan, N_att, V_1st, N_tok, cost), scalability (EFLUX "
-                    "with N robots on a 1.5 m x 1.5 m square footprint on the challenge map) and "
+                    "with N = 4 to 32 robots on a 1.5 m x 1.5 m square footprint, grown to 2.0 m "
+                    "for 24 and 2.5 m for 32, on the challenge map) and "
                     "maps (the four navigators on three MRPB occupancy grids, as in main). "
                     "Trial k uses seed SEED+k for the path planner's sampling, the actuation "
                     "noise and the start jitter; the same seed gives the same numbers.",

@@ -7,7 +7,7 @@ Four suites, each a list of episodes (`EpisodeSpec`):
 - ablation: EFLUX's pipeline with stages or mechanisms left out, on the challenge map
   (Table stage_ablation).
 - scalability: EFLUX on the challenge map with N robots on a 1.5 m x 1.5 m square
-  footprint (Table scalability_robot_number).
+  footprint (Table scalability_robot_number), grown for teams it cannot hold.
 - maps: the real maps (MRPB's office, mall and maze occupancy grids) x {triangle,
   square} x trials x navigators, reported like the main comparison.
 
