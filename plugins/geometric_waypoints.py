@@ -20,13 +20,13 @@ overlap (a team longer than the gap between two regions: 12 robots or more on th
 challenge map), the first attempt uses the stream layout instead
 (`eflux_plugins.geometric_lanes`): every robot on a lane path of its own, spaced by a
 prioritized schedule, so each robot takes the shape of the region it is in and files
-form where a passage begins. Retries build both and keep the one the validator scores
-better.
+form where a passage begins; its retries build both layouts and keep the one the
+validator scores better.
 
 Retries (Algorithm 1): the feedback buffer H says where earlier attempts had blocking
 violations. Each adaptation covering one is escalated (longer lead-in and recovery, a
-narrower target, the next mode on the ladder scale -> compress -> line, a wider line);
-violations outside every adaptation get a local patch. In full-replan mode every
+narrower target, the next mode on the ladder scale -> compress -> columns -> line, a
+wider line); violations outside every adaptation get a local patch. In full-replan mode every
 adaptation is escalated; in local-fix mode only the ones that failed.
 """
 
@@ -52,7 +52,7 @@ HEADING_WINDOW = 1.0   # m of γ averaged for the formation's heading
 #: a subgroup's route through its channel may be at most this much longer than γ there
 DETOUR_FACTOR, DETOUR_SLACK = 1.5, 1.0  # (factor, m)
 TURN_IN = 1.0          # m over which the team turns from its start heading onto γ
-LADDER = ("scale", "compress", "line")
+LADDER = ("scale", "compress", "columns", "line")  # columns only where A chose them
 GATE_THICKNESS = 0.1   # m, the bar that closes a channel to a subgroup's path planner
 FIT_SLACK = 0.03       # m beyond r + δ kept when shifting a shape sideways
 FIT_RANGE = 4.0        # m looked across γ for room to shift into
@@ -73,9 +73,10 @@ def generate(request: WaypointRequest, ctx: StageContext) -> WaypointPlan:
     adaptations, note = tuned_adaptations(request, s)
     frame = Frame(path, problem)
     ids = problem.team.robot_ids
-    layout = "both"  # retries try both layouts and keep the one the validator scores better
-    if request.attempt <= 1:
-        layout = "rigid" if rigid_fits(adaptations) else "stream"
+    if rigid_fits(adaptations):
+        layout = "rigid"
+    else:  # retries try both layouts and keep the one the validator scores better
+        layout = "stream" if request.attempt <= 1 else "both"
     candidates = []
     if layout in ("both", "rigid"):
         placed = [(a, _place(a, frame, s, problem, ctx)) for a in adaptations]
