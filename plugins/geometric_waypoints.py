@@ -25,8 +25,8 @@ validator scores better.
 
 Retries (Algorithm 1): the feedback buffer H says where earlier attempts had blocking
 violations. Each adaptation covering one is escalated (longer lead-in and recovery, a
-narrower target, the next mode on the ladder scale -> compress -> columns -> line, a
-wider line); violations outside every adaptation get a local patch. In full-replan mode every
+narrower target, the next mode on the ladder scale -> compress -> line, columns taking
+compress's rung, a wider line); violations outside every adaptation get a local patch. In full-replan mode every
 adaptation is escalated; in local-fix mode only the ones that failed.
 """
 
@@ -52,7 +52,7 @@ HEADING_WINDOW = 1.0   # m of γ averaged for the formation's heading
 #: a subgroup's route through its channel may be at most this much longer than γ there
 DETOUR_FACTOR, DETOUR_SLACK = 1.5, 1.0  # (factor, m)
 TURN_IN = 1.0          # m over which the team turns from its start heading onto γ
-LADDER = ("scale", "compress", "columns", "line")  # columns only where A chose them
+LADDER = ("scale", "compress", "line")  # columns escalate as compress does, then to a line
 GATE_THICKNESS = 0.1   # m, the bar that closes a channel to a subgroup's path planner
 FIT_SLACK = 0.03       # m beyond r + δ kept when shifting a shape sideways
 FIT_RANGE = 4.0        # m looked across γ for room to shift into
