@@ -87,11 +87,13 @@ def _polygonal_visibility_graph(problem, quad_segs: int = 16) -> float:
     rho = problem.team.clearance
     blocked = unary_union([Point(o.center).buffer(o.radius + rho, quad_segs=quad_segs)
                            if o.shape == "circle" else
-                           Polygon(o.array).buffer(rho, quad_segs=quad_segs)
+                           Polygon(o.vertices, o.holes).buffer(rho, quad_segs=quad_segs)
                            for o in problem.obstacles])
     free = Polygon(problem.workspace.array).buffer(-rho, join_style="mitre").difference(blocked)
     free = free.buffer(1e-6)
-    corners = [c for g in getattr(blocked, "geoms", [blocked]) for c in g.exterior.coords[:-1]]
+    shapely.prepare(free)
+    corners = [c for g in getattr(blocked, "geoms", [blocked])
+               for ring in [g.exterior, *g.interiors] for c in ring.coords[:-1]]
     nodes = np.array([problem.task.start, problem.task.goal]
                      + [c for c in corners if free.contains(Point(c))])
     i, j = np.triu_indices(len(nodes), 1)
@@ -113,11 +115,16 @@ def _polygonal_visibility_graph(problem, quad_segs: int = 16) -> float:
     return math.inf
 
 
-def test_the_bound_agrees_with_an_independent_visibility_graph_on_a_builtin_map():
-    problem = scenario.load("large-obstacle-square")
+@pytest.mark.parametrize("name, quad_segs, tolerance", [
+    ("large-obstacle-square", 16, 2e-3),
+    ("mrpb-office02-triangle", 4, 2e-2),  # non-convex walls with a hole: an occupancy grid
+])
+def test_the_bound_agrees_with_an_independent_visibility_graph_on_a_builtin_map(
+        name, quad_segs, tolerance):
+    problem = scenario.load(name)
     length, seconds = traversal_bound(problem)
-    independent = _polygonal_visibility_graph(problem)
-    assert independent - 1e-3 <= length <= independent + 2e-3
+    independent = _polygonal_visibility_graph(problem, quad_segs)
+    assert independent - 1e-3 <= length <= independent + tolerance
     assert seconds == pytest.approx(length / problem.params.limits.v_max)
     assert length > np.linalg.norm(np.subtract(problem.task.goal, problem.task.start))
 

@@ -28,8 +28,8 @@ import numpy as np
 from attrs import frozen
 
 from eflux_core.model.problem import Obstacle, Workspace
-from eflux_core.numerics.convex import convex_parts
 from eflux_core.numerics.geometry import (
+    World,
     inside_polygon,
     point_segment_distance,
     segment_segment_distance,
@@ -37,43 +37,6 @@ from eflux_core.numerics.geometry import (
 
 TOLERANCE = 1e-7   # m a tangent may come closer than ρ by rounding alone
 ARC_STEP = 0.02    # rad between the samples an arc is checked at
-
-
-class ConvexPolygon:
-    """One convex part of an obstacle: its edges, outward normals and bounding circle."""
-
-    def __init__(self, vertices: np.ndarray) -> None:
-        self.a = np.asarray(vertices, dtype=float)
-        self.b = np.roll(self.a, -1, axis=0)
-        edge = self.b - self.a
-        normal = np.column_stack([edge[:, 1], -edge[:, 0]])  # outward for CCW vertices
-        self.normal = normal / np.maximum(np.linalg.norm(normal, axis=1, keepdims=True), 1e-18)
-        self.offset = np.einsum("ij,ij->i", self.normal, self.a)
-        self.center = self.a.mean(axis=0)
-        self.radius = float(np.linalg.norm(self.a - self.center, axis=1).max())
-
-    def side(self, p: np.ndarray) -> np.ndarray:
-        """Signed distance (P, V) of points to each edge's supporting line (positive outside)."""
-        return p @ self.normal.T - self.offset
-
-    def signed_distance(self, p: np.ndarray) -> np.ndarray:
-        d = point_segment_distance(p, self.a, self.b).min(axis=1)
-        inside = self.side(p).max(axis=1) < 0
-        return np.where(inside, -d, d)
-
-    def segment_signed_distance(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
-        """Smallest signed distance along each segment a[s]-b[s]: exact when the segment
-        stays outside; for a segment that enters, minus its deepest penetration (sampled)."""
-        d = segment_segment_distance(a, b, self.a, self.b).min(axis=1)
-        entering = (d <= 0) | (self.side(a).max(axis=1) < 0)
-        if entering.any():
-            tau = np.linspace(0.0, 1.0, 33)
-            pa, pb = a[entering], b[entering]
-            pts = pa[:, None, :] + tau[None, :, None] * (pb - pa)[:, None, :]
-            depth = -self.side(pts.reshape(-1, 2)).max(axis=1).reshape(len(pa), len(tau))
-            d = d.copy()
-            d[entering] = -np.maximum(depth.max(axis=1), 0.0)
-        return d
 
 
 @frozen(eq=False)
@@ -88,57 +51,66 @@ class DiscPath:
 
 
 class FreeSpace:
-    """Which points and segments keep ρ from every obstacle and the boundary."""
+    """Which points and segments keep ρ from every obstacle and the boundary: polygons
+    through the World's spatial index (its cost grows with the parts near a query, so
+    maps with hundreds of vertices stay fast), circles as true circles."""
 
     def __init__(self, workspace: Workspace, obstacles: Sequence[Obstacle], rho: float) -> None:
         self.rho = float(rho)
         self.boundary = workspace.array
-        self.polygons = [ConvexPolygon(part) for o in obstacles if o.shape != "circle"
-                         for part in convex_parts(o)]
+        polygons = [o for o in obstacles if o.shape != "circle"]
+        self.world = World(workspace, polygons)
+        # a taut path winds only round corners that reach into the free space: an
+        # outline's convex vertices, a hole's (and the boundary's) reflex ones
+        self.corners = ([_convex_corners(o.array) for o in polygons]
+                        + [_reflex_corners(_ccw(np.asarray(h, dtype=float)))
+                           for o in polygons for h in o.holes])
         discs = [o for o in obstacles if o.shape == "circle"]
         self.disc_centres = np.array([o.center for o in discs], dtype=float).reshape(-1, 2)
         self.disc_radii = np.array([o.radius for o in discs], dtype=float)
 
     def circles(self) -> tuple[np.ndarray, np.ndarray]:
         """Centres (M, 2) and radii (M,) of every circle a taut path can wind around."""
-        corners = [p.a for p in self.polygons] + [_reflex_corners(self.boundary)]
+        corners = self.corners + [_reflex_corners(self.boundary)]
         centres = np.concatenate(corners + [self.disc_centres]).reshape(-1, 2)
         radii = np.concatenate([np.full(len(centres) - len(self.disc_radii), self.rho),
                                 self.disc_radii + self.rho])
         return centres, radii
 
     def points_free(self, p: np.ndarray) -> np.ndarray:
+        from shapely import points
+
         p = np.asarray(p, dtype=float).reshape(-1, 2)
         limit = self.rho - TOLERANCE
-        ok = inside_polygon(p, self.boundary)
-        edges = point_segment_distance(p, self.boundary, np.roll(self.boundary, -1, axis=0))
-        ok &= edges.min(axis=1) >= limit
-        for polygon in self.polygons:  # only points within reach of its bounding circle
-            rows = np.flatnonzero(ok & (np.linalg.norm(p - polygon.center, axis=1)
-                                        < polygon.radius + self.rho))
-            if rows.size:
-                ok[rows] = polygon.signed_distance(p[rows]) >= limit
+        ok = self.world.boundary_distances(p) >= limit
+        ok[self._near_parts(points(p), limit)] = False
         if len(self.disc_radii):
             gap = np.linalg.norm(p[:, None] - self.disc_centres[None], axis=-1) - self.disc_radii
             ok &= gap.min(axis=1) >= limit
         return ok
 
     def segments_free(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        from shapely import linestrings
+
         a = np.asarray(a, dtype=float).reshape(-1, 2)
         b = np.asarray(b, dtype=float).reshape(-1, 2)
         limit = self.rho - TOLERANCE
+        walls = segment_segment_distance(a, b, self.world.boundary_a, self.world.boundary_b)
         ok = inside_polygon(a, self.boundary) & inside_polygon(b, self.boundary)
-        walls = segment_segment_distance(a, b, self.boundary, np.roll(self.boundary, -1, axis=0))
         ok &= walls.min(axis=1) >= limit
-        for polygon in self.polygons:
-            near = point_segment_distance(polygon.center[None], a, b)[0] < polygon.radius + self.rho
-            rows = np.flatnonzero(ok & near)
-            if rows.size:
-                ok[rows] = polygon.segment_signed_distance(a[rows], b[rows]) >= limit
+        ok[self._near_parts(linestrings(np.stack([a, b], axis=1)), limit)] = False
         if len(self.disc_radii):
             gap = point_segment_distance(self.disc_centres, a, b).T - self.disc_radii  # (S, D)
             ok &= gap.min(axis=1) >= limit
         return ok
+
+    def _near_parts(self, geometries, limit: float) -> np.ndarray:
+        """Rows of the geometries that come closer than `limit` to a polygon (GEOS's exact
+        distance through the parts' STRtree: a crossing or a part inside is distance 0)."""
+        if not self.world.parts.count or not len(geometries):
+            return np.zeros(0, dtype=int)
+        rows, _ = self.world.parts.tree.query(geometries, predicate="dwithin", distance=limit)
+        return np.unique(rows)
 
 
 def shortest_disc_path(workspace: Workspace, obstacles: Sequence[Obstacle], start, goal,
@@ -191,8 +163,8 @@ class TangentGraph:
         ends.append(_circle_tangents(self.centres, self.radii))
         ca, aa, cb, ab = (np.concatenate(column) for column in zip(*ends))
         pa, pb = self._ends(ca, aa, start, goal), self._ends(cb, ab, start, goal)
-        free = np.flatnonzero(self.space.segments_free(pa, pb)
-                              & self.space.points_free(pa) & self.space.points_free(pb))
+        free = np.flatnonzero(self.space.points_free(pa) & self.space.points_free(pb))
+        free = free[self.space.segments_free(pa[free], pb[free])]
         lengths = np.linalg.norm(pb - pa, axis=1)
         for k in free:
             self._link(self._as_node(int(ca[k]), float(aa[k])),
@@ -315,13 +287,28 @@ def _circle_tangents(centres: np.ndarray, radii: np.ndarray):
     return tuple(np.concatenate(column) for column in zip(*out))
 
 
+def _ccw(ring: np.ndarray) -> np.ndarray:
+    x, y = ring[:, 0], ring[:, 1]
+    area = np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1))
+    return ring if area >= 0 else ring[::-1]
+
+
+def _convex_corners(outline: np.ndarray) -> np.ndarray:
+    """Vertices (K, 2) of an obstacle's outline where it turns outward."""
+    ring = _ccw(outline)
+    return ring[_turns(ring) > 0]
+
+
+def _turns(ring: np.ndarray) -> np.ndarray:
+    before = ring - np.roll(ring, 1, axis=0)
+    after = np.roll(ring, -1, axis=0) - ring
+    return before[:, 0] * after[:, 1] - before[:, 1] * after[:, 0]
+
+
 def _reflex_corners(boundary: np.ndarray) -> np.ndarray:
     """Vertices (K, 2) of the counter-clockwise boundary where it turns clockwise: the
     corners that reach into the free space."""
-    before = boundary - np.roll(boundary, 1, axis=0)
-    after = np.roll(boundary, -1, axis=0) - boundary
-    cross = before[:, 0] * after[:, 1] - before[:, 1] * after[:, 0]
-    return boundary[cross < 0]
+    return boundary[_turns(boundary) < 0]
 
 
 def traversal_bound(problem) -> tuple[float, float]:
