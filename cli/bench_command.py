@@ -48,7 +48,8 @@ def add_to(subparsers) -> None:
                     "EFLUX: SR, T_tr, e_sim, L_total), ablation (EFLUX's pipeline without "
                     "Stage II, without Stages I and II, open loop, without refinement, on the "
                     "challenge map: SR, T_plan, N_att, V_1st, N_tok, cost), scalability (EFLUX "
-                    "with N robots on a 1.5 m x 1.5 m square footprint on the challenge map) and "
+                    "with N = 4 to 32 robots on a 1.5 m x 1.5 m square footprint, grown to 2.0 m "
+                    "for 24 and 2.5 m for 32, on the challenge map) and "
                     "maps (the four navigators on three MRPB occupancy grids, as in main). "
                     "Trial k uses seed SEED+k for the path planner's sampling, the actuation "
                     "noise and the start jitter; the same seed gives the same numbers.",
@@ -72,7 +73,7 @@ def add_to(subparsers) -> None:
     what.add_argument("--variants", metavar="LIST",
                       help=f"ablation variants (default all: {','.join(v.key for v in b.VARIANTS)})")
     what.add_argument("--robots", metavar="LIST",
-                      help=f"team sizes of the scalability suite (default "
+                      help=f"team sizes of the scalability suite, 2 to {b.MAX_ROBOTS} (default "
                            f"{','.join(map(str, b.ROBOT_COUNTS))})")
     how = parser.add_argument_group("how")
     how.add_argument("-j", "--jobs", type=int, metavar="N",
@@ -208,6 +209,9 @@ def _robots(text: str | None) -> list[int] | None:
     for n in robots:
         if n < 2:
             raise InputError(f"--robots: a team has at least 2 robots, got {n}")
+        if n > b.MAX_ROBOTS:
+            raise InputError(f"--robots: the scalability suite plans teams of at most "
+                             f"{b.MAX_ROBOTS} robots (its footprint grows with N), got {n}")
         b.square_footprint(n, b.FOOTPRINT, team.separation)  # raises if they do not fit
     return list(dict.fromkeys(robots))
 
