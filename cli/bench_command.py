@@ -28,6 +28,8 @@ examples:
   eflux bench --suite main --methods vrb,eflux --scenarios corridor-0.7 --formations square
   eflux bench --suite scalability --robots 4,6,8 --trials 5
   eflux bench --suite maps --trials 2       the four methods on the MRPB maps
+  eflux bench --suite stress --trials 1 -j 2   SR as the gap shrinks (4 levels x N = 4, 8, 16)
+  eflux bench --suite stress --levels all --robots 4,6,8,12,16 --trials 20   the full stress suite
 
 The same command again continues an interrupted run from its cache (DIR/cache); --fresh
 runs every episode again. The paper's figures are printed beside ours, labelled "paper":
@@ -38,6 +40,7 @@ results), 1 when an episode raised an internal error, 2 on bad input, 130 interr
 
 
 def add_to(subparsers) -> None:
+    from eflux_core.inputs import stress
     from eflux_runtime.bench import episodes as b
 
     parser = subparsers.add_parser(
@@ -50,7 +53,10 @@ def add_to(subparsers) -> None:
                     "challenge map: SR, T_plan, N_att, V_1st, N_tok, cost), scalability (EFLUX "
                     "with N = 4 to 32 robots on a 1.5 m x 1.5 m square footprint, grown to 2.0 m "
                     "for 24 and 2.5 m for 32, on the challenge map) and "
-                    "maps (the four navigators on three MRPB occupancy grids, as in main). "
+                    "maps (the four navigators on three MRPB occupancy grids, as in main) and "
+                    "stress (the four navigators on seeded random fields whose minimum gap "
+                    "shrinks from 1.2 m to 0.6 m as their density grows, N = 4, 8, 16: SR per "
+                    "level and team size, and a plot of SR against difficulty). "
                     "Trial k uses seed SEED+k for the path planner's sampling, the actuation "
                     "noise and the start jitter; the same seed gives the same numbers.",
         epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -73,8 +79,15 @@ def add_to(subparsers) -> None:
     what.add_argument("--variants", metavar="LIST",
                       help=f"ablation variants (default all: {','.join(v.key for v in b.VARIANTS)})")
     what.add_argument("--robots", metavar="LIST",
-                      help=f"team sizes of the scalability suite, 2 to {b.MAX_ROBOTS} (default "
-                           f"{','.join(map(str, b.ROBOT_COUNTS))})")
+                      help=f"team sizes of the scalability and stress suites, 2 to "
+                           f"{b.MAX_ROBOTS} (default {','.join(map(str, b.ROBOT_COUNTS))} for "
+                           f"scalability, {','.join(map(str, b.STRESS_ROBOTS))} for stress)")
+    what.add_argument("--levels", metavar="LIST",
+                      help=f"difficulty levels of the stress suite, or all (default "
+                           f"{','.join(stress.DEFAULT_LEVELS)}; all: "
+                           f"{','.join(v.key for v in stress.LEVELS)}, the gap in metres, "
+                           f"{stress.LEVELS[0].obstacles} to {stress.LEVELS[-1].obstacles} "
+                           f"obstacles)")
     how = parser.add_argument_group("how")
     how.add_argument("-j", "--jobs", type=int, metavar="N",
                      help=f"episodes run in parallel, one process each (default: the number of "
@@ -157,7 +170,8 @@ def selection_from(args, registry):
                         "--formations") or defaults.formations
     variants = _items(args.variants, [v.key for v in b.VARIANTS], "variant",
                       "--variants") or defaults.variants
-    robots = _robots(args.robots) or defaults.robots
+    robots = _robots(args.robots)
+    levels = _levels(args.levels) or defaults.levels
     installed = registry.ids("navigation")
     methods = _items(args.methods, installed, "navigator", "--methods")
     if methods is not None:  # the paper's order, then any others as given
@@ -171,7 +185,8 @@ def selection_from(args, registry):
     uses = stage_uses(args, registry, b.base_scenario(b.ABLATION_SCENARIO))
     return b.Selection(
         suites=suites, methods=methods, scenarios=scenarios, formations=formations,
-        variants=variants, robots=robots,
+        variants=variants, robots=robots or defaults.robots, levels=levels,
+        stress_robots=robots or defaults.stress_robots,
         settings=b.Settings(trials=trials, seed=args.seed, jitter=args.jitter, noise=args.noise,
                             uses=uses, options=args.option))
 
@@ -214,6 +229,15 @@ def _robots(text: str | None) -> list[int] | None:
                              f"{b.MAX_ROBOTS} robots (its footprint grows with N), got {n}")
         b.square_footprint(n, b.FOOTPRINT, team.separation)  # raises if they do not fit
     return list(dict.fromkeys(robots))
+
+
+def _levels(text: str | None) -> list[str] | None:
+    from eflux_core.inputs import stress
+
+    known = [v.key for v in stress.LEVELS]
+    if text is not None and text.strip() == "all":
+        return known
+    return _items(text, known, "level", "--levels")
 
 
 def jobs_from(args) -> int:

@@ -1,5 +1,6 @@
 """The benchmark's cells: episodes aggregated the paper's way (its Tables main_comparison,
-stage_ablation and scalability_robot_number), and which entry of a column is the best."""
+stage_ablation and scalability_robot_number) and the stress suite's, and which entry of a
+column is the best."""
 
 from __future__ import annotations
 
@@ -57,6 +58,21 @@ class PlanningCell:
     cost: float | None = None
 
 
+@frozen
+class StressCell:
+    """One entry of the stress table: SR of a method with N robots on the fields of one
+    difficulty level, over all trials; T_tr over the successful ones."""
+
+    level: str
+    robots: int
+    method: str
+    n: int
+    successes: int
+    SR: float
+    T_tr: float | None
+    statuses: dict[str, int] = field(factory=dict)
+
+
 def _statuses(records: Sequence[EpisodeRecord]) -> dict[str, int]:
     return dict(sorted(Counter(r.outcome.status for r in records).items()))
 
@@ -79,6 +95,17 @@ def main_cells(records: Iterable[EpisodeRecord], suite: str = "main") -> list[Ma
                             _mean(m["T_tr"] for m in ok if "T_tr" in m),
                             _mean(m["e_sim"] for m in ok if "e_sim" in m),
                             _mean(m["L_total"] for m in ok if "L_total" in m), _statuses(rs)))
+    return out
+
+
+def stress_cells(records: Iterable[EpisodeRecord]) -> list[StressCell]:
+    groups = _grouped((r for r in records if r.spec.suite == "stress"),
+                      lambda s: (s.cell, s.robots, s.method))
+    out = []
+    for (level, robots, method), rs in groups.items():
+        ok = [r.outcome.metrics for r in rs if r.outcome.success]
+        out.append(StressCell(level, robots, method, len(rs), len(ok), 100.0 * len(ok) / len(rs),
+                              _mean(m["T_tr"] for m in ok if "T_tr" in m), _statuses(rs)))
     return out
 
 

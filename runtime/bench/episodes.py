@@ -1,6 +1,6 @@
 """`eflux bench`: the paper's validation experiments on our stack.
 
-Four suites, each a list of episodes (`EpisodeSpec`):
+Five suites, each a list of episodes (`EpisodeSpec`):
 
 - main: the five scenarios x {triangle, square} x trials x navigators (Table
   main_comparison); Dense spreads its trials over its four maps.
@@ -10,6 +10,9 @@ Four suites, each a list of episodes (`EpisodeSpec`):
   footprint (Table scalability_robot_number), grown for teams it cannot hold.
 - maps: the real maps (MRPB's office, mall and maze occupancy grids) x {triangle,
   square} x trials x navigators, reported like the main comparison.
+- stress: the four navigators on seeded random fields whose minimum gap shrinks from
+  1.2 m to 0.6 m while their density grows (`eflux_core.inputs.stress`), for team sizes
+  4 to 16 on the square footprint: SR per level, team size and method.
 
 An episode is one `navigate` call on a problem built from a built-in scenario, a trial
 seed and the settings: the seed drives OMPL's sampling (ompl.seed), the simulator's
@@ -30,7 +33,7 @@ from attrs import field, frozen
 
 from eflux_core.kernel.errors import InputError
 
-SUITES: tuple[str, ...] = ("main", "ablation", "scalability", "maps")
+SUITES: tuple[str, ...] = ("main", "ablation", "scalability", "maps", "stress")
 
 #: Wall-clock guards raised so that results depend on the seed, not on the machine's load:
 #: a simulated MPC solve is never late in simulated time, OMPL's planner stops by
@@ -108,6 +111,10 @@ SCALABILITY_SCENARIO = "challenge-square"
 FOOTPRINT = 1.5  # m, the square footprint of the scalability suite
 ROBOT_COUNTS: tuple[int, ...] = (4, 6, 8, 12, 16, 24, 32)
 MAX_ROBOTS = 64  # the largest team the scalability suite plans (a bound on time and memory)
+#: the stress suite's team sizes by default (`--robots` for others, e.g. 4,6,8,12,16)
+STRESS_ROBOTS: tuple[int, ...] = (4, 8, 16)
+#: the [team] of every stress field: the main comparison's robots on its square footprint
+STRESS_TEAM = 'robot_radius = 0.15\nsafety_margin = 0.1\nformation = "square"\nsize = 1.5\n'
 
 
 def variant(key: str) -> Variant:
@@ -143,7 +150,15 @@ class Selection:
     formations: tuple[str, ...] = field(default=FORMATIONS, converter=tuple)
     variants: tuple[str, ...] = field(default=tuple(v.key for v in VARIANTS), converter=tuple)
     robots: tuple[int, ...] = field(default=ROBOT_COUNTS, converter=tuple)
+    levels: tuple[str, ...] = field(factory=lambda: _default_levels(), converter=tuple)
+    stress_robots: tuple[int, ...] = field(default=STRESS_ROBOTS, converter=tuple)
     settings: Settings = field(factory=Settings)
+
+
+def _default_levels() -> tuple[str, ...]:
+    from eflux_core.inputs.stress import DEFAULT_LEVELS
+
+    return DEFAULT_LEVELS
 
 
 @frozen
@@ -151,12 +166,13 @@ class EpisodeSpec:
     """One episode: which cell of which suite, which trial, and what it runs."""
 
     suite: str
-    cell: str = field(metadata={"doc": "main, maps: scenario key; ablation: variant key; scalability: robot count"})
+    cell: str = field(metadata={"doc": "main, maps: scenario key; ablation: variant key; "
+                                       "scalability: robot count; stress: level key"})
     formation: str
     method: str = field(metadata={"doc": "navigator id"})
     trial: int
     seed: int
-    scenario: str = field(metadata={"doc": "the built-in scenario it runs on"})
+    scenario: str = field(metadata={"doc": "the built-in scenario it runs on (stress: the field's name)"})
     robots: int = field(default=0, metadata={"doc": "team size on the square footprint; 0: the scenario's own"})
 
 
@@ -182,6 +198,11 @@ def episodes(selection: Selection) -> list[EpisodeSpec]:
                                 f.scenario(formation, trial))
                     for f in MAP_SCENARIOS for formation in selection.formations
                     for method in selection.methods]
+        if "stress" in selection.suites:
+            out += [EpisodeSpec("stress", key, "square", method, trial, seed,
+                                stress_field(key, seed).name, robots=n)
+                    for key in selection.levels for n in selection.stress_robots
+                    for method in selection.methods]
     return out
 
 
@@ -195,10 +216,19 @@ def base_scenario(name: str):
     return scenario.load(name)
 
 
+@cache
+def stress_field(key: str, seed: int):
+    """The stress suite's field of level `key` for a trial's seed (every method and team
+    size of the trial runs on it)."""
+    from eflux_core.inputs import stress
+
+    return stress.problem(stress.stress_level(key), seed, STRESS_TEAM)
+
+
 def episode_problem(spec: EpisodeSpec, settings: Settings):
     """The Problem of one episode: the scenario, its team size, the seeds, the ablation's
     Θ and the jittered start. Deterministic in (spec, settings)."""
-    problem = base_scenario(spec.scenario)
+    problem = stress_field(spec.cell, spec.seed) if spec.suite == "stress" else base_scenario(spec.scenario)
     if spec.robots:
         problem = with_team_size(problem, spec.robots, FOOTPRINT)
     params = problem.params

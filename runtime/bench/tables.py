@@ -1,5 +1,6 @@
 """The benchmark's tables, with the paper's figures beside ours, as text, markdown, CSV and
-JSON, and one plot per scenario of the main comparison (`eflux bench`, `eflux.bench`)."""
+JSON, one plot per scenario of the main comparison and the stress suite's SR against
+difficulty (`eflux bench`, `eflux.bench`)."""
 
 from __future__ import annotations
 
@@ -13,9 +14,10 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from eflux_core.inputs.stress import stress_level
 from eflux_runtime.bench import episodes as b
 from eflux_runtime.bench import paper_figures as paper
-from eflux_runtime.bench.cells import best_marks, main_cells, planning_cells
+from eflux_runtime.bench.cells import best_marks, main_cells, planning_cells, stress_cells
 from eflux_runtime.bench.episodes import Selection
 from eflux_runtime.bench.runner import BenchProgress, EpisodeRecord
 
@@ -120,6 +122,7 @@ class Report:
         self.maps = main_cells(records, "maps")
         self.ablation = planning_cells(records, "ablation")
         self.scalability = planning_cells(records, "scalability")
+        self.stress = stress_cells(records)
 
     # -- tables
 
@@ -133,7 +136,42 @@ class Report:
             out.append(self.planning_table("scalability"))
         if self.maps:
             out.append(self.main_table("maps"))
+        if self.stress:
+            out.append(self.stress_table())
         return out
+
+    def stress_table(self) -> Table:
+        """SR per level (rows) and team size x method (columns), the best of a row's
+        team size marked."""
+        s = self.selection
+        methods, robots = s.methods, s.stress_robots
+        header = ["Level", "Obstacles"] + [b.METHOD_LABELS.get(m, m) for _ in robots for m in methods]
+        groups = [(f" N = {n} ", 2 + len(methods) * k, 1 + len(methods) * (k + 1))
+                  for k, n in enumerate(robots)]
+        n = s.settings.trials
+        table = Table(f"Stress: SR (%) on seeded random fields as the gap shrinks ({n} field(s) "
+                      f"per level, seeds {s.settings.seed}..{s.settings.seed + n - 1})", header,
+                      ["Level: the minimum gap between obstacles and to the walls (every passage "
+                       "is at least that wide); Obstacles: how many the fields hold (convex, in a "
+                       "24 x 12 m room). Every method and team size of a trial runs on the same "
+                       "field; N robots on the 1.5 m square footprint. The mark: the best method "
+                       "of the row for that N (none where all fail)."], groups)
+        cells = {(c.level, c.robots, c.method): c for c in self.stress}
+        for key in s.levels:
+            row = [(f"gap {stress_level(key).gap:.1f} m", False), (self._stress_counts(key), False)]
+            for robots_n in robots:
+                values = [getattr(cells.get((key, robots_n, m)), "SR", None) for m in methods]
+                marks = best_marks([v if v else None for v in _rounded(values, 1)], True)
+                row += [(_fmt(v, 1), mark) for v, mark in zip(values, marks)]
+            table.add(row)
+        return table
+
+    def _stress_counts(self, key: str) -> str:
+        seeds = sorted({r.spec.seed for r in self.records if r.spec.suite == "stress"
+                        and r.spec.cell == key})
+        counts = sorted({len(b.stress_field(key, seed).obstacles) for seed in seeds})
+        return "--" if not counts else (str(counts[0]) if len(counts) == 1
+                                        else f"{counts[0]}-{counts[-1]}")
 
     def main_table(self, suite: str = "main") -> Table:
         s = self.selection
@@ -278,6 +316,8 @@ class Report:
                 (directory / "main.csv").write_text(self.main_csv(), encoding="utf-8")
             if self.maps:
                 (directory / "maps.csv").write_text(self.main_csv(self.maps), encoding="utf-8")
+            if self.stress:
+                (directory / "stress.csv").write_text(self.stress_csv(), encoding="utf-8")
             for suite, cells in (("ablation", self.ablation), ("scalability", self.scalability)):
                 if cells:
                     (directory / f"{suite}.csv").write_text(self.planning_csv(cells),
@@ -293,6 +333,8 @@ class Report:
                              f"{exc.strerror or exc}") from exc
         if plots and self.main:
             plot_main(self.selection, self.main, directory / "plots")
+        if plots and self.stress:
+            plot_stress(self.selection, self.stress, directory / "plots")
 
     def header_lines(self) -> list[str]:
         from eflux_core import __version__
@@ -327,6 +369,17 @@ class Report:
                           for k in ("SR", "T_tr", "e_sim", "L_total"))])
         return buffer.getvalue()
 
+    def stress_csv(self) -> str:
+        buffer = io.StringIO()
+        w = csv.writer(buffer)
+        w.writerow(["level", "gap", "obstacles", "robots", "method", "trials", "successes", "SR",
+                    "T_tr", "statuses"])
+        for c in self.stress:
+            w.writerow([c.level, stress_level(c.level).gap, self._stress_counts(c.level), c.robots,
+                        c.method, c.n, c.successes, _csv(c.SR), _csv(c.T_tr),
+                        ";".join(f"{k}={v}" for k, v in c.statuses.items())])
+        return buffer.getvalue()
+
     def planning_csv(self, cells) -> str:
         buffer = io.StringIO()
         w = csv.writer(buffer)
@@ -353,6 +406,7 @@ class Report:
                 "maps": [to_data(c) for c in self.maps],
                 "ablation": [to_data(c) for c in self.ablation],
                 "scalability": [to_data(c) for c in self.scalability],
+                "stress": [to_data(c) for c in self.stress],
                 "paper": {"source": paper.SOURCE, "main": to_data(paper.MAIN),
                           "ablation": to_data(paper.ABLATION),
                           "scalability": {str(k): to_data(v) for k, v in paper.SCALABILITY.items()}},
@@ -406,3 +460,40 @@ def plot_main(selection, cells, directory: Path) -> list[Path]:
         plt.close(fig)
         written.append(path)
     return written
+
+
+def plot_stress(selection, cells, directory: Path) -> Path:
+    """SR against the minimum gap (narrowing to the right), one line per method, one panel
+    per team size."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    directory.mkdir(parents=True, exist_ok=True)
+    by_key = {(c.level, c.robots, c.method): c for c in cells}
+    gaps = [stress_level(key).gap for key in selection.levels]
+    robots = selection.stress_robots
+    fig, axes = plt.subplots(1, len(robots), figsize=(3.6 * len(robots) + 0.6, 3.6),
+                             sharey=True, squeeze=False)
+    for ax, n in zip(axes[0], robots):
+        for k, method in enumerate(selection.methods):
+            sr = [getattr(by_key.get((key, n, method)), "SR", float("nan"))
+                  for key in selection.levels]
+            ax.plot(gaps, sr, marker="os^D"[k % 4], color=f"C{k}",
+                    label=b.METHOD_LABELS.get(method, method))
+        ax.set_xlim(max(gaps) + 0.05, min(gaps) - 0.05)  # harder to the right
+        ax.set_ylim(-5, 105)
+        ax.set_title(f"N = {n}")
+        ax.set_xlabel("minimum gap (m); density grows to the right")
+        ax.grid(alpha=0.3)
+    axes[0][0].set_ylabel("SR (%)")
+    handles, labels = axes[0][0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="lower center", ncol=len(labels), fontsize=8)
+    trials = selection.settings.trials
+    fig.suptitle(f"Stress fields: SR against difficulty ({trials} field(s) per point)")
+    fig.tight_layout(rect=(0, 0.07, 1, 1))
+    path = directory / "stress.png"
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
