@@ -53,7 +53,7 @@ def add_to(subparsers) -> None:
                     "challenge map: SR, T_plan, N_att, V_1st, N_tok, cost), scalability (EFLUX "
                     "with N = 4 to 32 robots on a 1.5 m x 1.5 m square footprint, grown to 2.0 m "
                     "for 24 and 2.5 m for 32, on the challenge map) and "
-                    "maps (the four navigators on three MRPB occupancy grids, as in main) and "
+                    "maps (the four navigators on three MRPB occupancy grids, as in main), "
                     "stress (the four navigators on seeded random fields whose minimum gap "
                     "shrinks from 1.2 m to 0.6 m as their density grows, N = 4, 8, 16: SR per "
                     "level and team size, and a plot of SR against difficulty). "
@@ -171,6 +171,10 @@ def selection_from(args, registry):
     variants = _items(args.variants, [v.key for v in b.VARIANTS], "variant",
                       "--variants") or defaults.variants
     robots = _robots(args.robots)
+    if "stress" in suites and robots and max(robots) > b.STRESS_MAX_ROBOTS:
+        raise InputError(f"--robots: the stress suite's start and goal areas hold teams of at "
+                         f"most {b.STRESS_MAX_ROBOTS} robots, got {max(robots)}; run larger "
+                         f"teams in --suite scalability.")
     levels = _levels(args.levels) or defaults.levels
     installed = registry.ids("navigation")
     methods = _items(args.methods, installed, "navigator", "--methods")

@@ -115,8 +115,22 @@ def test_the_stress_suite_runs_and_writes_its_table_and_plot(tmp_path):
     assert "| gap 1.2 m |" in (out / "bench.md").read_text()
 
 
-def test_an_unknown_level_is_one_paragraph_and_exit_2(tmp_path):
-    result = run_eflux("bench", "--suite", "stress", "--levels", "gap-2.0", "-o", tmp_path / "b",
-                       cwd=tmp_path)
+@pytest.mark.parametrize("args, words", [
+    (["--levels", "gap-2.0"], ["unknown level 'gap-2.0'", "gap-0.6"]),
+    (["--robots", "48"], ["at most 32 robots", "got 48"]),
+])
+def test_bad_stress_input_is_one_paragraph_and_exit_2(tmp_path, args, words):
+    result = run_eflux("bench", "--suite", "stress", *args, "-o", tmp_path / "b", cwd=tmp_path)
     assert result.returncode == 2, result.stderr
-    assert "unknown level 'gap-2.0'" in result.stderr and "gap-0.6" in result.stderr
+    assert result.stderr.count("\n") == 1
+    for word in words:
+        assert word in result.stderr
+
+
+def test_the_largest_stress_team_fits_at_start_and_goal():
+    for level in (stress.LEVELS[0], stress.LEVELS[-1]):
+        spec = b.EpisodeSpec("stress", level.key, "square", "eflux", 0, 1,
+                             b.stress_field(level.key, 1).name, robots=b.STRESS_MAX_ROBOTS)
+        problem = b.episode_problem(spec, b.Settings(jitter=0.0))
+        at_goal = attrs.evolve(problem, task=attrs.evolve(problem.task, start=problem.task.goal))
+        assert b.start_is_clear(problem) and b.start_is_clear(at_goal)

@@ -113,6 +113,8 @@ ROBOT_COUNTS: tuple[int, ...] = (4, 6, 8, 12, 16, 24, 32)
 MAX_ROBOTS = 64  # the largest team the scalability suite plans (a bound on time and memory)
 #: the stress suite's team sizes by default (`--robots` for others, e.g. 4,6,8,12,16)
 STRESS_ROBOTS: tuple[int, ...] = (4, 8, 16)
+#: the largest stress team: its footprint (2.5 m grid) fits the fields' clear start and goal areas
+STRESS_MAX_ROBOTS = 32
 #: the [team] of every stress field: the main comparison's robots on its square footprint
 STRESS_TEAM = 'robot_radius = 0.15\nsafety_margin = 0.1\nformation = "square"\nsize = 1.5\n'
 

@@ -480,8 +480,9 @@ def plot_stress(selection, cells, directory: Path) -> Path:
         for k, method in enumerate(selection.methods):
             sr = [getattr(by_key.get((key, n, method)), "SR", float("nan"))
                   for key in selection.levels]
-            ax.plot(gaps, sr, marker="os^D"[k % 4], color=f"C{k}",
-                    label=b.METHOD_LABELS.get(method, method))
+            size = max(10 - 2 * k, 4)  # later methods drawn smaller, so equal lines stay visible
+            ax.plot(gaps, sr, marker="os^D"[k % 4], color=f"C{k}", markersize=size,
+                    linewidth=max(3 - 0.6 * k, 1), label=b.METHOD_LABELS.get(method, method))
         ax.set_xlim(max(gaps) + 0.05, min(gaps) - 0.05)  # harder to the right
         ax.set_ylim(-5, 105)
         ax.set_title(f"N = {n}")
