@@ -107,7 +107,7 @@ def test_the_stress_suite_runs_and_writes_its_table_and_plot(tmp_path):
     for c in cells:
         assert c["trials"] == "1" and float(c["SR"]) in (0.0, 100.0)
         assert int(c["obstacles"]) == len(b.stress_field("gap-1.2", 1).obstacles)
-    assert "gap 1.2 m" in result.stdout and "N = 4" in result.stdout and "EFLUX" in result.stdout
+    assert "gap 1.2 m" in result.stdout and "N=4" in result.stdout and "EFLUX" in result.stdout
     png = (out / "plots" / "stress.png").read_bytes()
     assert png.startswith(b"\x89PNG") and len(png) > 10_000
     data = json.loads((out / "bench.json").read_text())

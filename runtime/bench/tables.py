@@ -146,7 +146,7 @@ class Report:
         s = self.selection
         methods, robots = s.methods, s.stress_robots
         header = ["Level", "Obstacles"] + [b.METHOD_LABELS.get(m, m) for _ in robots for m in methods]
-        groups = [(f" N = {n} ", 2 + len(methods) * k, 1 + len(methods) * (k + 1))
+        groups = [(f" N={n} ", 2 + len(methods) * k, 1 + len(methods) * (k + 1))
                   for k, n in enumerate(robots)]
         n = s.settings.trials
         table = Table(f"Stress: SR (%) on seeded random fields as the gap shrinks ({n} field(s) "
