@@ -42,7 +42,7 @@ ECHO = textwrap.dedent("""\
     from eflux_runtime.distributed.transport import NetworkOptions, open_transport
     t = open_transport(NetworkOptions(connect=[sys.argv[1]]), "echo")
     def got(kind):
-        def handle(message, key):
+        def handle(message, key, envelope):
             t.put_raw("bench/ack", f"{kind} {message.plan_id} {time.monotonic_ns()}".encode())
         return handle
     t.subscribe("bench/plan", PlanMessage, got("plan"))
@@ -132,7 +132,7 @@ def failure_run(folder: Path, *, real_time: bool, how: int) -> dict[str, float]:
     watch = open_transport(NetworkOptions(connect=[endpoint]), "bench")
     world = [0.0]
     events: list[dict] = []
-    watch.subscribe(keys.state("r1"), RobotState, lambda m, k: world.__setitem__(0, max(world[0], m.t)))
+    watch.subscribe(keys.state("r1"), RobotState, lambda m, k, e: world.__setitem__(0, max(world[0], m.t)))
     watch.subscribe_raw(keys.events, lambda data, key: events.append(json.loads(data)))
     try:
         while world[0] < 3.0:
@@ -171,11 +171,77 @@ def failure_run(folder: Path, *, real_time: bool, how: int) -> dict[str, float]:
             p.wait()
 
 
+TEAM_TARGETS = {"fallbacks": 0.0, "latency_p99": 0.050, "coordinator_lag_max": 0.100,
+                "closest_ratio": 1.2, "tracker_mib_per_robot": 40.0}
+
+
+def team_figures(scenario: str, runs: int) -> tuple[dict, list[dict]]:
+    """The in-process metrics and one row per launch (quiet and loaded, `runs` each)."""
+    from realtime_team import in_process, launch_run
+
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        base = in_process(scenario, Path(tmp))
+        for k in range(runs):
+            for loaded in (False, True):
+                folder = Path(tmp) / f"{'loaded' if loaded else 'quiet'}-{k}"
+                folder.mkdir()
+                row = launch_run(scenario, folder, loaded=loaded)
+                row["loaded"] = loaded
+                row["closest_ratio"] = (base["min_separation"] / row["min_separation"]
+                                        if row["min_separation"] > 0 else float("inf"))
+                rows.append(row)
+    return base, rows
+
+
+def print_team(scenario: str, base: dict, rows: list[dict]) -> int:
+    print(f"# {scenario} in real time: eflux launch (default configuration) against eflux run")
+    print(f"in-process: min separation {base['min_separation']:.3f} m, fallbacks "
+          f"{base['fallbacks']:.0f}, T_tr {base['T_tr']:.1f} s")
+    print(f"{'run':8s} {'ok':>3s} {'fallb.':>6s} {'lat med':>8s} {'lat p99':>8s} {'unans.':>6s} "
+          f"{'coord lag':>9s} {'closest':>8s} {'ratio':>6s} {'trk MiB/r':>9s} {'all MiB/r':>9s} "
+          f"{'load':>5s} {'meets':>5s}")
+    failed = 0
+    for row in rows:
+        meets = (row["success"] and row["fallbacks"] <= TEAM_TARGETS["fallbacks"]
+                 and row["latency_p99"] < TEAM_TARGETS["latency_p99"]
+                 and row["coordinator_lag_max"] <= TEAM_TARGETS["coordinator_lag_max"]
+                 and row["closest_ratio"] <= TEAM_TARGETS["closest_ratio"]
+                 and row["tracker_mib_per_robot"] <= TEAM_TARGETS["tracker_mib_per_robot"])
+        failed += not meets
+        print(f"{'loaded' if row['loaded'] else 'quiet':8s} {'yes' if row['success'] else 'NO':>3s} "
+              f"{row['fallbacks']:6.0f} {row['latency_median'] * 1e3:7.1f}ms "
+              f"{row['latency_p99'] * 1e3:7.1f}ms {row['unanswered']:6d} "
+              f"{row['coordinator_lag_max'] * 1e3:7.1f}ms {row['min_separation']:7.3f}m "
+              f"{row['closest_ratio']:6.2f} {row['tracker_mib_per_robot']:9.1f} "
+              f"{row['launch_mib_per_robot']:9.1f} {row['load']:5.1f} {'yes' if meets else 'NO':>5s}")
+    print("targets: no fallback, latency p99 < 50 ms, coordinator lag <= 100 ms (one control "
+          "period), closest approach within 20 % of the in-process run's (ratio <= 1.2), "
+          "trackers' memory per robot <= 40 MiB (was 80-99); load = 1-min load average at "
+          "the end (the machine is shared)")
+    return failed
+
+
 def main() -> int:
     parser = arguments(__doc__.splitlines()[0])
     parser.set_defaults(repeat=3)
     parser.add_argument("--messages", type=int, default=200, help="plans sent for the latency")
+    parser.add_argument("--team", default="challenge-square-8", metavar="SCENARIO",
+                        help="the scenario of the real-time team runs")
+    parser.add_argument("--team-runs", type=int, default=1, metavar="N",
+                        help="real-time team runs, quiet and loaded each (0: none)")
+    parser.add_argument("--team-only", action="store_true",
+                        help="only the real-time team runs")
     args = parser.parse_args()
+    team_failed = 0
+    if args.team_runs:
+        base, rows = team_figures(args.team, args.team_runs)
+        team_failed = print_team(args.team, base, rows)
+        if args.save:
+            args.save.with_suffix(".team.json").write_text(json.dumps(
+                {"in_process": base, "runs": rows}, indent=1, default=str))
+    if args.team_only:
+        return 1 if team_failed else 0
     report = Report("distributed execution over Zenoh (loopback)", args.baseline)
     latency = plan_latency(args.messages)
     for kind in ("plan", "reference"):
@@ -203,7 +269,7 @@ def main() -> int:
     report.add("SIGSTOP -> noticed (lease 1 s): max", max(hung))
     failed = report.print()
     report.save(args.save)
-    return 1 if failed else 0
+    return 1 if failed or team_failed else 0
 
 
 if __name__ == "__main__":

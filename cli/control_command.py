@@ -10,8 +10,12 @@ from eflux_cli import network
 
 ASK_HELP = ("The coordinator holds the team, takes the replanning snapshot, replans and "
             "publishes the new plan; this command waits for that and prints the new plan, "
-            "or why the request was refused. Exit 0 when a new plan is out, 1 when the "
-            "request was refused or no coordinator answered, 2 on bad input.")
+            "or why the request was refused. The request is signed with the team's operator "
+            "key (operator.key in the team's key folder, which the coordinator lists in "
+            "authorized_operators) and addressed to the running coordinator's session; its "
+            "answer is checked against the team's public key (team.pub). Exit 0 when a new "
+            "plan is out, 1 when the request was refused or no coordinator answered, 2 on "
+            "bad input.")
 
 
 def add_to(subparsers) -> None:
@@ -41,6 +45,9 @@ def add_to(subparsers) -> None:
 def _add_common(parser) -> None:
     parser.add_argument("--timeout", type=float, default=30.0, metavar="S",
                         help="how long to wait for the coordinator's answer (default 30 s)")
+    network.add_lease_argument(parser, "how long this process may be silent before the "
+                                       "network drops it")
+    network.add_keys_argument(parser)
     network.add_network_arguments(parser)
 
 
@@ -74,9 +81,12 @@ def ask(args, kind: str, request) -> int:
     keys = Keys(args.team)
     if args.timeout <= 0:
         raise InputError(f"--timeout must be positive, got {args.timeout}")
-    transport = open_transport(network.network_options(args), f"eflux {kind}")
+    security = network.operator_security(args, args.team)
+    transport = open_transport(network.network_options(args), f"eflux {kind}", security=security)
     try:
-        reply = transport.ask(keys.control(kind), request, ControlReply, args.timeout)
+        coordinator = find_coordinator(transport, keys, args.timeout)
+        reply = None if coordinator is None else transport.ask(
+            keys.control(kind), request, ControlReply, args.timeout, to=coordinator)
     finally:
         transport.close()
     if reply is None:
@@ -89,3 +99,23 @@ def ask(args, kind: str, request) -> int:
         raise ExecutionFailed(f"the coordinator refused: {reply.message}")
     print(reply.message)
     return 0
+
+
+def find_coordinator(transport, keys, timeout: float) -> str | None:
+    """The session of the team's running coordinator (None: none within `timeout`)."""
+    import time
+
+    from eflux_core.kernel.errors import ExecutionFailed
+    from eflux_runtime.distributed.messages import Keys
+
+    deadline = time.monotonic() + timeout
+    while True:
+        found = sorted({Keys.session_of(k) for k in transport.tokens(keys.node("coordinator"), 1.0)})
+        if len(found) > 1:
+            raise ExecutionFailed(f"{len(found)} coordinators of team {keys.team} are running "
+                                  f"(sessions {', '.join(found)}); stop all but one first")
+        if found:
+            return found[0]
+        if time.monotonic() > deadline:
+            return None
+        time.sleep(0.1)

@@ -24,7 +24,9 @@ def add_to(subparsers) -> None:
                     "holds the team, takes the replanning snapshot, replans, and publishes "
                     "the new plan with a higher plan id. Everything it sends and receives is "
                     "recorded to MCAP and its events go to eflux/T/events. It waits for a "
-                    "tracker and a state of every robot before it plans. Prints the summary of "
+                    "tracker and a state of every robot before it plans. Everything it sends "
+                    "is signed with the team key and everything it receives checked; a second "
+                    "coordinator for the same team is refused. Prints the summary of "
                     "`eflux run`; exit 0 when the team reaches the goal, 1 when the episode "
                     "fails or no admissible plan is found, 2 on bad input, 130 on Ctrl-C.",
         epilog=network.NETWORK_HELP, formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -35,17 +37,22 @@ def add_to(subparsers) -> None:
                              "of `eflux run --trajectory-json` (times from the first plan's "
                              "start; nominal_offsets of the final team)")
     group = parser.add_argument_group("coordination")
-    group.add_argument("--lead", type=float, default=0.3, metavar="S",
-                       help="world time between publishing a plan and its start (default 0.3 s)")
+    group.add_argument("--lead", type=float, default=0.5, metavar="S",
+                       help="world time between publishing a plan and its start, for every "
+                            "tracker to have it and be ready (default 0.5 s)")
     group.add_argument("--start-timeout", type=float, metavar="S",
                        help="give up (exit 1) if the trackers and robot states have not all "
                             "appeared after this long (default: wait, saying what is missing)")
     group.add_argument("--state-timeout", type=float, default=10.0, metavar="S",
                        help="end the mission when no robot state arrives for this long "
                             "(default 10 s)")
+    network.add_lease_argument(group, "a hung coordinator is declared gone after this long, "
+                                      "and the team holds when the world is silent this long")
+    network.add_priority_argument(group, 10, "realtime, planning at normal priority")
     common.add_recording_arguments(parser)
     common.add_stage_arguments(parser)
     common.add_planning_arguments(parser)
+    network.add_keys_argument(parser)
     network.add_network_arguments(parser)
     parser.set_defaults(func=run)
 
@@ -57,8 +64,9 @@ def run(args) -> int:
     from eflux_runtime.distributed.coordinator import Coordinator
     from eflux_runtime.distributed.messages import Keys
     from eflux_runtime.distributed.mission import CoordinatorOptions
+    from eflux_runtime.distributed.presence import announce, refuse_second
+    from eflux_runtime.distributed.priority import cap_memory
     from eflux_runtime.distributed.publisher import ZenohEventPublisher
-    from eflux_runtime.distributed.transport import open_transport
     from eflux_runtime.inprocess.runs import observers_of
 
     keys = Keys(args.team)
@@ -70,9 +78,16 @@ def run(args) -> int:
     prep = plan_command.prepare(args, "coordinator")
     problem, record_to = prep.problem, prep.record_to
     run_id = new_run_id()
+    network.set_priority(args, 10, prep.reporter.line)
+    cap_memory()
     with network.stop_on_signals() as stop:
-        transport = open_transport(net, "coordinator", rendezvous=True)
+        transport = open_coordinator_transport(net, keys)
         try:
+            refuse_second(transport, keys, "coordinator", "a coordinator",
+                          "Two coordinators would split the team between them; stop the other "
+                          "one first, or give this one another --team.")
+            transport.security = network.member_security(args, args.team, "coordinator")
+            announce(transport, keys, "coordinator")
             observers = observers_of(
                 [prep.reporter, ZenohEventPublisher(transport, keys.events)], problem,
                 prep.stages, "coordinator", run_id, record_to)
@@ -81,7 +96,8 @@ def run(args) -> int:
                 coordinator = Coordinator(
                     problem, prep.stages, session.bus, transport, keys,
                     options=CoordinatorOptions(lead=args.lead, start_timeout=args.start_timeout,
-                                               state_timeout=args.state_timeout),
+                                               state_timeout=args.state_timeout,
+                                               lease=args.lease),
                     line=prep.reporter.line, progress=prep.reporter.progress, stop=stop)
                 try:
                     outcome = coordinator.run()
@@ -94,6 +110,25 @@ def run(args) -> int:
             transport.close()
     print_outcome(problem, outcome, coordinator, record_to, args)
     return code
+
+
+def open_coordinator_transport(net, keys):
+    """The coordinator's session; when it cannot listen because the endpoint is taken,
+    the error names the coordinator of this team that holds it, if one does."""
+    from eflux_core.kernel.errors import InputError
+    from eflux_runtime.distributed.presence import listener_of
+    from eflux_runtime.distributed.transport import open_transport, resolved
+
+    try:
+        return open_transport(net, "coordinator", rendezvous=True)
+    except InputError as exc:
+        listen = resolved(net, rendezvous=True).listen
+        who = next(filter(None, (listener_of(e, keys) for e in listen)), "")
+        if not who:
+            raise
+        raise InputError(f"a coordinator of team {keys.team} is already running: {who}. Two "
+                         f"coordinators would split the team between them; stop the other one "
+                         f"first, or give this one another --team and --listen.") from exc
 
 
 def finish(session, problem, outcome, coordinator, args) -> int:

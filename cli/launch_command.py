@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import shlex
 import signal
 import subprocess
 import sys
@@ -22,15 +23,21 @@ GRACE = 5.0
 def add_to(subparsers) -> None:
     parser = subparsers.add_parser(
         "launch", help="run the coordinator, the trackers and the simulator as processes",
-        description="Start `eflux coordinator`, one `eflux tracker` per robot of the scenario "
-                    "and `eflux sim` as separate processes on this machine, connected over "
-                    "Zenoh on a free loopback port; show the coordinator's progress; stop them "
-                    "all when the mission ends or on Ctrl-C. Prints the same summary as "
-                    "`eflux run` and exits with the coordinator's code (0 success, 1 failed "
-                    "episode or no plan, 2 bad input, 130 interrupted). While it runs, "
-                    "`eflux goal`, `eflux formation` and extra `eflux tracker`s can join with "
-                    "the --connect endpoint it prints. The trackers' and the simulator's "
-                    "output goes to log files (their folder is printed if something fails).",
+        description="Start `eflux coordinator`, `eflux sim` and the trackers of the scenario's "
+                    "robots as separate processes on this machine, connected over Zenoh on a "
+                    "free loopback port; show the coordinator's progress; stop them all when "
+                    "the mission ends or on Ctrl-C. The robots are shared among as many tracker "
+                    "processes as this machine has cores (--trackers). Everything is signed "
+                    "with a team key made for the run (or the team's own keys, when `eflux "
+                    "team init` made some). Prints the same summary as `eflux run` and exits "
+                    "with the coordinator's code (0 success, 1 failed episode or no plan, 2 bad "
+                    "input, 130 interrupted). While it runs, `eflux goal`, `eflux formation`, "
+                    "extra `eflux tracker`s and a restarted `eflux sim` can join with the "
+                    "--connect endpoint and the --keys folder it prints. A simulator killed by "
+                    "a signal does not stop the launch: the team holds until a world comes "
+                    "back (or the coordinator's --state-timeout passes). The trackers' and the "
+                    "simulator's output goes to log files (their folder is printed if "
+                    "something fails).",
         formatter_class=argparse.RawDescriptionHelpFormatter)
     common.add_scenario_argument(parser)
     parser.add_argument("--team", metavar="T",
@@ -46,6 +53,24 @@ def add_to(subparsers) -> None:
                         help="the coordinator's loopback port (default: a free one)")
     parser.add_argument("--logs", metavar="DIR", type=Path,
                         help="where the processes' output goes (default: a temporary folder)")
+    parser.add_argument("--trackers", type=int, metavar="N",
+                        help="tracker processes to share the robots among (default: the "
+                             "cores this process may use, at most one per robot)")
+    parser.add_argument("--lease", type=float, default=1.0, metavar="S",
+                        help="the lease of every process: a hung one is declared gone, and "
+                             "the team holds, after this long (default 1 s)")
+    parser.add_argument("--priority", choices=("auto", "realtime", "high", "normal"),
+                        default="auto",
+                        help="scheduling of the coordinator, the trackers and the simulator: "
+                             "realtime (SCHED_RR, falling back to high when not allowed), high "
+                             "(niceness -10) or normal; auto (the default): real-time for the "
+                             "coordinator and the trackers, and for the simulator with "
+                             "--real-time (a lock-step simulator runs flat out, at normal "
+                             "priority)")
+    parser.add_argument("--keys", metavar="DIR", type=Path,
+                        help="the team's key folder (default: the team's own, when `eflux "
+                             "team init` made one, else keys made for this run in the logs "
+                             "folder)")
     common.add_recording_arguments(parser)
     common.add_stage_arguments(parser)
     common.add_planning_arguments(parser)
@@ -135,9 +160,16 @@ def run(args) -> int:
         logs.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise InputError(f"--logs {logs}: cannot create it: {exc.strerror or exc}") from exc
+    if not args.lease > 0:
+        raise InputError(f"--lease must be positive, got {args.lease}")
+    groups = tracker_groups(problem.team.robot_ids, args.trackers)
+    keys = _run_keys(args, team, logs)
+    joining = ["--team", team, "--connect", endpoint, "--keys", str(keys), "--lease",
+               str(args.lease), "--priority", args.priority]
     shared = _planning_flags(args)
     coordinator_argv = ["coordinator", args.scenario, "--team", team, "--listen", endpoint,
-                        "--start-timeout", "120", *shared, *_recording_flags(args)]
+                        "--keys", str(keys), "--lease", str(args.lease), "--priority",
+                        args.priority, "--start-timeout", "120", *shared, *_recording_flags(args)]
     if args.quiet:
         coordinator_argv.append("-q")
     if args.verbose:
@@ -151,24 +183,24 @@ def run(args) -> int:
             _wait_listening(endpoint, coordinator, stop)
             if coordinator.proc.poll() is not None or stop.is_set():
                 raise _Early()
-            sim_argv = ["sim", args.scenario, "--team", team, "--connect", endpoint,
-                        *[f"--robot={r}" for r in args.robot]]
+            sim_argv = ["sim", args.scenario, *joining, *[f"--robot={r}" for r in args.robot]]
             if args.real_time:
                 sim_argv.append("--real-time")
             if args.seed is not None:
                 sim_argv += ["--seed", str(args.seed)]
             children.append(Child("sim", sim_argv, logs / "sim.log", relay_stderr=False))
-            for rid in problem.team.robot_ids:
-                children.append(Child(f"tracker {rid}", [
-                    "tracker", "--team", team, "--robot", rid, "--connect", endpoint,
+            for group in groups:
+                children.append(Child(f"tracker {', '.join(group)}", [
+                    "tracker", *joining, *[f"--robot={r}" for r in group],
                     *[f"--use={u}" for u in args.use if u.startswith("tracking=")],
                     *[f"--option={o}" for o in args.option]],
-                    logs / f"tracker-{rid}.log", relay_stderr=False))
+                    logs / f"tracker-{'-'.join(group)}.log", relay_stderr=False))
             _note(args, f"launch: team {team} on {endpoint}: coordinator (pid "
-                        f"{coordinator.proc.pid}), sim, {len(problem.team.robot_ids)} trackers; "
-                        f"join with --team {team} --connect {endpoint}; logs in {logs}")
+                        f"{coordinator.proc.pid}), sim, {len(groups)} tracker process(es) for "
+                        f"{len(problem.team.robot_ids)} robots ({'; '.join(map(' '.join, groups))}); "
+                        f"join with {' '.join(joining[:6])}; logs in {logs}")
             try:
-                code = _supervise(children, stop, args)
+                code = _supervise(children, stop, args, shlex.join(["eflux", *sim_argv]))
             except SimulatorDied as exc:
                 raise ExecutionFailed(f"{exc} Logs in {logs}.") from None
         except _Early:
@@ -189,6 +221,45 @@ def run(args) -> int:
         details = "\n".join(f"  {c.name} (exit {c.proc.returncode}):\n{c.tail()}" for c in failed)
         common.err(f"eflux: the coordinator exited with {code}; logs in {logs}\n{details}")
     return code
+
+
+def usable_cores() -> int:
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except (AttributeError, OSError):
+        return max(1, os.cpu_count() or 1)
+
+
+def tracker_groups(robots: tuple[str, ...], processes: int | None = None) -> list[tuple[str, ...]]:
+    """The robots shared among tracker processes: as many as the cores (a process solves
+    its robots' MPCs one after the other; processes run side by side), in contiguous
+    groups of nearly equal size."""
+    from eflux_core.kernel.errors import InputError
+
+    if processes is not None and processes < 1:
+        raise InputError(f"--trackers must be 1 or more, got {processes}")
+    count = min(len(robots), processes or usable_cores()) or 1
+    size, extra = divmod(len(robots), count)
+    groups, start = [], 0
+    for k in range(count):
+        end = start + size + (1 if k < extra else 0)
+        groups.append(tuple(robots[start:end]))
+        start = end
+    return [g for g in groups if g]
+
+
+def _run_keys(args, team: str, logs: Path) -> Path:
+    """The team's keys: --keys, the team's own folder, or new ones for this run."""
+    from eflux_runtime.distributed.keys import TEAM_KEY, default_folder, init_team
+
+    if args.keys is not None:
+        return args.keys
+    own = default_folder(team)
+    if (own / TEAM_KEY).exists():
+        return own
+    folder = logs / "keys"
+    init_team(team, folder, force=True)
+    return folder
 
 
 def _note(args, text: str) -> None:
@@ -236,8 +307,10 @@ def _wait_listening(endpoint: str, coordinator: Child, stop) -> None:
         time.sleep(0.05)
 
 
-def _supervise(children: list[Child], stop, args) -> int | None:
-    """Wait for the coordinator; report processes that end early. The coordinator's code,
+def _supervise(children: list[Child], stop, args, restart: str) -> int | None:
+    """Wait for the coordinator; report processes that end early. A simulator that
+    fails on its own (an exit code) stops the launch; one killed by a signal leaves the
+    team holding, for a world started again by hand (`restart`). The coordinator's code,
     or None if the launch was stopped first."""
     coordinator, sim = children[0], children[1] if len(children) > 1 else None
     reported: set[str] = set()
@@ -258,7 +331,10 @@ def _supervise(children: list[Child], stop, args) -> int | None:
                 reported.add(child.name)
                 _note(args, f"launch: {child.name} exited with {child.proc.returncode}:\n"
                             f"{child.tail()}")
-                if child is sim:
+                if child is sim and child.proc.returncode < 0:
+                    _note(args, f"launch: the team holds until a world comes back; start one "
+                                f"again with:\n  {restart}")
+                elif child is sim:
                     coordinator.proc.send_signal(signal.SIGINT)
                     coordinator.proc.wait()
                     raise SimulatorDied(f"the simulator exited with {child.proc.returncode} "

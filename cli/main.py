@@ -30,6 +30,7 @@ from eflux_cli import (
     run_command,
     scenario_command,
     sim_command,
+    team_command,
     tracker_command,
 )
 from eflux_core import __version__
@@ -54,7 +55,7 @@ exit codes: 0 done, 1 no admissible plan or failed episode, 2 bad input, 130 int
 BUILTIN_COMMANDS = (scenario_command, plugins_command, plan_command, check_plan_command,
                     inspect_command, run_command, render_command)
 BUILTIN_COMMANDS += (coordinator_command, tracker_command, sim_command, launch_command,
-                     control_command)
+                     control_command, team_command)
 BUILTIN_COMMANDS += (replay_command, audit_command, diff_command)
 BUILTIN_COMMANDS += (bench_command,)
 

@@ -19,6 +19,12 @@ network:
   --listen tcp/0.0.0.0:7447 (or a TLS endpoint) and the others --connect tcp/HOST:7447, or
   a Zenoh config file (--zenoh-config) with authentication, access control and TLS: see
   docs/distributed.md and docs/zenoh/.
+
+keys:
+  Every message of a team is signed with the team's Ed25519 key and checked by its
+  receivers; anything else is refused. `eflux team init T` writes the keys of team T to
+  ~/.config/eflux/teams/T (or $EFLUX_KEYS/T, or --keys DIR); every process of the team
+  reads them from there. `eflux launch` makes keys of its own for its run.
 """
 
 
@@ -26,6 +32,18 @@ def add_team_argument(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--team", default=DEFAULT_TEAM, metavar="T",
                         help=f"the team: every key expression is under eflux/T/ (default: "
                              f"{DEFAULT_TEAM})")
+
+
+def add_keys_argument(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--keys", metavar="DIR", type=Path,
+                        help="the folder of the team's keys (default: $EFLUX_KEYS/T or "
+                             "~/.config/eflux/teams/T; `eflux team init T` makes it)")
+
+
+def add_lease_argument(parser: argparse.ArgumentParser, what: str) -> None:
+    parser.add_argument("--lease", type=float, default=1.0, metavar="S",
+                        help=f"Zenoh lease of this process (transport/link/tx/lease; it "
+                             f"overrides the value of --zenoh-config): {what} (default 1 s)")
 
 
 def add_network_arguments(parser: argparse.ArgumentParser) -> None:
@@ -45,12 +63,52 @@ def network_options(args, *, lease: float | None = None):
     from eflux_core.kernel.errors import InputError
     from eflux_runtime.distributed.transport import NetworkOptions, check_endpoints
 
+    lease = getattr(args, "lease", None) if lease is None else lease
+    if lease is not None and not lease > 0:
+        raise InputError(f"--lease must be positive, got {lease}")
     if args.zenoh_config and not Path(args.zenoh_config).is_file():
         raise InputError(f"--zenoh-config {args.zenoh_config}: no such file. Give a Zenoh JSON5 "
                          f"configuration (examples in docs/zenoh/).")
     return NetworkOptions(connect=check_endpoints(args.connect, "--connect"),
                           listen=check_endpoints(args.listen, "--listen"),
                           config_file=args.zenoh_config, lease=lease)
+
+
+def add_priority_argument(parser: argparse.ArgumentParser, level: int, auto: str) -> None:
+    parser.add_argument("--priority", choices=("auto", "realtime", "high", "normal"),
+                        default="auto",
+                        help=f"scheduling of this process: realtime (SCHED_RR level {level}, "
+                             f"falling back to high when the system does not allow it; needs "
+                             f"CAP_SYS_NICE or an rtprio limit), high (niceness -10) or normal; "
+                             f"auto (the default): {auto}")
+
+
+def set_priority(args, level: int, say, auto: str = "realtime") -> str:
+    """Take the --priority of a process before its network threads start (they inherit
+    it); `auto` is what the process takes by default."""
+    from eflux_runtime.distributed.priority import take
+
+    return take(auto if args.priority == "auto" else args.priority, level, say)
+
+
+def member_security(args, team: str, role: str):
+    """The signing and checking of a team process (coordinator, tracker, world), from
+    the team's key folder."""
+    from eflux_runtime.distributed.keys import member_keys
+    from eflux_runtime.distributed.signing import Security, Signer, Verifier
+
+    keys = member_keys(team, args.keys)
+    return Security(Signer(keys.signing, role), Verifier(keys.team_public, keys.operators))
+
+
+def operator_security(args, team: str):
+    from eflux_runtime.distributed.keys import fingerprint, operator_keys
+    from eflux_runtime.distributed.signing import Security, Signer, Verifier
+
+    keys = operator_keys(team, args.keys)
+    signer = Signer(keys.operator, "operator",
+                    signer=f"operator:{fingerprint(keys.operator.public_key())}")
+    return Security(signer, Verifier(keys.team_public))
 
 
 @contextmanager

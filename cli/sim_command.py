@@ -18,7 +18,10 @@ def add_to(subparsers) -> None:
                     "a command brakes. Lock-step by default: each period waits for the "
                     "commands of every live tracker, and the clock stands while nothing "
                     "executes, so runs are fast and their simulated times do not depend on "
-                    "the machine; --real-time runs at wall-clock speed instead. A robot "
+                    "the machine; --real-time runs at wall-clock speed instead. What a "
+                    "command asks is limited as a robot's drive limits it (a_max from the "
+                    "speed applied, v_max, ω_max). States are signed with the team key and "
+                    "commands checked; a second world for the same team is refused. A robot "
                     "driver that publishes the same state messages replaces this process.",
         epilog=network.NETWORK_HELP, formatter_class=argparse.RawDescriptionHelpFormatter)
     common.add_scenario_argument(parser)
@@ -32,6 +35,11 @@ def add_to(subparsers) -> None:
                         help="lock-step: wall time a period waits for the commands before the "
                              "missing ones brake (default 1 s)")
     parser.add_argument("--seed", type=int, help="seed of the noise (Θ.sim.seed)")
+    network.add_lease_argument(parser, "a hung world is declared gone after this long; while "
+                                       "it waits for commands it repeats its states every "
+                                       "quarter lease")
+    network.add_priority_argument(parser, 20, "realtime with --real-time; normal in lock-step, which runs flat out")
+    network.add_keys_argument(parser)
     network.add_network_arguments(parser)
     parser.set_defaults(func=run)
 
@@ -57,6 +65,7 @@ def parse_extra(values, problem) -> dict:
 def run(args) -> int:
     from eflux_core.kernel.errors import InputError
     from eflux_runtime.distributed.messages import Keys
+    from eflux_runtime.distributed.presence import announce, refuse_second
     from eflux_runtime.distributed.simulated_world import SimulatedWorld, start_poses
     from eflux_runtime.distributed.transport import open_transport
 
@@ -65,15 +74,21 @@ def run(args) -> int:
     if args.step_timeout <= 0:
         raise InputError(f"--step-timeout must be positive, got {args.step_timeout}")
     poses = start_poses(problem, parse_extra(args.robot, problem))
+    options = network.network_options(args)
     line = network.say(args.quiet)
+    network.set_priority(args, 20, line, "realtime" if args.real_time else "normal")
     with network.stop_on_signals() as stop:
-        transport = open_transport(network.network_options(args), "simulator", wait=line,
-                                   stop=stop)
+        transport = open_transport(options, "simulator", wait=line, stop=stop)
         try:
+            refuse_second(transport, keys, "sim", "a simulator",
+                          "Two worlds for one team would both move its robots; stop the other "
+                          "one first, or give this one another --team.")
+            transport.security = network.member_security(args, args.team, "world")
+            announce(transport, keys, "sim", robots=tuple(poses), endpoints=())
             node = SimulatedWorld(transport, keys, problem, poses, real_time=args.real_time,
-                             step_timeout=args.step_timeout, say=line)
+                                  step_timeout=args.step_timeout, lease=args.lease, say=line)
             node.run(stop)
         finally:
             transport.close()
-        line(f"world: stopped at t={node.t:.1f} s")
+        line(f"world: stopped at t={node.t:.1f} s: {node.summary()}")
         return network.exit_code(stop)

@@ -1,4 +1,4 @@
-"""`eflux tracker`: the tracker process of one robot, on the Zenoh network."""
+"""`eflux tracker`: the tracker process of one or more robots, on the Zenoh network."""
 
 from __future__ import annotations
 
@@ -9,25 +9,31 @@ from eflux_cli import common, network
 
 def add_to(subparsers) -> None:
     parser = subparsers.add_parser(
-        "tracker", help="run one robot's tracker as a process on the Zenoh network",
-        description="Run the tracker of one robot (default: the `mpc` tracker, the same code "
-                    "as in `eflux run`). It declares the liveliness token eflux/T/alive/ID, "
-                    "follows the references the coordinator publishes for ID (refusing ones "
-                    "for another robot and plans older than the one it follows), and answers "
-                    "every state of its robot on eflux/T/robot/ID/state with a command on "
-                    "eflux/T/robot/ID/cmd at the control rate. Until a plan arrives it waits "
-                    "and says what it waits for. Stop it with Ctrl-C or SIGTERM; the "
-                    "coordinator then treats the robot as failed.",
+        "tracker", help="run the trackers of one or more robots as a process on the Zenoh network",
+        description="Run the trackers of one or more robots (default: the `mpc` tracker, the "
+                    "same code as in `eflux run`) in one process. For each robot ID it "
+                    "declares the liveliness token eflux/T/alive/ID/<session>, follows the "
+                    "references the coordinator publishes for ID (signed with the team key; "
+                    "it refuses anything else, references for another robot and plans older "
+                    "than the one it follows), and answers every state of its robot on "
+                    "eflux/T/robot/ID/state with a command on eflux/T/robot/ID/cmd at the "
+                    "control rate, never asking more than the robot's limits from its measured "
+                    "speed. It refuses to start when one of its robots already has a tracker. "
+                    "Until a plan arrives it waits and says what it waits for. When the "
+                    "coordinator falls silent for a lease, it holds its robots. Stop it with "
+                    "Ctrl-C or SIGTERM; the coordinator then treats its robots as failed.",
         epilog=network.NETWORK_HELP, formatter_class=argparse.RawDescriptionHelpFormatter)
     network.add_team_argument(parser)
-    parser.add_argument("--robot", required=True, metavar="ID", help="the robot's id, e.g. r1")
-    parser.add_argument("--lease", type=float, default=1.0, metavar="S",
-                        help="Zenoh lease of this process (transport/link/tx/lease): a hung "
-                             "tracker is declared gone after this long (default 1 s; it "
-                             "overrides the value of --zenoh-config)")
+    parser.add_argument("--robot", action="append", required=True, metavar="ID",
+                        help="a robot's id, e.g. r1; repeat it for several robots in this "
+                             "process (--robot r1 --robot r2)")
+    network.add_lease_argument(parser, "a hung tracker is declared gone after this long, and "
+                                       "its robots hold when the coordinator is silent this long")
     parser.add_argument("--use", action="append", default=[], metavar="tracking=ID",
                         help="the tracker implementation (default: mpc; `eflux plugins`)")
     common.add_option_argument(parser)
+    network.add_priority_argument(parser, 20, "realtime: a control loop must not wait behind other work")
+    network.add_keys_argument(parser)
     network.add_network_arguments(parser)
     parser.set_defaults(func=run)
 
@@ -38,19 +44,20 @@ def run(args) -> int:
     from eflux_core.kernel.errors import InputError
     from eflux_core.kernel.events import EventBus
     from eflux_runtime.distributed.messages import Keys, check_robot_id
-    from eflux_runtime.distributed.tracker import TrackerNode
+    from eflux_runtime.distributed.presence import announce, refuse_served
+    from eflux_runtime.distributed.tracker import TrackerProcess
     from eflux_runtime.distributed.transport import open_transport
     from eflux_runtime.selection import select_with
 
-
     keys = Keys(args.team)
-    robot = check_robot_id(args.robot)
+    robots = tuple(check_robot_id(r) for r in args.robot)
+    if len(set(robots)) != len(robots):
+        raise InputError(f"--robot names a robot twice: {', '.join(robots)}")
     uses = common.parse_uses(args)
     if set(uses) - {"tracking"}:
         raise InputError(f"eflux tracker only takes --use tracking=ID, not "
                          f"{', '.join(sorted(set(uses) - {'tracking'}))}")
-    if args.lease <= 0:
-        raise InputError(f"--lease must be positive, got {args.lease}")
+    options = network.network_options(args)
     stages = select_with(args.registry, uses,
                          [find_project().settings, *common.option_layers(args)])
     impl = stages["tracking"]
@@ -63,13 +70,19 @@ def run(args) -> int:
         return impl.function(TrackerRequest(robot_id, problem), ctx)
 
     line = network.say(args.quiet)
+    network.set_priority(args, 20, line)
+    name = f"tracker {', '.join(robots)}"
     with network.stop_on_signals() as stop:
-        transport = open_transport(network.network_options(args, lease=args.lease),
-                                   f"tracker {robot}", wait=line, stop=stop)
+        transport = open_transport(options, name, wait=line, stop=stop)
         try:
-            node = TrackerNode(transport, keys, robot, make_tracker, say=line)
+            refuse_served(transport, keys, robots)
+            transport.security = network.member_security(args, args.team, "tracker")
+            announce(transport, keys, "tracker", robots=robots, endpoints=())
+            node = TrackerProcess(transport, keys, robots, make_tracker, lease=args.lease,
+                                  say=line)
             node.run(stop)
         finally:
             transport.close()
-        line(f"tracker {robot}: stopped after {node.commands} commands")
+        line(f"{name}: stopped after {node.commands} commands ({node.skipped} states "
+             f"skipped: a newer one came before they were answered)")
         return network.exit_code(stop)

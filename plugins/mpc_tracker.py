@@ -287,7 +287,12 @@ class MpcTracker:
     def step(self, t: float, state: np.ndarray, neighbours: np.ndarray) -> TrackerCommand:
         if self.reference is None:
             raise RuntimeError(f"tracker {self.robot_id}: step() before set_reference()")
-        state = np.asarray(state, dtype=float).reshape(3)
+        state = np.asarray(state, dtype=float).reshape(-1)
+        if state.size == 5:  # measured speed and turn rate: start from them, not the last command
+            if np.isfinite(state[3:5]).all():
+                self.u_prev = state[3:5].copy()
+            state = state[:3]
+        state = state.reshape(3)
         if not np.isfinite(state).all():
             self._warm = None
             return self._brake("failed", 0.0, 0, "non-finite state")

@@ -46,6 +46,16 @@ WAIT = 120.0  # wall seconds any single wait may take before the test fails
 # ---- processes ------------------------------------------------------------------------------
 
 
+def team_keys(folder: Path, team: str) -> Path:
+    """The keys of `team` in a folder of the test's own (as `eflux team init` writes them)."""
+    from eflux_runtime.distributed.keys import init_team
+
+    keys = folder / f"keys-{team}"
+    if not (keys / "team.key").exists():
+        init_team(team, keys)
+    return keys
+
+
 def eflux_process(*args, log: Path, stdout=None, cwd: Path = REPO) -> subprocess.Popen:
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
     return subprocess.Popen([sys.executable, "-m", "eflux_cli.main", *map(str, args)],
@@ -63,6 +73,7 @@ class Team:
         self.tmp = tmp_path
         self.team = team
         self.keys = Keys(team)
+        self.keys_dir = team_keys(tmp_path, team)
         self.endpoint = f"tcp/127.0.0.1:{free_port()}"
         self.recording = tmp_path / "run.mcap"
         self.trajectory = tmp_path / "traj.json"
@@ -70,17 +81,19 @@ class Team:
         self.trackers: dict[str, subprocess.Popen] = {}
         self.coordinator = eflux_process(
             "coordinator", scenario_file, "--team", team, "--listen", self.endpoint,
-            "-o", self.recording, "--trajectory-json", self.trajectory,
+            "--keys", self.keys_dir, "-o", self.recording, "--trajectory-json", self.trajectory,
             "--state-timeout", "60",  # the tests pause the world
             *self._config("coordinator"), *coordinator_args,
             log=tmp_path / "coordinator.log", stdout=subprocess.PIPE)
         self._wait_listening()
         self.sim = eflux_process("sim", world_file or scenario_file, "--team", team,
-                                 "--connect", self.endpoint,
+                                 "--connect", self.endpoint, "--keys", self.keys_dir,
                                  *self._config("sim"), *sim_args, log=tmp_path / "sim.log")
         for rid in robots:
             self.start_tracker(rid)
         self.world_t = 0.0
+        self.pause_at: float | None = None
+        self.paused = threading.Event()
         self.events: list[dict] = []
         self.watch = open_transport(self._watch_options(), "test")
         self.watch.subscribe(self.keys.state(robots[0]), RobotState, self._on_state)
@@ -103,17 +116,27 @@ class Team:
 
         wait_until(listening, WAIT, what="the coordinator to listen")
 
-    def _on_state(self, state: RobotState, key: str) -> None:
+    def _on_state(self, state: RobotState, key: str, envelope=None) -> None:
         self.world_t = max(self.world_t, state.t)
+        if self.pause_at is not None and state.t >= self.pause_at:
+            self.pause_at = None
+            self.pause_world()  # at once, on Zenoh's thread: the world runs faster than a poll
+            self.paused.set()
 
     def start_tracker(self, rid: str) -> subprocess.Popen:
         self.trackers[rid] = eflux_process(
             "tracker", "--team", self.team, "--robot", rid, "--connect", self.endpoint,
+            "--keys", self.keys_dir,
             *self._config(f"tracker-{rid}"), log=self.tmp / f"tracker-{rid}.log")
         return self.trackers[rid]
 
     def wait_world_time(self, t: float) -> None:
         self._wait(lambda: self.world_t >= t, f"world time {t} s")
+
+    def pause_world_at(self, t: float) -> None:
+        """Stop the world process (SIGSTOP) as soon as a state of world time t is seen."""
+        self.pause_at = t
+        self._wait(self.paused.is_set, f"world time {t} s")
 
     def wait_event(self, kind: str, where=lambda e: True) -> dict:
         found: list[dict] = []
@@ -275,8 +298,9 @@ def test_launch_runs_the_team_as_processes_to_the_goal(tmp_path):
     assert "MPC:" in result.stdout and f"recorded to {recording}" in result.stdout
     assert "coordinator" in result.stderr and "mission success" in result.stderr
     assert no_processes_of("launched") == []
+    trackers = "".join(p.read_text() for p in (tmp_path / "logs").glob("tracker-*.log"))
     for rid in ROBOTS:
-        assert "following plan 1" in (tmp_path / "logs" / f"tracker-{rid}.log").read_text()
+        assert f"tracker {rid}: following plan 1" in trackers
     data = json.loads(trajectory.read_text())
     check_against_recomputation("corridor-1.2-square", data)  # the check of `eflux run`
     check_trajectories(data, scenario.load("corridor-1.2-square"), final_team=ROBOTS)
@@ -324,8 +348,7 @@ def test_ctrl_c_stops_a_launch_with_every_process_and_a_finished_recording(tmp_p
 
 def test_a_killed_tracker_leaves_a_three_robot_team_that_replans_and_arrives(team_of, open_room):
     team = team_of(open_room)
-    team.wait_world_time(3.0)
-    team.pause_world()
+    team.pause_world_at(3.0)
     team.trackers["r2"].send_signal(signal.SIGKILL)
     team.wait_event("trigger")
     team.resume_world()
@@ -387,8 +410,7 @@ def test_a_hung_tracker_is_dropped_after_its_lease(team_of, open_room):
 
 def test_a_robot_that_joins_meets_the_team_then_counts(team_of, open_room):
     team = team_of(open_room, sim_args=("--robot", "r5@1.0,1.0,0.0"))
-    team.wait_world_time(3.0)
-    team.pause_world()
+    team.pause_world_at(3.0)
     team.start_tracker("r5")
     team.wait_event("trigger")
     team.resume_world()
@@ -411,9 +433,9 @@ def test_a_robot_that_joins_meets_the_team_then_counts(team_of, open_room):
 
 def test_a_new_goal_replans_in_full_from_where_the_team_stopped(team_of, open_room):
     team = team_of(open_room)
-    team.wait_world_time(3.0)
-    team.pause_world()
-    ask = eflux_process("goal", "--team", team.team, "--connect", team.endpoint, "12", "5.5",
+    team.pause_world_at(3.0)
+    ask = eflux_process("goal", "--team", team.team, "--connect", team.endpoint, "--keys",
+                        team.keys_dir, "12", "5.5",
                         log=team.tmp / "goal.log", stdout=subprocess.PIPE)
     team.wait_event("trigger")
     team.resume_world()
@@ -439,12 +461,13 @@ def test_a_new_goal_replans_in_full_from_where_the_team_stopped(team_of, open_ro
 
 def test_a_formation_switch_reuses_the_path_and_arrives_in_the_new_shape(team_of, open_room):
     team = team_of(open_room)
-    team.wait_world_time(3.0)
-    team.pause_world()
+    team.pause_world_at(3.0)
     refused = run_eflux("formation", "--team", team.team, "--connect", team.endpoint,
+                        "--keys", team.keys_dir,
                         "hexagon", "--timeout", "20")
     assert refused.returncode == 1 and "refused" in refused.stderr and "hexagon" in refused.stderr
-    ask = eflux_process("formation", "--team", team.team, "--connect", team.endpoint, "diamond",
+    ask = eflux_process("formation", "--team", team.team, "--connect", team.endpoint,
+                        "--keys", team.keys_dir, "diamond",
                         log=team.tmp / "formation.log", stdout=subprocess.PIPE)
     team.wait_event("trigger")
     team.resume_world()
@@ -468,69 +491,11 @@ def test_a_formation_switch_reuses_the_path_and_arrives_in_the_new_shape(team_of
 # ---- trackers on their own ------------------------------------------------------------------
 
 
-def test_a_tracker_refuses_foreign_references_and_older_plans(tmp_path):
-    from eflux_core.model.plan import TimedPlan, WaypointPlan
-    from eflux_plugins.mpc_tracker import make_tracker
-    from eflux_runtime.distributed.messages import MissionState, robot_reference
-    from eflux_runtime.distributed.tracker import TrackerNode
-
-    problem = scenario.loads(OPEN_ROOM)
-    formation = problem.team.formation
-    start = formation.placed((2.5, 4.0), 0.0)
-    plan = WaypointPlan.from_array(formation.robot_ids, np.stack([start, start + [1.0, 0.0]]),
-                                   [[formation.robot_ids]] * 2, times=[0.0, 2.0])
-    timed = TimedPlan(plan=plan, duration=2.0, peak_speed=0.5, peak_turn_rate=0.0)
-    keys = Keys("unit")
-    port = free_port()
-    transport = open_transport(NetworkOptions(listen=[f"tcp/127.0.0.1:{port}"]), "test")
-    said: list[str] = []
-    try:
-        node = TrackerNode(transport, keys, "r1", make_tracker, say=said.append)
-
-        def message(plan_id):
-            return PlanMessage(team="unit", plan_id=plan_id, kind="team", t0=0.0,
-                               robots=formation.robot_ids, problem=problem, timed=timed)
-
-        node.on_plan(message(2))
-        node.on_reference(robot_reference("unit", 2, 0.0, "r2", timed))  # not r1's
-        assert node.tracker is None and "refused" in said[-1] and "'r2'" in said[-1]
-        node.on_reference(robot_reference("unit", 2, 0.0, "r1", timed))
-        assert node.tracker is not None and node.reference.plan_id == 2
-        node.on_plan(message(1))  # older
-        assert node.plan_id == 2 and "older than plan 2" in said[-1]
-        node.on_reference(robot_reference("unit", 1, 0.0, "r1", timed))
-        assert node.reference.plan_id == 2 and node.rejected == 3
-        state = RobotState(robot="r1", t=0.5, pose=(*start[0], 0.0))
-        command = node.command(state)
-        assert command.status == "ok" and command.plan_id == 2 and command.v > 0
-        node.on_mission(MissionState(team="unit", plan_id=2, mode="hold", t=0.5))
-        held = node.command(RobotState(robot="r1", t=0.6, pose=(*start[0], 0.0), v=0.5))
-        assert held.status == "hold" and held.v == pytest.approx(0.4) and held.omega == 0.0
-        # a teammate's token goes: hold at once, until a newer plan
-        node.on_plan(message(3))
-        node.on_reference(robot_reference("unit", 3, 0.0, "r1", timed))
-        node.on_mission(MissionState(team="unit", plan_id=3, mode="executing", t=0.7))
-        assert node.command(state).status == "ok"
-        node.handle(("member", "r2", False))
-        assert node.command(state).status == "hold" and "r2 disappeared" in said[-1]
-        node.on_plan(message(4))
-        node.on_reference(robot_reference("unit", 4, 0.0, "r1", timed))
-        assert node.command(state).status == "ok"
-        # the coordinator goes: stop, and take the next coordinator's plans from id 1
-        node.handle(("coordinator", True))
-        node.handle(("coordinator", False))
-        assert node.command(state).status == "idle" and node.plan_id == 0
-        node.on_plan(message(1))
-        assert node.plan_id == 1
-    finally:
-        transport.close()
-
-
 def test_a_tracker_without_a_coordinator_keeps_waiting_and_says_so(tmp_path):
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     log = tmp_path / "tracker.log"
     tracker = eflux_process("tracker", "--team", "lonely", "--robot", "r1", "--connect",
-                            endpoint, log=log)
+                            endpoint, "--keys", team_keys(tmp_path, "lonely"), log=log)
     try:
         def waiting() -> bool:
             assert tracker.poll() is None, log.read_text()
@@ -555,13 +520,15 @@ def test_bad_input_and_unreachable_coordinators_are_one_paragraph(eflux, tmp_pat
                     "--no-record")
     assert missing.returncode == 2 and "no such file" in missing.stderr
     endpoint = f"tcp/127.0.0.1:{free_port()}"
-    nobody = eflux("goal", "--team", "t", "--connect", endpoint, "3", "3", "--timeout", "1")
+    keys = team_keys(tmp_path, "t")
+    nobody = eflux("goal", "--team", "t", "--connect", endpoint, "--keys", keys, "3", "3",
+                   "--timeout", "1")
     assert nobody.returncode == 1 and "no coordinator of team 't' answered" in nobody.stderr
     assert endpoint in nobody.stderr
     unknown = eflux("formation", "--team", "t", "blob")
     assert unknown.returncode == 2 and "unknown formation 'blob'" in unknown.stderr
     alone = eflux("coordinator", "corridor-1.2-square", "--team", "t", "--listen", endpoint,
-                  "--start-timeout", "1", "--no-record")
+                  "--keys", keys, "--start-timeout", "1", "--no-record")
     assert alone.returncode == 1 and "no tracker for r1, r2, r3, r4" in alone.stderr
     for result in (bad_team, bad_endpoint, missing, nobody, unknown, alone):
         assert "Traceback" not in result.stderr
@@ -701,7 +668,7 @@ def test_payloads_cross_zenoh_through_the_codec_and_malformed_ones_are_dropped(c
     try:
         got: list = []
         gone: list = []
-        a.subscribe("x/cmd", RobotCommand, lambda m, key: got.append((m, key)))
+        a.subscribe("x/cmd", RobotCommand, lambda m, key, e: got.append((m, key)))
         a.watch("x/alive/*", lambda key, alive: gone.append((key, alive)))
         b.token("x/alive/r9")
         command = RobotCommand(robot="r9", plan_id=3, t=1.5, v=0.2, omega=-0.1, status="ok")

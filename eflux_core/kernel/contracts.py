@@ -204,7 +204,13 @@ class Tracker(Protocol):
     and in a tracker process on a robot."""
 
     def set_reference(self, times: np.ndarray, positions: np.ndarray) -> None: ...
-    def step(self, t: float, state: np.ndarray, neighbours: np.ndarray) -> Any: ...
+
+    def step(self, t: float, state: np.ndarray, neighbours: np.ndarray) -> Any:
+        """The command at plan time t. `state` is the pose [x, y, θ], or [x, y, θ, v, ω]
+        with the measured speed and turn rate, which the solve must then start from (the
+        distributed tracker passes them: after a gap the robot does not move as last
+        commanded); `neighbours` (K, 2) the others' positions."""
+        ...
 
 
 # ---- the stage protocols, in pipeline order ---------------------------------------------------

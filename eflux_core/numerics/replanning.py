@@ -2,7 +2,7 @@
 
 On a trigger the team stops; the snapshot holds the stopped robot states, the remaining
 centroid path γ_rem and the unexecuted waypoint suffix Π_rem. Mission changes (a new
-goal) replan in full from the team's current centroid; team changes (a robot fails or
+goal) and a restarted world replan in full from the team's current centroid; team changes (a robot fails or
 joins, the formation template changes) reuse γ_rem with the updated team. Either way the
 new problem starts from the stopped positions (`Task.positions`), so the validator checks
 the transition from where the robots are into the new plan.
@@ -28,7 +28,8 @@ from eflux_core.model.plan import TimedPlan, WaypointPlan
 from eflux_core.model.problem import Formation, Obstacle, Point, Problem, Task, Team, to_point
 from eflux_core.numerics.geometry import World
 
-TriggerKind = Literal["robot_failed", "robot_joined", "goal_changed", "formation_changed"]
+TriggerKind = Literal["robot_failed", "robot_joined", "goal_changed", "formation_changed",
+                      "world_restarted"]
 
 #: the template a team switches to when its own does not take the new robot count
 TEMPLATE_FOR_COUNT = {2: "line", 3: "triangle", 4: "square", 5: "wedge", 6: "hexagon",
@@ -40,7 +41,7 @@ class Trigger:
     """Why the team replans."""
 
     kind: TriggerKind
-    robot: str | None = field(default=None, metadata={"doc": "the robot that failed or joined"})
+    robot: str | None = field(default=None, metadata={"doc": "the robot that failed or joined (world_restarted: the first robot seen in the new world)"})
     goal: Point | None = field(default=None, converter=attrs.converters.optional(to_point))
     formation: str | None = field(default=None, metadata={"doc": "the new formation template"})
 
@@ -48,7 +49,8 @@ class Trigger:
         detail = {"robot_failed": f"robot {self.robot} failed",
                   "robot_joined": f"robot {self.robot} joined",
                   "goal_changed": f"new goal {self.goal}",
-                  "formation_changed": f"switch to the {self.formation} formation"}[self.kind]
+                  "formation_changed": f"switch to the {self.formation} formation",
+                  "world_restarted": f"the world of {self.robot or 'the team'} restarted"}[self.kind]
         return detail
 
 
@@ -127,7 +129,9 @@ def replanning_problem(problem: Problem, snapshot: Snapshot, *, keep_slots: bool
     headings = [snapshot.poses[r][2] for r in team.robot_ids]
     centroid = np.mean(list(positions.values()), axis=0)
     heading = math.atan2(np.mean(np.sin(headings)), np.mean(np.cos(headings)))
-    reuse = None if trigger.kind == "goal_changed" else snapshot.remaining_path
+    # a new goal, or a restarted world (the robots stand where the new world has them),
+    # is planned in full
+    reuse = None if trigger.kind in ("goal_changed", "world_restarted") else snapshot.remaining_path
     world = World(problem.workspace, obstacles)
     if reuse is not None and not _clear(world, reuse, team.clearance):
         reuse = None  # the failed robot blocks γ_rem: plan around it

@@ -16,6 +16,7 @@ from eflux_runtime.distributed.messages import (
     RobotCommand,
     RobotReference,
     RobotState,
+    SecurityNote,
 )
 
 PLUGIN_NAME = "eflux-distributed"
@@ -35,4 +36,6 @@ def eflux_event_kinds() -> list[EventKind]:
         EventKind("robot_state", RobotState, "world", title="Robot state received"),
         EventKind("robot_command", RobotCommand, "tracking", title="Tracker command received"),
         EventKind("contact", Contact, "world", title="Contact reported by the world"),
+        EventKind("security", SecurityNote, "coordinator",
+                  title="Messages refused: forged, altered, replayed or from another session"),
     ]

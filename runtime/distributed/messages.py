@@ -13,10 +13,12 @@ under `eflux/<team>/`:
 | `eflux/<team>/robot/<id>/state` | RobotState | the world: `eflux sim` or the robot's driver |
 | `eflux/<team>/contact` | Contact (`schemas/events/`) | `eflux sim` |
 | `eflux/<team>/robot/<id>/cmd` | RobotCommand | the tracker of robot <id> |
-| `eflux/<team>/alive/<id>` | liveliness token | the tracker of robot <id> |
-| `eflux/<team>/node/<name>` | liveliness token | the coordinator (`coordinator`), `eflux sim` (`sim`) |
+| `eflux/<team>/alive/<id>/<session>` | liveliness token | the tracker of robot <id> |
+| `eflux/<team>/node/<role>/<session>` | liveliness token, and a queryable answering NodeInfo | the coordinator (`coordinator`), `eflux sim` (`sim`), tracker processes (`tracker`) |
+| `eflux/<team>/security/<role>` | SecurityNote | any team process that refused a message |
 | `eflux/<team>/control/goal`, `.../control/formation` | query ControlRequest -> ControlReply | `eflux goal`, `eflux formation` |
 
+Every payload is signed (`eflux_runtime.distributed.signing`: the sample's attachment).
 Times are world times: the seconds of the clock the robot states are stamped with (the
 simulator's clock, or the robots'). A plan's station times count from its `t0`.
 """
@@ -63,6 +65,7 @@ class PlanMessage:
     problem: Problem = field(metadata={"doc": "the problem the plan solves"})
     timed: TimedPlan = field(metadata={"doc": "the synchronized reference trajectories"})
     trigger: Trigger | None = field(default=None, metadata={"doc": "why it was planned (none: the first plan)"})
+    worlds: dict[str, str] = field(factory=dict, converter=dict, metadata={"doc": "robot -> the world (its session and clock epoch) whose states the plan starts from; a tracker whose robot is in another world does not follow it"})
 
     def summary(self) -> str:
         why = f" after {self.trigger.summary()}" if self.trigger is not None else ""
@@ -196,6 +199,41 @@ class Membership:
         return f"tracker of {self.robot} {'appeared' if self.alive else 'disappeared'} (t={self.t:.2f} s)"
 
 
+@frozen
+class SecurityNote:
+    """Messages a team process refused: forged, altered, unsigned, replayed, or from a
+    session it does not follow."""
+
+    node: str = field(metadata={"doc": "the process that refused them (coordinator, world, tracker <ids>)"})
+    key: str = field(metadata={"doc": "the key expression they came on"})
+    reason: str
+    sender: str = field(default="", metadata={"doc": "who the message claimed to be from"})
+    count: int = field(default=1, metadata={"doc": "messages refused for this reason since the last note"})
+    t: float = field(default=0.0, metadata={"doc": "wall-clock time, seconds since the Unix epoch", "unit": "s"})
+
+    def summary(self) -> str:
+        who = f" (claiming to be {self.sender})" if self.sender else ""
+        return f"{self.node} refused {self.count} message(s) on {self.key}{who}: {self.reason}"
+
+
+@frozen
+class NodeInfo:
+    """Who a team process is, as it answers a query on its node key."""
+
+    role: str
+    session: str
+    host: str
+    pid: int
+    started: float = field(metadata={"doc": "wall-clock time it started, seconds since the Unix epoch", "unit": "s"})
+    endpoints: tuple[str, ...] = field(default=(), converter=tuple, metadata={"doc": "where it listens"})
+    robots: tuple[str, ...] = field(default=(), converter=tuple, metadata={"doc": "the robots it serves (trackers)"})
+
+    def describe(self) -> str:
+        where = f", listening on {', '.join(self.endpoints)}" if self.endpoints else ""
+        robots = f" for {', '.join(self.robots)}" if self.robots else ""
+        return f"{self.role}{robots} (pid {self.pid} on {self.host}{where}, session {self.session})"
+
+
 # ---- key expressions ------------------------------------------------------------------------
 
 
@@ -242,19 +280,27 @@ class Keys:
     def cmd(self, robot: str = "*") -> str:
         return f"{self.root}/robot/{robot}/cmd"
 
-    def alive(self, robot: str = "*") -> str:
-        return f"{self.root}/alive/{robot}"
+    def alive(self, robot: str = "*", session: str = "*") -> str:
+        return f"{self.root}/alive/{robot}/{session}"
 
-    def node(self, name: str) -> str:
-        return f"{self.root}/node/{name}"
+    def node(self, role: str, session: str = "*") -> str:
+        return f"{self.root}/node/{role}/{session}"
+
+    def security(self, role: str = "*") -> str:
+        return f"{self.root}/security/{role}"
 
     def control(self, kind: str) -> str:
         return f"{self.root}/control/{kind}"
 
     def robot_of(self, key: str) -> str:
-        """The robot id in robot/<id>/... or alive/<id>."""
+        """The robot id in robot/<id>/... or alive/<id>/<session>."""
         rest = str(key)[len(self.root) + 1:].split("/")
         return rest[1] if len(rest) > 1 else ""
+
+    @staticmethod
+    def session_of(key: str) -> str:
+        """The last chunk of alive/<id>/<session> or node/<role>/<session>."""
+        return str(key).rsplit("/", 1)[-1]
 
 
 def check_robot_id(robot: str) -> str:
@@ -271,7 +317,7 @@ def check_robot_id(robot: str) -> str:
 #: The payloads with a schema under schemas/messages/ (the events on eflux/<team>/events and
 #: the contacts use the event schemas).
 MESSAGE_CLASSES = (PlanMessage, RobotReference, RobotState, RobotCommand, MissionState,
-                   ControlRequest, ControlReply)
+                   ControlRequest, ControlReply, SecurityNote, NodeInfo)
 
 
 def schema_file(cls: type) -> str:

@@ -33,7 +33,8 @@ Poses = dict[str, tuple[float, float, float]]
 
 @frozen
 class CoordinatorOptions:
-    lead: float = field(default=0.3, metadata={"doc": "world time from publishing a plan to its t0", "unit": "s"})
+    lead: float = field(default=0.5, metadata={"doc": "world time from publishing a plan to its t0", "unit": "s"})
+    lease: float = field(default=1.0, metadata={"doc": "wall time of silence (of the world, or of this process) after which the team holds", "unit": "s"})
     stop_timeout: float = field(default=10.0, metadata={"doc": "wall time allowed for the team to stop on a hold", "unit": "s"})
     start_timeout: float | None = field(default=None, metadata={"doc": "wall time allowed for the trackers and states to appear (None: wait)", "unit": "s"})
     state_timeout: float = field(default=10.0, metadata={"doc": "wall time without any robot state that ends the mission", "unit": "s"})
@@ -46,6 +47,7 @@ class TeamPlan:
     """The team plan in force: what success and deadlock are judged against."""
 
     message: PlanMessage
+    start: float  # mission time of the plan's time 0
     path: CentroidPath
     formation: Formation
     slots: np.ndarray
@@ -66,10 +68,11 @@ class TeamPlan:
 
     @property
     def t0(self) -> float:
-        return self.message.t0
+        return self.start
 
     @classmethod
-    def for_message(cls, message: PlanMessage, path: CentroidPath | None) -> TeamPlan:
+    def for_message(cls, message: PlanMessage, path: CentroidPath | None, *,
+                    t0: float | None = None) -> TeamPlan:
         """What a published team plan is judged against: its formation's goal slots and
         the centroid's progress along the plan (γ when given, else the plan's own)."""
         problem, timed = message.problem, message.timed
@@ -77,7 +80,8 @@ class TeamPlan:
         formation = plan_formation(problem, timed.plan.robots)
         slots = goal_slots(formation, timed.plan.array[-1], problem.task.goal)
         centroid_path = plan_centroid_path(timed, goal)
-        return cls(message=message, path=path or centroid_path, formation=formation,
+        return cls(message=message, start=message.t0 if t0 is None else t0,
+                   path=path or centroid_path, formation=formation,
                    slots=slots, goal=goal,
                    progress=CentroidProgress(centroid_path, problem.params.sim.progress_step))
 
@@ -113,7 +117,8 @@ class MissionOutcome:
 def measured_episode(problem: Problem, ended: tuple[str, str],
                      samples: Sequence[tuple[float, Poses]], history: Sequence[TeamPlan],
                      commands: Sequence[RobotCommand], contacts: Sequence[Contact],
-                     first_t0: float | None, replans: Sequence[Replan]
+                     first_t0: float | None, replans: Sequence[Replan],
+                     extra: dict[str, float] | None = None
                      ) -> tuple[EpisodeResult, TrajectoryFile | None, bool]:
     """The episode's result, with its metrics, and its trajectories; and whether the
     mission ended as an episode does (success, contact, deadlock, time limit; no states
@@ -138,6 +143,7 @@ def measured_episode(problem: Problem, ended: tuple[str, str],
     values = dict(result.metrics)
     values["e_sim"] = formation_error(history, times + (first_t0 or 0.0), poses[..., :2], robots)
     values["replans"] = float(len(replans))
+    values.update(extra or {})
     if replans:
         values["replan_s_max"] = max(r.seconds for r in replans)
     result = attrs.evolve(result, metrics=values)

@@ -8,7 +8,12 @@ driver that publishes the same RobotState messages and obeys the same commands r
 it, and nothing else changes.
 
 A robot without a command for a period (no tracker, a dead one, a late one) brakes at
-a_max. Contacts are published on eflux/<team>/contact as they begin.
+a_max, and what a command asks is limited as a real robot's drive limits it: the speed
+changes by at most a_max per second from the speed being applied, |v| <= v_max and
+|ω| <= ω_max. States are signed with the team key, commands verified before they are
+applied (a forged, altered or replayed one is refused and reported); a robot commanded
+by two tracker sessions at once brakes until one of them is gone. Contacts are
+published on eflux/<team>/contact as they begin.
 
 Clock: lock-step by default. At every step the world publishes the states at time t and
 waits for a command answering t from every robot whose tracker is alive (their
@@ -16,8 +21,10 @@ liveliness tokens), at most `step_timeout` of wall time; then it integrates one 
 When nothing is executing (every command is hold or idle and every robot stands) the
 clock stops and the states are repeated, so planning and replanning take no simulated
 time and a run's simulated times do not depend on the machine's speed; after a tracker
-comes or goes, the clock waits a moment for every process to hear of it. With
-`real_time`, one period is integrated per period of wall time, whatever has arrived.
+comes or goes, the clock waits a moment for every process to hear of it. While it
+waits, it repeats the states every quarter lease, so that a slow tracker is not taken for
+a hung world. With `real_time`, one period is integrated per period of wall time,
+whatever has arrived.
 """
 
 from __future__ import annotations
@@ -35,6 +42,8 @@ from eflux_core.numerics import metrics
 from eflux_core.numerics.geometry import World
 from eflux_core.numerics.simulator import NEAR, new_contacts, pair_gaps, unicycle_arcs
 from eflux_runtime.distributed.messages import Keys, RobotCommand, RobotState
+from eflux_runtime.distributed.robot_control import within_limits
+from eflux_runtime.distributed.signing import SecurityLog
 from eflux_runtime.distributed.transport import Transport
 
 #: While the clock is stopped, the states are repeated this often (wall time).
@@ -60,8 +69,8 @@ class SimulatedWorld:
 
     def __init__(self, transport: Transport, keys: Keys, problem: Problem,
                  poses: Mapping[str, Pose], *, real_time: bool = False,
-                 step_timeout: float = 1.0, say: Callable[[str], None] = print,
-                 report_every: float = 10.0) -> None:
+                 step_timeout: float = 1.0, lease: float = 1.0,
+                 say: Callable[[str], None] = print, report_every: float = 10.0) -> None:
         self.transport = transport
         self.keys = keys
         self.problem = problem
@@ -71,6 +80,7 @@ class SimulatedWorld:
         self.controls = np.zeros((len(self.robots), 2))
         self.real_time = real_time
         self.step_timeout = step_timeout
+        self.lease = lease
         self.say = say
         self.report_every = report_every
         self.world = World(problem.workspace, tuple(problem.obstacles))
@@ -78,7 +88,9 @@ class SimulatedWorld:
         self.dt = 1.0 / params.tracking.rate
         self.limits = np.array([params.limits.v_max, params.limits.omega_max])
         self.rng = np.random.default_rng(params.sim.seed)
-        self.alive: set[str] = set()
+        self.alive: set[tuple[str, str]] = set()  # tracker tokens (robot, session)
+        self.sources: dict[str, dict[str, float]] = {}  # robot -> tracker session -> wall time of its last command
+        self.doubled: set[str] = set()  # robots commanded by two tracker sessions
         self.commands: dict[str, RobotCommand] = {}
         self.cond = threading.Condition()
         self.touching: set[tuple[str, str]] = set()
@@ -86,6 +98,10 @@ class SimulatedWorld:
         self.k = 0
         self.settle_until = 0.0
         self._publishers: dict[str, Callable] = {}
+        self.published_at: dict[int, float] = {}  # step -> wall time its states went out
+        self.latencies: list[float] = []  # wall time from a state to the command answering it
+        self.periods = 0  # robot-periods with a live tracker
+        self.missing = 0  # ... of which no command answered in time
 
     @property
     def t(self) -> float:
@@ -93,25 +109,65 @@ class SimulatedWorld:
 
     def start(self) -> None:
         k = self.keys
-        self._publishers = {rid: self.transport.publisher(k.state(rid)) for rid in self.robots}
+        self.security = SecurityLog("world", self._report_refusal)
+        self.transport.on_refused = self.security.refused
+        self._notes = self.transport.publisher(k.security("world"))
+        self._publishers = {rid: self.transport.publisher(k.state(rid), qos="control")
+                            for rid in self.robots}
         self._contact = self.transport.publisher(k.contact)
         self.transport.subscribe(k.cmd("*"), RobotCommand, self._on_command)
-        self.transport.watch(k.alive("*"), self._on_alive)
-        self.transport.token(k.node("sim"))
+        self.transport.watch(k.alive(), self._on_alive)
 
-    def _on_command(self, cmd: RobotCommand, key: str) -> None:
+    def _report_refusal(self, note) -> None:
+        self.say(f"world: security: {note.summary()}")
+        try:
+            self._notes(note)
+        except Exception:  # noqa: BLE001 - the session may be closing
+            pass
+
+    def _on_command(self, cmd: RobotCommand, key: str, envelope) -> None:
         if cmd.robot not in self.index or self.keys.robot_of(key) != cmd.robot:
             return
+        session = envelope.session if envelope is not None else ""
         with self.cond:
+            previous = self.commands.get(cmd.robot)
+            sent = self.published_at.get(round(cmd.t / self.dt))
+            if sent is not None and (previous is None or previous.t != cmd.t):
+                self.latencies.append(time.monotonic() - sent)
+            sources = self.sources.setdefault(cmd.robot, {})
+            sources[session] = time.monotonic()
+            self._check_doubled(cmd.robot)
             self.commands[cmd.robot] = cmd
             self.cond.notify_all()
 
+    def _check_doubled(self, robot: str) -> None:
+        """A robot whose commands come from two live tracker sessions within a lease
+        brakes until one of them is gone (called with the lock held)."""
+        now = time.monotonic()
+        live = {s for s, wall in self.sources.get(robot, {}).items()
+                if now - wall <= self.lease and (robot, s) in self.alive}
+        if len(live) > 1 and robot not in self.doubled:
+            self.doubled.add(robot)
+            self.say(f"world: {robot} is commanded by {len(live)} trackers (sessions "
+                     f"{', '.join(sorted(live))}); it brakes until only one is left")
+        elif len(live) <= 1 and robot in self.doubled:
+            self.doubled.discard(robot)
+            self.say(f"world: {robot} has one tracker again")
+
     def _on_alive(self, key: str, alive: bool) -> None:
-        robot = self.keys.robot_of(key)
+        robot, session = self.keys.robot_of(key), Keys.session_of(key)
         with self.cond:
-            (self.alive.add if alive else self.alive.discard)(robot)
+            (self.alive.add if alive else self.alive.discard)((robot, session))
+            if not alive:
+                self.sources.get(robot, {}).pop(session, None)
+                self._check_doubled(robot)
             self.settle_until = time.monotonic() + SETTLE
             self.cond.notify_all()
+
+    def expected(self) -> set[str]:
+        """The robots whose commands a lock-step period waits for: a live tracker token
+        and signed commands from that tracker session (called with the lock held)."""
+        return {r for r, s in self.alive if r in self.index and s in self.sources.get(r, {})}
 
     # ---- the loop -----------------------------------------------------------------------
 
@@ -130,6 +186,10 @@ class SimulatedWorld:
             received = self.collect(began, stop)
             if stop.is_set():
                 break
+            with self.cond:
+                expected = self.expected()
+            self.periods += len(expected)
+            self.missing += len(expected - set(received))
             controls, active = self.controls_for(received)
             if not self.real_time and not active and not self.controls.any() and not controls.any():
                 stop.wait(REPEAT)  # nothing executes: the clock stands
@@ -137,12 +197,26 @@ class SimulatedWorld:
             self.advance(controls)
             if self.t >= next_report:
                 next_report += self.report_every
-                self.say(f"world: t={self.t:.0f} s, {len(self.alive & set(self.robots))} "
-                         f"tracker(s) alive, {self.contacts} contact(s)")
+                self.say(f"world: t={self.t:.0f} s, {len(self.expected())} robot(s) with a "
+                         f"tracker, {self.contacts} contact(s)")
+                self.security.flush()
             if self.real_time:
                 stop.wait(max(began + self.dt - time.monotonic(), 0.0))
 
+    def summary(self) -> str:
+        """What the world saw of its trackers, for the log."""
+        text = (f"{self.periods} robot-periods with a tracker, {self.missing} without a command "
+                f"in time")
+        if self.latencies:
+            lat = np.array(self.latencies) * 1e3
+            text += (f"; state to command {np.median(lat):.1f} ms median, "
+                     f"{np.percentile(lat, 99):.1f} ms p99, {lat.max():.1f} ms max")
+        return text
+
     def publish_states(self) -> None:
+        if self.k not in self.published_at:
+            self.published_at[self.k] = time.monotonic()
+            self.published_at.pop(self.k - 20, None)
         t = self.t
         sigma = self.problem.params.sim.sensing_noise
         for i, rid in enumerate(self.robots):
@@ -160,22 +234,32 @@ class SimulatedWorld:
         deadline = began + (self.dt if self.real_time else self.step_timeout)
 
         def answered() -> dict[str, RobotCommand]:
-            return {r: c for r, c in self.commands.items() if abs(c.t - t) < 1e-9}
+            return {r: c for r, c in self.commands.items()
+                    if abs(c.t - t) < 1e-9 and r not in self.doubled}
 
+        repeat = began + self.lease / 4
         with self.cond:
             while not stop.is_set():
                 got = answered()
-                expected = self.alive & set(self.robots)
                 left = deadline - time.monotonic()
-                if expected <= set(got) or left <= 0:
+                if self.expected() - self.doubled <= set(got) or left <= 0:
                     return got
-                self.cond.wait(min(left, 0.1))
+                if time.monotonic() >= repeat:  # still here: say so, with the same states
+                    repeat = time.monotonic() + self.lease / 4
+                    self.cond.release()
+                    try:
+                        self.publish_states()
+                    finally:
+                        self.cond.acquire()
+                self.cond.wait(min(left, 0.05, max(repeat - time.monotonic(), 0.001)))
             return answered()
 
     def controls_for(self, received: Mapping[str, RobotCommand]) -> tuple[np.ndarray, bool]:
         """(v, ω) per robot for the next period, and whether any command executes a plan;
-        a robot without a command brakes."""
-        a = self.problem.params.limits.a_max * self.dt
+        a robot without a command brakes; what is applied stays within the drive's
+        limits from the speed applied now."""
+        limits = self.problem.params.limits
+        a = limits.a_max * self.dt
         out = np.zeros_like(self.controls)
         active = False
         for i, rid in enumerate(self.robots):
@@ -190,7 +274,10 @@ class SimulatedWorld:
         moving = np.abs(out).sum(axis=1) > 0
         if sigma > 0 and moving.any():
             out[moving] += self.rng.normal(0.0, 1.0, size=out[moving].shape) * sigma * self.limits
-        return np.clip(np.nan_to_num(out), -self.limits, self.limits), active
+        for i in range(len(self.robots)):
+            out[i, 0], out[i, 1], _ = within_limits(float(out[i, 0]), float(out[i, 1]),
+                                                    float(self.controls[i, 0]), limits, self.dt)
+        return out, active
 
     def advance(self, controls: np.ndarray) -> None:
         """Integrate one period exactly, with the contact check of the simulator."""

@@ -1,269 +1,271 @@
-"""The tracker process of one robot (`eflux tracker --team T --robot ID`).
+"""The tracker process (`eflux tracker --team T --robot ID [--robot ID ...]`): the
+trackers of one or more robots.
 
 It runs the same tracker as the in-process simulator (the `tracking` stage, default
-`mpc`); only the transport differs. It receives its reference and the plan it belongs to
-from the coordinator, its own state and the neighbours' states from the world (the
-simulator or the robots' drivers), and answers every state of its robot with a command.
-It declares the liveliness token eflux/<team>/alive/<id>, by which the coordinator sees
-it come and go.
+`mpc`) for each of its robots (`RobotControl`); only the transport differs. Its two links:
 
-What it accepts: a plan newer than the one it follows (plan ids increase; an older or
-repeated one is ignored) and, for that plan, a reference for its own robot id (one for
-another robot, or for another team, is refused). It holds (brakes to a stop at a_max
-and stands) when the coordinator says hold or done, when the plan in force does not move
-it, and, without waiting for the coordinator, as soon as the token of a robot of its plan
-disappears (the team stops where the failure happened; the coordinator's next plan moves
-it again). It is idle until it has a plan at all, and again when the coordinator's token
-disappears: a new coordinator may then start its plan ids afresh.
+- to the coordinator: the plan, the references of its robots and the mission state,
+  signed with the team key and verified before anything is done with them. It follows
+  one coordinator session at a time: the first live one whose messages arrive, until that
+  coordinator's token disappears (then it stops its robots and forgets the plan, so a
+  restarted coordinator may number its plans from 1 again). Anything else is refused and
+  reported (a `SecurityNote` on eflux/T/security/tracker, which the coordinator records).
+  The coordinator sends its mission state at least every quarter lease; when none has
+  come for a lease, every robot holds until a new plan.
+- to the world (`world_link.WorldLink`): its robots' states in and their commands out,
+  and the neighbours' states. Each state is answered at once with a command; a state of
+  a new world (the world restarted) is never answered with a plan of the old one.
+
+It declares the liveliness token eflux/T/alive/<id>/<session> per robot, by which the
+coordinator and the world see it come and go, and holds, without waiting for the
+coordinator, as soon as the token of a teammate of its plan disappears.
 """
 
 from __future__ import annotations
 
-import logging
-import math
 import queue
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from typing import Any
 
-import numpy as np
-
-from eflux_core.model.params import Params
 from eflux_runtime.distributed.messages import (
     Keys,
     MissionState,
     PlanMessage,
-    RobotCommand,
     RobotReference,
     RobotState,
 )
+from eflux_runtime.distributed.robot_control import SILENT, RobotControl
+from eflux_runtime.distributed.signing import Refused, SecurityLog
 from eflux_runtime.distributed.transport import Transport, probe
+from eflux_runtime.distributed.world_link import EfluxWorldLink, WorldLink
 
-log = logging.getLogger("eflux.tracker")
-
-#: Neighbour states older than this (world time) are not passed to the MPC.
-NEIGHBOUR_AGE = 1.0
-
-
-def brake(v: float, a_max: float, dt: float) -> float:
-    """The speed after one period of braking at a_max (never past zero)."""
-    return math.copysign(max(abs(v) - a_max * dt, 0.0), v)
+#: Coordinator sessions whose messages may wait for their token at once.
+MAX_WAITING = 4
 
 
-class TrackerNode:
-    """One robot's tracker on the Zenoh network."""
+class TrackerProcess:
+    """The trackers of `robots` on the Zenoh network."""
 
-    def __init__(self, transport: Transport, keys: Keys, robot: str,
-                 make_tracker: Callable[[str, Any], Any], *,
-                 say: Callable[[str], None] = print, report_every: float = 5.0) -> None:
+    def __init__(self, transport: Transport, keys: Keys, robots: Iterable[str],
+                 make_tracker: Callable[[str, Any], Any], *, world: WorldLink | None = None,
+                 lease: float = 1.0, say: Callable[[str], None] = print,
+                 report_every: float = 5.0) -> None:
         self.transport = transport
         self.keys = keys
-        self.robot = robot
-        self.make_tracker = make_tracker
+        self.robots = tuple(robots)
+        self.controls = {r: RobotControl(r, make_tracker, say=say) for r in self.robots}
+        self.world = world or EfluxWorldLink(transport, keys)
+        self.lease = lease
         self.say = say
         self.report_every = report_every
         self.inbox: queue.Queue = queue.Queue()
-        self.plan: PlanMessage | None = None
-        self.reference: RobotReference | None = None
-        self.tracker = None
         self.mission: MissionState | None = None
-        self.own: RobotState | None = None
-        self.neighbours: dict[str, RobotState] = {}
-        self.pending: dict[int, RobotReference] = {}
-        self.coordinator_alive = False
-        self.halted_at: int | None = None  # plan id during which a teammate disappeared
-        self.commands = 0
-        self.rejected = 0
-        self._answered_t = -math.inf
-        self._params = Params()
-        self._publish = transport.publisher(keys.cmd(robot))
+        self.mission_wall = 0.0
+        self.states: dict[str, tuple[RobotState, str]] = {}  # robot -> (latest state, world)
+        self.coordinator: str | None = None  # the coordinator session followed
+        self.coordinators: set[str] = set()  # live coordinator sessions (tokens)
+        self.waiting: dict[str, tuple[float, dict[str, tuple]]] = {}  # session -> (since, key -> item)
+        self.members: set[tuple[str, str]] = set()  # live tracker tokens (robot, session)
+        self.skipped = 0
+        self.security = SecurityLog(f"tracker {', '.join(self.robots)}", self._report_refusal)
+        transport.on_refused = self.security.refused
+        self._notes = transport.publisher(keys.security("tracker"))
 
     # ---- wiring -------------------------------------------------------------------------
 
     def start(self) -> None:
-        put = self.inbox.put
-        k = self.keys
-        self.transport.subscribe(k.plan, PlanMessage, lambda m, key: put(("plan", m)))
-        self.transport.subscribe(k.reference(self.robot), RobotReference,
-                                 lambda m, key: put(("reference", m)))
-        self.transport.subscribe(k.mission, MissionState, lambda m, key: put(("mission", m)))
-        self.transport.subscribe(k.state("*"), RobotState, lambda m, key: put(("state", m, key)))
-        self.transport.watch(k.node("coordinator"), lambda key, alive: put(("coordinator", alive)))
-        self.transport.watch(k.alive("*"), lambda key, alive: put(("member", k.robot_of(key), alive)))
-        self.transport.token(k.alive(self.robot))
+        put, k, t = self.inbox.put, self.keys, self.transport
+        t.watch(k.node("coordinator"), lambda key, alive: put(("coordinator", Keys.session_of(key), alive)))
+        t.watch(k.alive(), lambda key, alive: put(("member", k.robot_of(key), Keys.session_of(key), alive)))
+        t.subscribe(k.plan, PlanMessage, lambda m, key, e: put(("plan", m, e, key)), latched=True)
+        t.subscribe(k.mission, MissionState, lambda m, key, e: put(("mission", m, e, key)), latched=True)
+        for robot in self.robots:
+            t.subscribe(k.reference(robot), RobotReference,
+                        lambda m, key, e: put(("reference", m, e, key)), latched=True)
+        self.world.start(None, lambda state, world: put(("state", state, world)))
+        for robot in self.robots:
+            t.token(k.alive(robot, t.session_id))
 
     def run(self, stop: threading.Event) -> None:
         self.start()
-        self.say(f"tracker {self.robot} of team {self.keys.team} is up "
-                 f"({self.transport.options.describe()}); waiting for a plan")
+        self.say(f"tracker of {', '.join(self.robots)} (team {self.keys.team}) is up "
+                 f"({self.transport.options.describe()}; {self.world.describe()}); waiting "
+                 f"for a plan")
         next_report = time.monotonic() + min(2.0, self.report_every)
         while not stop.is_set():
             try:
-                item = self.inbox.get(timeout=0.2)
+                item = self.inbox.get(timeout=0.05)
             except queue.Empty:
                 item = None
-            own_state = None
+            due: dict[str, tuple[RobotState, str]] = {}
             while item is not None:
-                own_state = self.handle(item) or own_state
+                answer = self.handle(item)
+                if answer is not None:
+                    if answer[0].robot in due:
+                        self.skipped += 1  # a newer state came before this one was answered
+                    due[answer[0].robot] = answer
                 try:
                     item = self.inbox.get_nowait()
                 except queue.Empty:
                     item = None
-            if own_state is not None:
-                self.answer(own_state)
+            for robot, (state, world) in sorted(due.items(), key=lambda kv: kv[1][0].t):
+                control = self.controls[robot]
+                self.world.send(control.command(state, world, self.states, self.mission))
+            self.check_lease()
             if time.monotonic() >= next_report:
                 next_report = time.monotonic() + self.report_every
                 self.report_waiting()
+                self.security.flush()
 
     # ---- messages -----------------------------------------------------------------------
 
-    def handle(self, item) -> RobotState | None:
+    def handle(self, item) -> tuple[RobotState, str] | None:
+        """Act on one item; the (state, world) of an own robot to answer, if it is one."""
         kind = item[0]
         if kind == "state":
-            state, key = item[1], item[2]
-            if self.keys.robot_of(key) != state.robot:
-                return None  # a state published under another robot's key
-            if state.robot == self.robot:
-                self.own = state
-                return state
-            self.neighbours[state.robot] = state
-        elif kind == "plan":
-            self.on_plan(item[1])
-        elif kind == "reference":
-            self.on_reference(item[1])
-        elif kind == "mission":
-            self.on_mission(item[1])
+            state, world = item[1], item[2]
+            self.states[state.robot] = (state, world)
+            control = self.controls.get(state.robot)
+            if control is not None and control.observe(state, world):
+                return state, world
+        elif kind in ("plan", "reference", "mission"):
+            if self.admit(item):
+                self.act(item)
         elif kind == "coordinator":
-            if item[1] != self.coordinator_alive:
-                self.coordinator_alive = item[1]
-                self.say(f"tracker {self.robot}: the coordinator of team {self.keys.team} "
-                         f"{'is up' if item[1] else 'went away; holding'}")
-                if not item[1]:
-                    self.forget()
+            self.on_coordinator(item[1], item[2])
         elif kind == "member":
-            robot, alive = item[1], item[2]
-            if not alive and robot != self.robot and self.plan is not None and \
-                    robot in self.plan.robots and self.halted_at != self.plan_id:
-                self.halted_at = self.plan_id
-                self.say(f"tracker {self.robot}: the tracker of {robot} disappeared; holding "
-                         f"until a new plan")
+            self.on_member(item[1], item[2], item[3])
         return None
 
-    def forget(self) -> None:
-        """Without a coordinator: stop, and accept the plans of the next one from id 1."""
-        self.plan, self.reference, self.tracker, self.mission = None, None, None, None
-        self.pending.clear()
-        self.halted_at = None
+    def admit(self, item) -> bool:
+        """Whether a coordinator message comes from the coordinator session this process
+        follows (binding to the first live one); one from a session whose token has not
+        been seen yet waits for it."""
+        envelope, key = item[2], item[3]
+        session = envelope.session if envelope is not None else ""
+        if envelope is not None and envelope.sender != "coordinator":
+            self.security.refused(key, Refused(f"sent by a {envelope.sender}, not the coordinator",
+                                               envelope.sender))
+            return False
+        if self.coordinator is None and session in self.coordinators:
+            self.coordinator = session
+            self.say(f"tracker: following the coordinator of session {session}")
+        if self.coordinator == session:
+            return True
+        if self.coordinator is None:
+            if session not in self.waiting and len(self.waiting) >= MAX_WAITING:
+                del self.waiting[min(self.waiting, key=lambda s: self.waiting[s][0])]
+            self.waiting.setdefault(session, (time.monotonic(), {}))[1][key] = item
+            return False
+        self.security.refused(key, Refused(f"from coordinator session {session}, not the one "
+                                           f"followed ({self.coordinator})", "coordinator"))
+        return False
 
-    @property
-    def plan_id(self) -> int:
-        return self.plan.plan_id if self.plan is not None else 0
-
-    def on_plan(self, plan: PlanMessage) -> None:
-        if plan.team != self.keys.team:
-            self.refuse(f"a plan for team {plan.team!r} arrived on team {self.keys.team!r}'s key")
+    def act(self, item) -> None:
+        kind, message = item[0], item[1]
+        if kind == "mission":
+            self.on_mission(message)
             return
-        if plan.plan_id <= self.plan_id:
-            if plan.plan_id < self.plan_id:
-                self.refuse(f"plan {plan.plan_id} is older than plan {self.plan_id}, which it follows")
+        if message.team != self.keys.team:
+            for control in self.controls.values():
+                control.refuse(f"a {kind} for team {message.team!r} arrived on team "
+                               f"{self.keys.team!r}'s key")
             return
-        self.plan = plan
-        self._params = plan.problem.params
-        self.tracker, self.reference = None, None
-        for old in [p for p in self.pending if p < plan.plan_id]:
-            del self.pending[old]
-        if self.robot in plan.robots:
-            reference = self.pending.pop(plan.plan_id, None)
-            if reference is not None:
-                self.install(reference)
+        if kind == "plan":
+            members = frozenset(self.members)
+            for control in self.controls.values():
+                control.accept_plan(message, members)
         else:
-            self.say(f"tracker {self.robot}: plan {plan.plan_id} ({plan.kind}) does not move "
-                     f"{self.robot}; holding")
-
-    def on_reference(self, reference: RobotReference) -> None:
-        if reference.robot != self.robot or reference.team != self.keys.team:
-            self.refuse(f"a reference for robot {reference.robot!r} of team {reference.team!r} "
-                        f"arrived on {self.robot}'s key")
-            return
-        if reference.plan_id < self.plan_id:
-            self.refuse(f"the reference of plan {reference.plan_id} is older than plan "
-                        f"{self.plan_id}, which it follows")
-            return
-        if reference.plan_id > self.plan_id:
-            self.pending[reference.plan_id] = reference  # its plan comes next
-            return
-        if self.plan is not None and self.robot in self.plan.robots and self.tracker is None:
-            self.install(reference)
-
-    def install(self, reference: RobotReference) -> None:
-        start = time.perf_counter()
-        self.tracker = self.make_tracker(self.robot, self.plan.problem)
-        self.tracker.set_reference(np.asarray(reference.times), np.asarray(reference.positions))
-        self.reference = reference
-        self.say(f"tracker {self.robot}: following plan {reference.plan_id} ({self.plan.kind}, "
-                 f"{len(self.plan.robots)} robot(s), {reference.times[-1]:.1f} s from "
-                 f"t={reference.t0:.1f} s; MPC ready in {time.perf_counter() - start:.2f} s)")
+            control = self.controls.get(message.robot)
+            if control is None:
+                self.controls[self.robots[0]].refuse(
+                    f"a reference for robot {message.robot!r} arrived on another robot's key")
+                return
+            control.accept_reference(message, self.keys.team)
 
     def on_mission(self, mission: MissionState) -> None:
-        if mission.team != self.keys.team:
+        self.mission_wall = time.monotonic()
+        old = self.mission
+        if old is not None and mission.plan_id < old.plan_id:
             return
-        if self.mission is None or mission.plan_id >= self.mission.plan_id:
-            changed = self.mission is None or mission.mode != self.mission.mode
-            self.mission = mission
-            if changed and mission.mode in ("hold", "done"):
-                here = f", own state at t={self.own.t:.2f} s" if self.own is not None else ""
-                self.say(f"tracker {self.robot}: {mission.mode} (plan {mission.plan_id}; sent at "
-                         f"t={mission.t:.2f} s{here})")
+        self.mission = mission
+        if (old is None or mission.mode != old.mode) and mission.mode in ("hold", "done"):
+            self.say(f"tracker: {mission.mode} (plan {mission.plan_id}; sent at "
+                     f"t={mission.t:.2f} s)")
 
-    def refuse(self, why: str) -> None:
-        self.rejected += 1
-        self.say(f"tracker {self.robot}: refused: {why}")
+    def on_coordinator(self, session: str, alive: bool) -> None:
+        if alive:
+            self.coordinators.add(session)
+            self.say(f"tracker: the coordinator of team {self.keys.team} is up (session {session})")
+            for item in self.waiting.pop(session, (0.0, {}))[1].values():
+                if self.admit(item):
+                    self.act(item)
+            return
+        self.coordinators.discard(session)
+        self.waiting.pop(session, None)
+        if session == self.coordinator:
+            self.say(f"tracker: the coordinator of team {self.keys.team} went away; holding")
+            self.coordinator, self.mission = None, None
+            for control in self.controls.values():
+                control.forget()
 
-    # ---- commands -----------------------------------------------------------------------
+    def on_member(self, robot: str, session: str, alive: bool) -> None:
+        if alive:
+            self.members.add((robot, session))
+            if robot in self.controls and session != self.transport.session_id:
+                self.say(f"tracker {robot}: another tracker for {robot} appeared (session "
+                         f"{session}); the coordinator will stop {robot}'s part of the mission")
+            return
+        self.members.discard((robot, session))
+        for control in self.controls.values():
+            plan = control.plan
+            if plan is not None and robot in plan.robots and robot not in self.controls and \
+                    (robot, session) in control.members:
+                control.halt(f"the tracker of {robot} disappeared")
 
-    def holding(self) -> bool:
-        if self.halted_at is not None and self.halted_at >= self.plan_id:
-            return True
-        m = self.mission
-        return m is not None and m.mode in ("hold", "done") and m.plan_id >= self.plan_id
+    def check_lease(self) -> None:
+        """Hold every robot when the coordinator followed has said nothing for a lease;
+        refuse what waited a lease for a coordinator token that never came."""
+        now = time.monotonic()
+        for session, (since, items) in list(self.waiting.items()):
+            if now - since > self.lease:
+                del self.waiting[session]
+                for key in items:
+                    self.security.refused(key, Refused(
+                        f"from coordinator session {session}, which is not running (a replay "
+                        f"of an earlier coordinator's message?)", "coordinator"))
+        if self.coordinator is None or self.mission is None:
+            return
+        quiet = time.monotonic() - self.mission_wall
+        if quiet > self.lease:
+            for control in self.controls.values():
+                if control.plan is not None and not control.following(self.mission):
+                    control.halt(f"{SILENT} for {quiet:.1f} s")
 
-    def answer(self, state: RobotState) -> None:
-        last = self._answered_t
-        if state.t < last - 1e-9:
-            return  # an old state that arrived late
-        if last + 1e-9 < state.t < last + 0.9 / self._params.tracking.rate:
-            return  # states faster than the control rate: answer at the control rate
-        self._answered_t = state.t
-        self._publish(self.command(state))
-        self.commands += 1
-
-    def command(self, state: RobotState) -> RobotCommand:
-        params = self._params
-        dt = 1.0 / params.tracking.rate
-        if self.tracker is None or self.holding():
-            status = "idle" if self.plan is None else "hold"
-            return RobotCommand(robot=self.robot, plan_id=self.plan_id, t=state.t,
-                                v=brake(state.v, params.limits.a_max, dt), omega=0.0,
-                                status=status)
-        neighbours = [s.position_at(state.t) for rid, s in self.neighbours.items()
-                      if state.t - s.t <= NEIGHBOUR_AGE]
-        neighbours = np.array(neighbours, dtype=float).reshape(-1, 2)
-        cmd = self.tracker.step(state.t - self.reference.t0, np.asarray(state.pose), neighbours)
-        return RobotCommand(robot=self.robot, plan_id=self.plan_id, t=state.t, v=cmd.v,
-                            omega=cmd.omega, status=cmd.status, solve_time=cmd.solve_time,
-                            iterations=cmd.iterations, note=cmd.note)
+    def _report_refusal(self, note) -> None:
+        self.say(f"tracker: security: {note.summary()}")
+        try:
+            self._notes(note)
+        except Exception:  # noqa: BLE001 - the session may be closing
+            pass
 
     def report_waiting(self) -> None:
-        if self.plan is not None and self.own is not None:
-            return
-        missing = []
-        if not self.coordinator_alive:
-            why = "; ".join(filter(None, (probe(e) for e in self.transport.options.connect)))
-            missing.append("the coordinator has not appeared" + (f" ({why})" if why else ""))
-        elif self.plan is None:
-            missing.append("the coordinator has not sent a plan yet")
-        if self.own is None:
-            missing.append(f"no state of {self.robot} yet on {self.keys.state(self.robot)} "
-                           f"(is `eflux sim` or the robot's driver running?)")
-        self.say(f"tracker {self.robot}: still waiting: {'; '.join(missing)}")
+        for robot, control in self.controls.items():
+            if control.plan is not None and control.own is not None:
+                continue
+            missing = []
+            if not self.coordinators:
+                why = "; ".join(filter(None, (probe(e) for e in self.transport.options.connect)))
+                missing.append("the coordinator has not appeared" + (f" ({why})" if why else ""))
+            elif control.plan is None:
+                missing.append("the coordinator has not sent a plan yet")
+            if control.own is None:
+                missing.append(f"no state of {robot} yet on {self.keys.state(robot)} "
+                               f"(is `eflux sim` or the robot's driver running?)")
+            self.say(f"tracker {robot}: still waiting: {'; '.join(missing)}")
+
+    @property
+    def commands(self) -> int:
+        return sum(c.commands for c in self.controls.values())

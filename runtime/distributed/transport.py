@@ -139,50 +139,124 @@ def probe(endpoint: str, timeout: float = 0.3) -> str:
         return f"{endpoint} does not answer ({exc.strerror or exc})"
 
 
-class Transport:
-    """One Zenoh session of a process, with JSON payloads through the codec."""
+#: Quality of service of a publisher: `control` for states and commands (the control
+#: loop: high priority, sent at once, not dropped when the machine is too busy to send
+#: within a millisecond, which Zenoh's default does), `latched` for
+#: the plan, references and mission (reliable, blocking on congestion rather than dropping,
+#: the last sample kept for subscribers that start or reconnect late), `data` for the rest.
+QOS = ("control", "latched", "data")
 
-    def __init__(self, session, options: NetworkOptions, role: str) -> None:
+
+class Transport:
+    """One Zenoh session of a process, with JSON payloads through the codec. With
+    `security`, everything it puts is signed and everything it subscribes to is verified
+    first: a message that fails is dropped and given to `on_refused(key, Refused)`."""
+
+    def __init__(self, session, options: NetworkOptions, role: str, *, security=None,
+                 on_refused: Callable[[str, Any], None] | None = None) -> None:
         self.session = session
         self.options = options
         self.role = role
+        self.security = security
+        self.on_refused = on_refused or (lambda key, refusal: log.warning(
+            "refused a message on %s: %s", key, refusal.reason))
         self._keep: list[Any] = []  # subscribers, tokens, queryables: alive with the session
         self._warned: set[str] = set()
         self._lock = threading.Lock()
         self.closed = False
 
+    @property
+    def session_id(self) -> str:
+        """This process's signing session ('' without security)."""
+        return self.security.signer.session if self.security is not None else ""
+
     # ---- publishing ---------------------------------------------------------------------
 
+    def _seal(self, key: str, data: bytes, to: str = "") -> bytes | None:
+        return self.security.signer.seal(key, data, to=to) if self.security is not None else None
+
     def put(self, key: str, obj: Any) -> None:
-        self.session.put(key, codec.dumps(obj))
+        self.put_raw(key, codec.dumps(obj))
 
     def put_raw(self, key: str, data: bytes) -> None:
-        self.session.put(key, data)
+        self.session.put(key, data, attachment=self._seal(key, data))
 
-    def publisher(self, key: str) -> Callable[[Any], None]:
+    def publisher(self, key: str, qos: str = "data") -> Callable[[Any], None]:
         """A put function for one key expression (a declared publisher: the hot paths)."""
-        pub = self.session.declare_publisher(key)
+        import zenoh
+
+        if qos == "latched":
+            import zenoh.ext as ze
+
+            pub = ze.declare_advanced_publisher(
+                self.session, key, cache=ze.CacheConfig(max_samples=1),
+                publisher_detection=True,
+                sample_miss_detection=ze.MissDetectionConfig(heartbeat=0.5, sporadic_heartbeat=None),
+                congestion_control=zenoh.CongestionControl.BLOCK,
+                reliability=zenoh.Reliability.RELIABLE, priority=zenoh.Priority.DATA_HIGH)
+        elif qos == "control":
+            pub = self.session.declare_publisher(
+                key, priority=zenoh.Priority.INTERACTIVE_HIGH, express=True,
+                congestion_control=zenoh.CongestionControl.BLOCK)
+        else:
+            pub = self.session.declare_publisher(key)
         self._keep.append(pub)
-        return lambda obj: pub.put(codec.dumps(obj))
+
+        def put(obj: Any) -> None:
+            data = codec.dumps(obj)
+            pub.put(data, attachment=self._seal(key, data))
+
+        return put
 
     # ---- receiving ----------------------------------------------------------------------
 
-    def subscribe(self, key: str, cls: type[T], handler: Callable[[T, str], None]) -> None:
-        """handler(message, key) for every well-formed message on `key`, on a Zenoh thread;
-        malformed ones are logged once per key and dropped."""
+    def _open(self, key: str, payload: bytes, attachment, signers=("team",)):
+        """(True, envelope) for a message to act on, (False, None) otherwise."""
+        if self.security is None:
+            return True, None
+        from eflux_runtime.distributed.signing import Refused
+
+        try:
+            envelope = self.security.verifier.open(
+                key, payload, attachment.to_bytes() if attachment is not None else None,
+                signers=signers)
+        except Refused as refusal:
+            self.on_refused(key, refusal)
+            return False, None
+        return envelope is not None, envelope
+
+    def subscribe(self, key: str, cls: type[T], handler: Callable[[T, str, Any], None], *,
+                  latched: bool = False, signers: tuple[str, ...] = ("team",)) -> None:
+        """handler(message, key, envelope) for every genuine, well-formed message on
+        `key`, on a Zenoh thread (envelope: who signed it; None without security);
+        malformed ones are logged once per key and dropped. `latched`: also the last
+        sample a latched publisher sent before this subscriber started."""
 
         def callback(sample) -> None:
-            try:
-                message = codec.loads(cls, sample.payload.to_bytes())
-            except Exception as exc:  # noqa: BLE001 - any malformed payload
-                self._warn(str(sample.key_expr), f"a malformed {cls.__name__} on "
-                           f"{sample.key_expr} was ignored: {codec.describe_error(exc)}")
+            key_expr, payload = str(sample.key_expr), sample.payload.to_bytes()
+            ok, envelope = self._open(key_expr, payload, sample.attachment, signers)
+            if not ok:
                 return
-            handler(message, str(sample.key_expr))
+            try:
+                message = codec.loads(cls, payload)
+            except Exception as exc:  # noqa: BLE001 - any malformed payload
+                self._warn(key_expr, f"a malformed {cls.__name__} on {key_expr} was ignored: "
+                           f"{codec.describe_error(exc)}")
+                return
+            handler(message, key_expr, envelope)
 
-        self._keep.append(self.session.declare_subscriber(key, callback))
+        if latched:
+            import zenoh.ext as ze
+
+            self._keep.append(ze.declare_advanced_subscriber(
+                self.session, key, callback,
+                history=ze.HistoryConfig(detect_late_publishers=True, max_samples=1),
+                recovery=ze.RecoveryConfig(periodic_queries=None, heartbeat=True)))
+        else:
+            self._keep.append(self.session.declare_subscriber(key, callback))
 
     def subscribe_raw(self, key: str, handler: Callable[[bytes, str], None]) -> None:
+        """Every sample on `key`, unverified (for watchers and tools that act on nothing)."""
         self._keep.append(self.session.declare_subscriber(
             key, lambda sample: handler(sample.payload.to_bytes(), str(sample.key_expr))))
 
@@ -209,52 +283,97 @@ class Transport:
         self._keep.append(self.session.liveliness().declare_subscriber(
             pattern, callback, history=True))
 
+    def tokens(self, pattern: str, timeout: float = 1.0) -> list[str]:
+        """The live tokens matching `pattern` now (a liveliness query)."""
+        replies = self.session.liveliness().get(pattern, timeout=timeout)
+        return sorted({str(r.ok.key_expr) for r in replies if r.ok is not None})
+
+    def connected(self) -> bool:
+        """Whether this session has a link to another one."""
+        info = self.session.info
+        return bool(info.peers_zid() or info.routers_zid())
+
     # ---- queries ------------------------------------------------------------------------
 
-    def queryable(self, key: str, cls: type[T], handler: Callable[[T, Any], None]) -> None:
-        """handler(request, query) for every query on `key`; answer later with `reply`."""
+    def queryable(self, key: str, cls: type[T], handler: Callable[[T, Any, Any], None], *,
+                  signers: tuple[str, ...] = ("operator",)) -> None:
+        """handler(request, query, envelope) for every genuine query on `key`; answer
+        later with `reply`. A request not addressed to this session (the envelope's
+        `to`) is refused: it was meant for another coordinator, or is a replay."""
 
         def callback(query) -> None:
+            payload = query.payload.to_bytes() if query.payload is not None else b""
+            key_expr = str(query.key_expr)
+            ok, envelope = self._open(key_expr, payload, query.attachment, signers)
+            if ok and envelope is not None and envelope.to != self.session_id:
+                from eflux_runtime.distributed.signing import Refused
+
+                self.on_refused(key_expr, Refused(
+                    f"addressed to session {envelope.to or 'none'}, not this one "
+                    f"({self.session_id})", envelope.sender))
+                ok = False
+            if not ok:
+                query.reply_err(b"refused: the request is not signed by an authorized "
+                                b"operator of this team, or is not new")
+                query.drop()
+                return
             try:
-                payload = query.payload.to_bytes() if query.payload is not None else b""
                 request = codec.loads(cls, payload)
             except Exception as exc:  # noqa: BLE001
                 query.reply_err(f"not a {cls.__name__}: {codec.describe_error(exc)}".encode())
                 query.drop()
                 return
-            handler(request, query)
+            handler(request, query, envelope)
 
         self._keep.append(self.session.declare_queryable(key, callback))
 
-    @staticmethod
-    def reply(query, obj: Any) -> None:
+    def serve(self, key: str, answer: Callable[[Any], None]) -> None:
+        """answer(query) for every query on `key`, unverified (public information)."""
+        self._keep.append(self.session.declare_queryable(key, answer))
+
+    def reply(self, query, obj: Any, to: str = "") -> None:
         try:
-            query.reply(query.key_expr, codec.dumps(obj))
+            data = codec.dumps(obj)
+            key = str(query.key_expr)
+            query.reply(query.key_expr, data, attachment=self._seal(key, data, to))
         finally:
             query.drop()
 
-    def ask(self, key: str, request: Any, reply_cls: type[T], timeout: float) -> T | None:
-        """Send a query and wait for the first reply (None when nobody answers in time).
-        A query sent before this session has learnt of the queryable finds nobody and
+    def ask(self, key: str, request: Any, reply_cls: type[T], timeout: float, *,
+            to: str = "", signers: tuple[str, ...] = ("team",)) -> T | None:
+        """Send a query (signed, addressed to session `to`) and wait for the first
+        genuine reply addressed to this session (None when nobody answers in time). A
+        query sent before this session has learnt of the queryable finds nobody and
         returns at once, so it is sent again until the time is up."""
         import time
 
         deadline = time.monotonic() + timeout
+        data = codec.dumps(request)
         while True:
             left = deadline - time.monotonic()
             if left <= 0:
                 return None
-            for reply in self.session.get(key, payload=codec.dumps(request), timeout=left):
-                if reply.ok is not None:
-                    return codec.loads(reply_cls, reply.ok.payload.to_bytes())
-                raise ExecutionFailed(f"the query on {key} was refused: "
-                                      f"{reply.err.payload.to_string()}")
+            for reply in self.session.get(key, payload=data, timeout=left,
+                                          attachment=self._seal(key, data, to)):
+                if reply.ok is None:
+                    raise ExecutionFailed(f"the query on {key} was refused: "
+                                          f"{reply.err.payload.to_string()}")
+                payload = reply.ok.payload.to_bytes()
+                ok, envelope = self._open(str(reply.ok.key_expr), payload,
+                                          reply.ok.attachment, signers)
+                if ok and (envelope is None or envelope.to == self.session_id):
+                    return codec.loads(reply_cls, payload)
             time.sleep(min(0.2, max(deadline - time.monotonic(), 0.0)))
 
     def close(self) -> None:
         if self.closed:
             return
         self.closed = True
+        for entity in reversed(self._keep):
+            try:
+                entity.undeclare()
+            except Exception:  # noqa: BLE001 - already gone with a broken session
+                pass
         self._keep.clear()
         try:
             self.session.close()
@@ -264,7 +383,8 @@ class Transport:
 
 def open_transport(options: NetworkOptions, role: str, *, rendezvous: bool = False,
                    wait: Callable[[str], None] | None = None,
-                   stop: threading.Event | None = None) -> Transport:
+                   stop: threading.Event | None = None, security=None,
+                   on_refused: Callable[[str, Any], None] | None = None) -> Transport:
     """A session for a process (`role` names it in messages). A client whose router
     does not answer yet fails at once, unless `wait` is given: long-running processes
     keep trying (every second, saying so every few seconds) until `stop` is set."""
@@ -277,7 +397,7 @@ def open_transport(options: NetworkOptions, role: str, *, rendezvous: bool = Fal
     while True:
         try:
             session = zenoh.open(zenoh_config(options))
-            return Transport(session, options, role)
+            return Transport(session, options, role, security=security, on_refused=on_refused)
         except zenoh.ZError as exc:
             text = _short(exc)
             unreachable = "Unable to connect" in text

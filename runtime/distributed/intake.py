@@ -1,0 +1,380 @@
+"""What the coordinator takes in: robot states (and the worlds and clocks they come
+from), the trackers' commands and tokens, operators' requests; and what it makes of them
+(team samples, the episode's judgement, triggers, pauses).
+
+Trackers: a tracker of robot R is its token eflux/T/alive/R/<session> *and* signed
+word from that session (its NodeInfo on eflux/T/node/tracker/<session>, or its commands);
+a token alone (which anyone on the network could declare) counts for nothing. Two such trackers for one robot stop that robot's part of the
+mission (a `robot_failed` trigger: the team replans without it, and it stays where it
+stopped, as an obstacle) until one of them is gone; then it may join again.
+
+Worlds and the mission clock: every state comes with the id of the world it belongs to
+(`world_link.WorldEpochs`); a robot whose world changes (the simulator was restarted, a
+driver's clock went back) is a `world_restarted` trigger: the team holds and replans in
+full from the new world's states. The mission clock is the world's clock, shifted for a
+world whose clock starts over, so that samples, plans and the judgement run on; plans
+and references carry each robot's world time.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections import deque
+
+import attrs
+import numpy as np
+
+from eflux_core.kernel.errors import ExecutionFailed
+from eflux_core.model.execution import TeamState
+from eflux_core.model.formations import TEMPLATES, allowed_counts
+from eflux_core.model.problem import Problem, Task
+from eflux_core.numerics.geometry import World
+from eflux_core.numerics.replanning import Trigger
+from eflux_core.numerics.simulator import arrived
+from eflux_runtime.distributed.messages import (
+    ControlReply,
+    ControlRequest,
+    Membership,
+    RobotCommand,
+    RobotState,
+)
+from eflux_runtime.distributed.robot_control import SELF_HOLD, SILENT
+from eflux_runtime.distributed.signing import Refused
+
+#: A robot whose latest state is older than this (mission time) is not waited for.
+STALE = 1.0
+#: After the coordinator itself stood still, wall time it waits for the trackers' tokens
+#: to come back before it takes a missing one for a failure.
+STALL_GRACE = 5.0
+
+
+class Intake:
+    """The coordinator's intake (a part of `Coordinator`)."""
+
+    def init_intake(self) -> None:
+        self.states: dict[str, RobotState] = {}
+        self.state_mt: dict[str, float] = {}  # robot -> mission time of its latest state
+        self.worlds: dict[str, str] = {}  # robot -> the world of its latest state
+        self.offsets: dict[str, float] = {}  # world -> mission time minus world time
+        self.retired: set[str] = set()  # worlds that were replaced
+        self.restarted: set[str] = set()  # new worlds a trigger was queued for
+        self.now = 0.0  # mission time of the latest state
+        self.world_t = 0.0  # world time of the latest state
+        self._last_sample = -math.inf
+        self.last_state_wall = time.monotonic()
+        self.lags: deque[float] = deque(maxlen=200_000)
+        self.published_wall = math.inf  # wall time of the latest plan
+        self.tokens: set[tuple[str, str]] = set()  # live tracker tokens (robot, session)
+        self.evidence: dict[tuple[str, str], float] = {}  # (robot, session) -> its last command
+        self.confirmed: dict[str, set[str]] = {}  # robot -> tracker sessions: token and commands
+        self.doubled: set[str] = set()
+        self.noticed: dict[str, float] = {}  # robot -> wall time its tracker went
+        self.provisional: set[tuple[str, str]] = set()  # tokens gone while this process stood
+        self.stall_until = 0.0
+        self.pause: str | None = None  # why the team is held outside a trigger
+        self.world_silent = False
+
+    # ---- states -------------------------------------------------------------------------
+
+    def world_time(self, mission_t: float, robot: str) -> float:
+        return mission_t - self.offsets.get(self.worlds.get(robot, ""), 0.0)
+
+    def on_state(self, state: RobotState, world: str, received: float) -> None:
+        if self.mode == "executing" and received >= self.published_wall:
+            self.lags.append(time.monotonic() - received)  # behind the world while it executes
+        robot = state.robot
+        if world in self.retired or not all(map(math.isfinite, (state.t, *state.pose))):
+            return  # a world that was replaced, or nonsense
+        if world not in self.offsets:
+            starts_over = self.first_t0 is not None and state.t < self.now - STALE
+            self.offsets[world] = self.now + self._dt - state.t if starts_over else 0.0
+        mt = state.t + self.offsets[world]
+        old = self.worlds.get(robot)
+        if old == world and mt < self.state_mt.get(robot, -math.inf) - 1e-9:
+            return  # older than what this robot reported already
+        if old is not None and old != world:
+            self.on_new_world(robot, old, world)
+        self.worlds[robot], self.states[robot], self.state_mt[robot] = world, state, mt
+        self.now, self.world_t = max(self.now, mt), state.t
+        self.last_state_wall = time.monotonic()
+        if self.world_silent:
+            self.world_silent = False
+            self.line("coordinator: the world speaks again")
+        self.emit("robot_state", state)
+        if self.first_t0 is None:
+            return  # team samples start with the mission, over a settled set of robots
+        fresh = {r: s for r, s in self.states.items() if self.now - self.state_mt[r] <= STALE}
+        if not fresh:
+            return
+        t = min(self.state_mt[r] for r in fresh)
+        if t > self._last_sample + 1e-9:
+            self._last_sample = t
+            self.sample(t, {r: s.pose for r, s in sorted(fresh.items())})
+
+    @property
+    def _dt(self) -> float:
+        return 1.0 / self.problem.params.tracking.rate
+
+    def on_new_world(self, robot: str, old: str, world: str) -> None:
+        self.retired.add(old)
+        if world in self.restarted:
+            return
+        self.restarted.add(world)
+        self.line(f"coordinator: the world of {robot} restarted (world {old} -> {world}); "
+                  f"holding the team to replan from the new world's states")
+        if self.first_t0 is not None and self.ended is None:
+            self.triggers.append((Trigger("world_restarted", robot=robot), None))
+
+    def sample(self, t: float, poses: dict[str, tuple[float, float, float]]) -> None:
+        """One sample of the whole team, when every robot has reported since the last."""
+        self.emit("team_state", TeamState(t=t, robots=tuple(poses), poses=tuple(poses.values())))
+        if self.first_t0 is not None and t >= self.first_t0 - 1e-6 and self.ended is None:
+            self.samples.append((t, poses))
+        if self.mode == "executing" and self.current is not None and \
+                self.current.kind in ("team", "resume") and self.ended is None:
+            self.judge(t, poses)
+
+    def judge(self, t: float, poses) -> None:
+        """Success, deadlock and the time limit, as the simulator defines them."""
+        plan, sim = self.team_plan, self.problem.params.sim
+        if t < plan.t0 - 1e-9 or any(r not in poses for r in plan.robots):
+            return
+        p = np.array([poses[r] for r in plan.robots])
+        centroid = p[:, :2].mean(axis=0)
+        elapsed = t - self.first_t0
+        if arrived(p, plan.goal, plan.slots, sim):
+            self.end("success", f"the team reached the goal in its nominal formation at "
+                                f"t={elapsed:.1f} s")
+            return
+        stalled = plan.progress.update(t - plan.t0, centroid)
+        if stalled >= sim.deadlock_time:
+            self.end("deadlock", f"the centroid made no progress for {stalled:.1f} s (at "
+                                 f"t={elapsed:.1f} s, {np.linalg.norm(centroid - plan.goal):.2f} m "
+                                 f"from the goal)")
+        elif elapsed >= sim.time_limit:
+            self.end("time_limit", f"the time limit of {sim.time_limit:g} s passed with the "
+                                   f"centroid {np.linalg.norm(centroid - plan.goal):.2f} m from the goal")
+        elif elapsed >= self._next_report:
+            self._next_report = elapsed + self.options.progress_every
+            self.line(f"{'execution':>10} . t={elapsed:.0f} s, centroid "
+                      f"{np.linalg.norm(centroid - plan.goal):.1f} m from the goal")
+
+    def check_states(self) -> None:
+        """A world silent for a lease holds the team; for --state-timeout, ends the mission."""
+        quiet = time.monotonic() - self.last_state_wall
+        if self.ended is None and quiet > self.options.state_timeout:
+            self.end("no_states", f"no robot state arrived for {quiet:.0f} s: the simulator or "
+                                  f"the robots' drivers stopped publishing")
+        elif quiet > self.options.lease and not self.world_silent and self.mode == "executing":
+            self.world_silent = True
+            self.pause = self.pause or f"the world fell silent for {quiet:.1f} s"
+            self.line(f"coordinator: no robot state for {quiet:.1f} s; holding the team")
+            self.set_mode("hold")
+
+    def lag_metrics(self) -> dict[str, float]:
+        """How far behind the world the coordinator handled its states while the team
+        executed (wall time from a state's arrival to its handling)."""
+        if not self.lags:
+            return {}
+        lags = np.array(self.lags)
+        return {"coordinator_lag_p99": float(np.percentile(lags, 99)),
+                "coordinator_lag_max": float(lags.max())}
+
+    # ---- trackers -----------------------------------------------------------------------
+
+    def trackers(self) -> set[str]:
+        """Robots with exactly one confirmed tracker."""
+        return {r for r, sessions in self.confirmed.items() if len(sessions) == 1}
+
+    def on_command(self, cmd: RobotCommand, key: str, envelope) -> None:
+        if self.keys.robot_of(key) != cmd.robot:
+            return
+        if envelope is not None and envelope.sender != "tracker":
+            self.security.refused(key, Refused(f"a command sent by a {envelope.sender}",
+                                               envelope.sender))
+            return
+        session = envelope.session if envelope is not None else ""
+        self.evidence[(cmd.robot, session)] = time.monotonic()
+        self.commands.append(cmd)
+        self.emit("robot_command", cmd)
+        if (cmd.robot, session) in self.tokens:
+            self.confirm(cmd.robot, session)
+        if self.mode == "executing" and cmd.plan_id == self.plan_id and self.pause is None and \
+                cmd.note.startswith(f"{SELF_HOLD}: {SILENT}"):
+            self.pause = f"the tracker of {cmd.robot} held ({cmd.note})"
+            self.line(f"coordinator: {self.pause}; holding the team to resume")
+
+    def on_hello(self, info, key: str, envelope) -> None:
+        """A tracker's signed NodeInfo: its robots' tokens of that session are genuine."""
+        if envelope is None or envelope.sender != "tracker" or envelope.session != info.session \
+                or self.keys.session_of(key) != info.session:
+            return
+        for robot in info.robots:
+            self.evidence.setdefault((robot, info.session), time.monotonic())
+            if (robot, info.session) in self.tokens:
+                self.confirm(robot, info.session)
+
+    def confirm(self, robot: str, session: str) -> None:
+        sessions = self.confirmed.setdefault(robot, set())
+        if session in sessions:
+            return
+        had = set(sessions)
+        sessions.add(session)
+        if not had:
+            self.membership(robot, True)
+        elif len(sessions) == 2:
+            self.doubled.add(robot)
+            self.line(f"coordinator: two trackers serve {robot} (sessions "
+                      f"{', '.join(sorted(sessions))}): {robot}'s part of the mission stops; it "
+                      f"stays where it stops, as an obstacle, until one of them is gone")
+            self.membership(robot, False)
+
+    def on_alive(self, robot: str, session: str, alive: bool, wall: float) -> None:
+        if alive:
+            self.tokens.add((robot, session))
+            self.provisional.discard((robot, session))
+            if (robot, session) in self.evidence:
+                self.confirm(robot, session)
+            return
+        self.tokens.discard((robot, session))
+        if session not in self.confirmed.get(robot, set()):
+            return  # a token that never commanded anything
+        if wall <= self.stall_until or time.monotonic() <= self.stall_until:
+            self.provisional.add((robot, session))
+            return
+        self.drop_tracker(robot, session, wall)
+
+    def drop_tracker(self, robot: str, session: str, wall: float) -> None:
+        sessions = self.confirmed.get(robot, set())
+        sessions.discard(session)
+        self.evidence.pop((robot, session), None)
+        if robot in self.doubled and len(sessions) == 1:
+            self.doubled.discard(robot)
+            self.line(f"coordinator: {robot} has one tracker again")
+            self.membership(robot, True)
+        elif not sessions:
+            self.noticed[robot] = wall
+            if robot not in self.doubled:
+                self.membership(robot, False)
+            self.doubled.discard(robot)
+
+    def membership(self, robot: str, alive: bool) -> None:
+        """A robot gained or lost its (one) tracker: the event, and the trigger."""
+        self.emit("membership", Membership(robot=robot, alive=alive, t=self.world_t))
+        if self.first_t0 is None or self.ended is not None:
+            return
+        team = self.team_plan.robots if self.team_plan is not None else ()
+        if not alive and robot in team:
+            self.line(f"coordinator: the tracker of {robot} disappeared" if robot not in
+                      self.doubled else f"coordinator: {robot} leaves the team")
+            self.triggers.append((Trigger("robot_failed", robot=robot), None))
+        elif alive and robot not in team:
+            self.line(f"coordinator: a tracker for {robot} appeared")
+            self.triggers.append((Trigger("robot_joined", robot=robot), None))
+
+    def stalled(self, gap: float) -> None:
+        self.stall_until = time.monotonic() + self.options.lease + STALL_GRACE
+        if self.first_t0 is not None and self.ended is None:
+            self.pause = self.pause or f"the coordinator itself stood still for {gap:.1f} s"
+            self.line(f"coordinator: this process stood still for {gap:.1f} s; holding the "
+                      f"team, then resuming")
+
+    def settle_provisional(self) -> None:
+        """Tokens that went while this process stood still and did not come back."""
+        for robot, session in sorted(self.provisional):
+            if (robot, session) not in self.tokens:
+                self.drop_tracker(robot, session, time.monotonic())
+        self.provisional.clear()
+
+    # ---- the start ----------------------------------------------------------------------
+
+    def wait_for_team(self) -> None:
+        team = self.problem.team.robot_ids
+        started = time.monotonic()
+        next_note = started + 2.0
+        while not self.stop.is_set():
+            missing = [r for r in team if r not in self.trackers()]
+            silent = [r for r in team if r not in self.states]
+            if not missing and not silent:
+                self.line(f"coordinator: all {len(team)} trackers and robot states are there")
+                return
+            now = time.monotonic()
+            if now >= next_note:
+                next_note = now + 5.0
+                self.line("coordinator: waiting for " + "; ".join(filter(None, [
+                    f"the trackers of {', '.join(missing)} (eflux tracker --team "
+                    f"{self.keys.team} --robot ID)" if missing else "",
+                    f"the states of {', '.join(silent)} (eflux sim, or the robots' drivers, "
+                    f"on {self.keys.state('<id>')})" if silent else ""])))
+            limit = self.options.start_timeout
+            if limit is not None and now - started > limit:
+                raise ExecutionFailed(
+                    f"the team did not assemble within {limit:g} s: no tracker for "
+                    f"{', '.join(missing) or 'none'}, no state for {', '.join(silent) or 'none'}. "
+                    f"Start `eflux tracker --team {self.keys.team} --robot ID` for each robot "
+                    f"and `eflux sim` (or the drivers), connected to this coordinator "
+                    f"({self.transport.options.describe()}) with the team's keys.")
+            self.pump(0.1)
+        raise KeyboardInterrupt
+
+    def from_where_they_stand(self, problem: Problem | None = None) -> Problem:
+        """The scenario, or, when the robots (real ones, say) are not in the start
+        formation, the scenario from where they stand: the plan must start there."""
+        problem = problem or self.problem
+        team = problem.team.robot_ids
+        here = np.array([self.states[r].pose[:2] for r in team])
+        if np.abs(here - problem.start_positions()).max() <= problem.params.sim.slot_tolerance:
+            return problem
+        headings = [self.states[r].pose[2] for r in team]
+        heading = math.atan2(np.mean(np.sin(headings)), np.mean(np.cos(headings)))
+        self.line(f"coordinator: the robots are not in the start formation of {problem.name}; "
+                  f"planning from where they stand")
+        task = Task(start=tuple(here.mean(axis=0)), goal=problem.task.goal, heading=heading,
+                    positions={r: tuple(p) for r, p in zip(team, here)})
+        return attrs.evolve(problem, task=task)
+
+    # ---- operators ----------------------------------------------------------------------
+
+    def on_control(self, request: ControlRequest, query, envelope) -> None:
+        self.emit("control_request", request)
+        asker = (query, envelope.session if envelope is not None else "")
+        why = self.refusal(request)
+        if why:
+            self.reply(asker, ControlReply(accepted=False, plan_id=0, message=why))
+            return
+        self.triggers.append((request.trigger(), asker))
+
+    def refusal(self, request: ControlRequest) -> str:
+        if self.ended is not None or self.team_plan is None:
+            return "no mission is running (it has not started or has ended)"
+        problem = self.team_plan.problem
+        if request.kind == "goal":
+            if request.goal is None:
+                return "a goal request needs a goal [x, y]"
+            world = World(problem.workspace, problem.obstacles)
+            clearance, _ = world.clearance(np.array([request.goal]))
+            if clearance[0] < problem.team.clearance:
+                return (f"the goal {request.goal} is outside the workspace or closer than "
+                        f"r+δ = {problem.team.clearance:.2f} m to an obstacle or the boundary")
+            return ""
+        name = request.formation or ""
+        if name not in TEMPLATES:
+            return f"unknown formation {name!r}; the templates are {', '.join(TEMPLATES)}"
+        counts = allowed_counts(name)
+        n = len(self.team_plan.robots)
+        if counts is not None and n not in counts:
+            return (f"the {name} template takes {' or '.join(map(str, counts))} robots; the "
+                    f"team has {n}")
+        return ""
+
+    def reply(self, asker, reply: ControlReply) -> None:
+        """Answer an operator's request (triggers from the team itself have none)."""
+        if asker is None:
+            return
+        query, session = asker
+        self.emit("control_reply", reply)
+        try:
+            self.transport.reply(query, reply, to=session)
+        except Exception as exc:  # noqa: BLE001 - the asker may be gone
+            self.line(f"coordinator: could not answer the request: {exc}")

@@ -1,0 +1,217 @@
+"""The coordinator's online replanning (a part of `Coordinator`): on a trigger, hold the
+team, take the snapshot, replan, publish; a joining robot's rendezvous; the `resume`
+plan after a refused request or a pause; the full replan after the world restarted."""
+
+from __future__ import annotations
+
+import time
+
+import attrs
+import numpy as np
+
+from eflux_core.kernel.errors import PlanningFailed
+from eflux_core.model.problem import Obstacle, Problem
+from eflux_core.numerics.reference import robot_references
+from eflux_core.numerics.replanning import (
+    Snapshot,
+    Trigger,
+    rendezvous,
+    rendezvous_problem,
+    replanning_problems,
+    resized_team,
+    take_snapshot,
+)
+from eflux_runtime.distributed.intake import STALE
+from eflux_runtime.distributed.messages import ControlReply
+from eflux_runtime.distributed.mission import Replan
+
+
+class Replanner:
+    """Replanning steps of the coordinator."""
+
+    def handle_trigger(self, trigger: Trigger, asker) -> None:
+        began = self.noticed.pop(trigger.robot, None) if trigger.kind == "robot_failed" else None
+        began = began or time.monotonic()
+        team = self.team_plan
+        if trigger.kind == "robot_joined" and (trigger.robot in team.robots or
+                                               trigger.robot not in self.trackers()):
+            return  # it left again, or is a member already
+        if trigger.kind == "robot_failed" and trigger.robot not in team.robots:
+            return  # it left the team already
+        trigger_event = self.emit("trigger", trigger)
+        self.line(f"coordinator: trigger: {trigger.summary()}; holding the team")
+        self.pause = None
+        involved = set(team.robots) | set(self.current.robots)
+        if trigger.robot is not None and trigger.robot in self.states:
+            involved.add(trigger.robot)
+        poses = self.hold(involved)
+        if poses is None:
+            return
+        t_plan = max(self.now - team.t0, 0.0)
+        if trigger.kind == "robot_joined":
+            self.join(trigger, asker, poses, t_plan, trigger_event.seq, began)
+            return
+        base = self.new_world_problem(team.problem) if trigger.kind == "world_restarted" \
+            else team.problem
+        snapshot = take_snapshot(trigger, t_plan, poses, team.path, team.timed)
+        snap_event = self.emit("snapshot", snapshot, (trigger_event.seq,))
+        if trigger.kind == "robot_failed" and len(team.robots) <= 1:
+            self.end("no_admissible_plan", f"{trigger.summary()} and no robot is left")
+            return
+        if self.replan(base, snapshot, snap_event.seq, began, asker):
+            return
+        if trigger.kind == "robot_failed":
+            self.end("no_admissible_plan",
+                     f"no admissible plan for the team without {trigger.robot} from where "
+                     f"it stopped (t={t_plan:.1f} s of plan {team.message.plan_id}); a "
+                     f"failure inside a narrow region or between split subgroups may leave "
+                     f"no room to re-form")
+        elif trigger.kind == "world_restarted":
+            self.end("no_admissible_plan", "no admissible plan from where the robots stand "
+                                           "in the restarted world")
+        else:
+            self.refuse(asker, f"no admissible plan for {trigger.summary()} from where the "
+                               f"team stopped; resuming plan {team.message.plan_id}")
+
+    def hold(self, involved: set[str]) -> dict[str, tuple[float, float, float]] | None:
+        """Stop the team; the stopped poses of the involved robots (None: the mission ended)."""
+        self.set_mode("hold")
+        since = self.now
+
+        def stopped() -> bool:
+            return all(self.state_mt[r] >= since and not self.states[r].moving
+                       for r in involved
+                       if r in self.states and self.now - self.state_mt[r] <= STALE)
+
+        if not self.wait_until(stopped, self.options.stop_timeout):
+            if self.ended is not None or self.stop.is_set():
+                return None
+            self.line(f"coordinator: the team did not stop within {self.options.stop_timeout:g} s; "
+                      f"replanning from the latest states")
+        return {r: self.states[r].pose for r in involved if r in self.states}
+
+    def replan(self, problem: Problem, snapshot: Snapshot, parent: int, began: float,
+               asker) -> bool:
+        for candidate, path in replanning_problems(problem, snapshot):
+            try:
+                result = self.plan(candidate, path)
+            except (PlanningFailed, ValueError, MemoryError) as exc:
+                why = "it ran out of memory" if isinstance(exc, MemoryError) else \
+                    getattr(exc, "message", exc)
+                self.line(f"coordinator: a replanning candidate failed: {why}")
+                continue
+            if result.admissible and result.timed is not None:
+                message = self.publish("team", candidate, result.timed, candidate.team.robot_ids,
+                                       snapshot.trigger, result.path)
+                self.outcome.replans.append(Replan(
+                    trigger=snapshot.trigger, t=self.now - (self.first_t0 or 0.0),
+                    plan_id=message.plan_id, robots=len(message.robots),
+                    formation=candidate.team.formation.name, seconds=time.monotonic() - began))
+                self.reply(asker, ControlReply(accepted=True, plan_id=message.plan_id,
+                                               message=message.summary()))
+                return True
+        return False
+
+    def new_world_problem(self, problem: Problem) -> Problem:
+        """The team's problem in a restarted world: the robots that are not in the team
+        are obstacles where the new world has them (the failed ones of the old world
+        stood elsewhere)."""
+        team = set(problem.team.robot_ids)
+        r = problem.team.robot_radius
+        kept = tuple(o for o in problem.obstacles if not o.id.startswith("failed-"))
+        others = tuple(Obstacle.from_circle(f"failed-{rid}", s.pose[:2], r)
+                       for rid, s in sorted(self.states.items())
+                       if rid not in team and self.now - self.state_mt[rid] <= STALE)
+        return attrs.evolve(problem, obstacles=kept + others)
+
+    def refuse(self, asker, why: str) -> None:
+        self.outcome.refused.append(why)
+        self.line(f"coordinator: refused: {why}")
+        self.reply(asker, ControlReply(accepted=False, plan_id=0, message=why))
+        self.resume()
+
+    def resume(self) -> None:
+        """Continue the team plan from where the team stands: its t0 moved so that the
+        reference is at its point nearest to the stopped robots."""
+        team = self.team_plan
+        refs = robot_references(team.timed)
+        here = np.array([self.states[r].pose[:2] for r in team.robots])
+        grid = np.arange(0.0, team.timed.duration + 1e-9, 0.05)
+        ahead = np.stack([refs[r].position(grid) for r in team.robots], axis=1)  # (G, N, 2)
+        tau = float(grid[np.argmin(np.linalg.norm(ahead - here, axis=-1).mean(axis=1))])
+        self.publish("resume", team.problem, team.timed, team.robots, None, team.path,
+                     t0=self.now + self.options.lead - tau)
+
+    def recover(self) -> None:
+        """After a pause (the world or this process stood still, a tracker held on its
+        own): once the world speaks and the trackers are back, stop the team where it is
+        and resume the plan."""
+        if self.world_silent or time.monotonic() < self.stall_until:
+            self.pump(0.1)
+            self.check_states()
+            return
+        if self.mode != "hold":
+            self.set_mode("hold")
+        self.settle_provisional()
+        if self.triggers:
+            return
+        team = self.team_plan
+        if any(r not in self.states or self.now - self.state_mt[r] > STALE for r in team.robots):
+            self.pump(0.1)
+            self.check_states()
+            return
+        reason, self.pause = self.pause, None
+        if self.hold(set(team.robots)) is None:
+            return
+        self.line(f"coordinator: resuming plan {team.message.plan_id} after the pause ({reason})")
+        self.resume()
+
+    def join(self, trigger: Trigger, asker, poses, t_plan: float, parent: int,
+             began: float) -> None:
+        robot, team = trigger.robot, self.team_plan
+        if robot not in self.states and not self.wait_until(lambda: robot in self.states, 5.0):
+            self.refuse(asker, f"a tracker for {robot} appeared but no state of {robot} is "
+                               f"published on {self.keys.state(robot)}")
+            return
+        poses[robot] = self.states[robot].pose
+        # a robot that failed earlier and comes back is no obstacle any more
+        base = attrs.evolve(team.problem, obstacles=tuple(
+            o for o in team.problem.obstacles if o.id != f"failed-{robot}"))
+        first = take_snapshot(trigger, t_plan, poses, team.path, team.timed)
+        first_event = self.emit("snapshot", first, (parent,))
+        bigger = resized_team(base.team, list(team.robots) + [robot])
+        meet = rendezvous(bigger, first, robot)
+        sub = rendezvous_problem(base, poses, robot, meet)
+        try:
+            result = self.plan(sub)
+        except PlanningFailed as exc:
+            result = None
+            self.line(f"coordinator: no path for {robot} to the team: {exc.message}")
+        if result is None or not result.admissible or result.timed is None:
+            self.refuse(asker, f"{robot} cannot reach its rendezvous "
+                               f"{tuple(round(v, 2) for v in meet)} behind the team")
+            return
+        t0 = self.now + self.options.lead
+        self.publish("rendezvous", sub, result.timed, (robot,), trigger, result.path, t0=t0)
+        goal = np.asarray(meet)
+        end_t = t0 + result.timed.duration
+        tolerance = self.problem.params.sim.slot_tolerance
+
+        def met() -> bool:
+            s = self.states.get(robot)
+            return robot not in self.trackers() or (
+                s is not None and self.state_mt[robot] >= end_t and not s.moving and
+                np.linalg.norm(np.array(s.pose[:2]) - goal) <= tolerance)
+
+        if not self.wait_until(met, self.options.join_timeout) or robot not in self.trackers():
+            if self.ended is None:
+                self.refuse(asker, f"{robot} did not reach its rendezvous (its tracker "
+                                   f"{'left' if robot not in self.trackers() else 'was too slow'})")
+            return
+        poses = self.hold(set(team.robots) | {robot})
+        if poses is None:
+            return
+        snapshot = take_snapshot(trigger, t_plan, poses, team.path, team.timed)
+        snap_event = self.emit("snapshot", snapshot, (first_event.seq,))
+        if not self.replan(base, snapshot, snap_event.seq, began, asker):
+            self.refuse(asker, f"no admissible plan for the team with {robot}; resuming without it")

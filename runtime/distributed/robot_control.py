@@ -1,0 +1,206 @@
+"""One robot's part of a tracker process: the plan it follows, its MPC and its commands.
+
+What it accepts: a plan newer than the one it follows (plan ids increase; an older or
+repeated one is ignored) and, for that plan, a reference for its own robot id. It holds
+(brakes at a_max to a stop and stands) when the coordinator says hold or done, when the
+plan in force does not move it or was made for another world (the world restarted), and
+on the process's word (a teammate disappeared, the coordinator fell silent) until a newer
+plan. It is idle until it has a plan.
+
+Every solve starts from the measured state, speed and turn rate included (after a gap
+the robot is not moving as last commanded), and every command is kept within the
+limits from that measured speed: |v - v_measured| <= a_max / rate, |v| <= v_max,
+|ω| <= ω_max, whatever the tracker plugin returns.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+from eflux_core.model.params import Params
+from eflux_runtime.distributed.messages import (
+    MissionState,
+    PlanMessage,
+    RobotCommand,
+    RobotReference,
+    RobotState,
+)
+
+#: Neighbour states older than this (world time) are not passed to the MPC.
+NEIGHBOUR_AGE = 1.0
+#: The note of a command held on the tracker's own decision (the coordinator resumes
+#: the team when it sees one while it thinks the team executes).
+SELF_HOLD = "held by the tracker"
+#: Why a tracker holds when the coordinator it follows falls silent.
+SILENT = "no word from the coordinator"
+
+
+def brake(v: float, a_max: float, dt: float) -> float:
+    """The speed after one period of braking at a_max (never past zero)."""
+    return math.copysign(max(abs(v) - a_max * dt, 0.0), v)
+
+
+def within_limits(v: float, omega: float, measured_v: float, limits, dt: float
+                  ) -> tuple[float, float, bool]:
+    """(v, ω) clipped to what the robot can do in one period from its measured speed,
+    and whether anything was clipped."""
+    if not (math.isfinite(v) and math.isfinite(omega)):
+        return brake(measured_v, limits.a_max, dt), 0.0, True
+    step = limits.a_max * dt
+    low = max(measured_v - step, -limits.v_max)
+    high = min(measured_v + step, limits.v_max)
+    if low > high:  # measured beyond v_max: slow down towards it
+        low = high = math.copysign(max(abs(measured_v) - step, limits.v_max), measured_v)
+    new_v = min(max(v, low), high)
+    new_omega = min(max(omega, -limits.omega_max), limits.omega_max)
+    return new_v, new_omega, (new_v != v or new_omega != omega)
+
+
+class RobotControl:
+    """The tracker of one robot inside a tracker process."""
+
+    def __init__(self, robot: str, make_tracker: Callable[[str, Any], Any], *,
+                 say: Callable[[str], None] = print) -> None:
+        self.robot = robot
+        self.make_tracker = make_tracker
+        self.say = say
+        self.plan: PlanMessage | None = None
+        self.reference: RobotReference | None = None
+        self.tracker = None
+        self.pending: dict[int, RobotReference] = {}
+        self.halted_at: int | None = None  # plan id during which the process said hold
+        self.hold_note = ""
+        self.world: str | None = None
+        self.own: RobotState | None = None
+        self.answered: tuple[str, float] | None = None  # (world, t) of the last state answered
+        self.members: frozenset[tuple[str, str]] = frozenset()  # tokens at the plan's install
+        self.commands = 0
+        self.rejected = 0
+        self.params = Params()
+
+    @property
+    def plan_id(self) -> int:
+        return self.plan.plan_id if self.plan is not None else 0
+
+    # ---- what the coordinator sends -----------------------------------------------------
+
+    def accept_plan(self, plan: PlanMessage, members: frozenset[tuple[str, str]]) -> None:
+        if plan.plan_id <= self.plan_id:
+            if plan.plan_id < self.plan_id:
+                self.refuse(f"plan {plan.plan_id} is older than plan {self.plan_id}, which it follows")
+            return
+        self.plan, self.members = plan, members
+        self.params = plan.problem.params
+        self.tracker, self.reference = None, None
+        for old in [p for p in self.pending if p < plan.plan_id]:
+            del self.pending[old]
+        if self.robot in plan.robots:
+            reference = self.pending.pop(plan.plan_id, None)
+            if reference is not None:
+                self.install(reference)
+        else:
+            self.say(f"tracker {self.robot}: plan {plan.plan_id} ({plan.kind}) does not move "
+                     f"{self.robot}; holding")
+
+    def accept_reference(self, reference: RobotReference, team: str) -> None:
+        if reference.robot != self.robot or reference.team != team:
+            self.refuse(f"a reference for robot {reference.robot!r} of team {reference.team!r} "
+                        f"arrived on {self.robot}'s key")
+            return
+        if reference.plan_id < self.plan_id:
+            self.refuse(f"the reference of plan {reference.plan_id} is older than plan "
+                        f"{self.plan_id}, which it follows")
+            return
+        if reference.plan_id > self.plan_id:
+            self.pending[reference.plan_id] = reference  # its plan comes next
+            return
+        if self.plan is not None and self.robot in self.plan.robots and self.tracker is None:
+            self.install(reference)
+
+    def install(self, reference: RobotReference) -> None:
+        start = time.perf_counter()
+        self.tracker = self.make_tracker(self.robot, self.plan.problem)
+        self.tracker.set_reference(np.asarray(reference.times), np.asarray(reference.positions))
+        self.reference = reference
+        self.say(f"tracker {self.robot}: following plan {reference.plan_id} ({self.plan.kind}, "
+                 f"{len(self.plan.robots)} robot(s), {reference.times[-1]:.1f} s from "
+                 f"t={reference.t0:.1f} s; MPC ready in {time.perf_counter() - start:.2f} s)")
+
+    def forget(self) -> None:
+        """Without a coordinator: stop, and accept the plans of the next one from id 1."""
+        self.plan, self.reference, self.tracker = None, None, None
+        self.pending.clear()
+        self.halted_at, self.hold_note = None, ""
+
+    def halt(self, note: str) -> None:
+        """Hold until a newer plan (the process's own decision)."""
+        if self.plan is not None and self.halted_at != self.plan_id:
+            self.halted_at, self.hold_note = self.plan_id, note
+            self.say(f"tracker {self.robot}: {note}; holding until a new plan")
+
+    def refuse(self, why: str) -> None:
+        self.rejected += 1
+        self.say(f"tracker {self.robot}: refused: {why}")
+
+    # ---- states and commands ------------------------------------------------------------
+
+    def observe(self, state: RobotState, world: str) -> bool:
+        """Take the robot's own state; whether it is one to answer (new, at the control
+        rate, in the robot's current world)."""
+        if self.world is not None and world != self.world:
+            self.say(f"tracker {self.robot}: the world restarted ({self.world} -> {world}); "
+                     f"holding until a plan for the new world")
+        self.world, self.own = world, state
+        last = self.answered
+        if last is not None and last[0] == world:
+            if state.t < last[1] - 1e-9:
+                return False  # an old state that arrived late
+            if last[1] + 1e-9 < state.t < last[1] + 0.9 / self.params.tracking.rate:
+                return False  # states faster than the control rate: answer at the control rate
+        return True  # a new state, or the same one again (a standing world asks again)
+
+    def following(self, mission: MissionState | None) -> str:
+        """'' when the robot executes its plan, else why not (the command's status
+        follows from it)."""
+        if self.plan is None:
+            return "idle"
+        if self.tracker is None:
+            return "no reference" if self.robot in self.plan.robots else "not moved by this plan"
+        world = self.plan.worlds.get(self.robot)
+        if world is not None and world != self.world:
+            return f"plan {self.plan_id} is for another world"
+        if self.halted_at is not None and self.halted_at >= self.plan_id:
+            return f"{SELF_HOLD}: {self.hold_note}"
+        if mission is not None and mission.mode in ("hold", "done") and \
+                mission.plan_id >= self.plan_id:
+            return f"mission {mission.mode}"
+        return ""
+
+    def command(self, state: RobotState, world: str, neighbours: dict[str, tuple[RobotState, str]],
+                mission: MissionState | None) -> RobotCommand:
+        self.answered = (world, state.t)
+        self.commands += 1
+        params = self.params
+        dt = 1.0 / params.tracking.rate
+        why = self.following(mission)
+        if why:
+            return RobotCommand(robot=self.robot, plan_id=self.plan_id, t=state.t,
+                                v=brake(state.v, params.limits.a_max, dt), omega=0.0,
+                                status="idle" if why == "idle" else "hold",
+                                note="" if why in ("idle", "mission hold", "mission done") else why)
+        others = [s.position_at(state.t) for rid, (s, w) in neighbours.items()
+                  if rid != self.robot and w == world and state.t - s.t <= NEIGHBOUR_AGE]
+        measured = np.array([*state.pose, state.v, state.omega], dtype=float)
+        cmd = self.tracker.step(state.t - self.reference.t0, measured,
+                                np.array(others, dtype=float).reshape(-1, 2))
+        v, omega, clipped = within_limits(float(cmd.v), float(cmd.omega), state.v,
+                                          params.limits, dt)
+        note = cmd.note if not clipped else (cmd.note + "; " if cmd.note else "") + "limited"
+        return RobotCommand(robot=self.robot, plan_id=self.plan_id, t=state.t, v=v,
+                            omega=omega, status=cmd.status, solve_time=cmd.solve_time,
+                            iterations=cmd.iterations, note=note)
