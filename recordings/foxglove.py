@@ -214,7 +214,7 @@ class FoxgloveScene:
         self.path = None
         self.static: dict[str, dict] = {}      # topic -> its latest static scene update
         self.episode_start_ns: int | None = None
-        self.trail: list[np.ndarray] = []
+        self.trail: dict[str, list[np.ndarray]] = {}
         self.robots: tuple[str, ...] = ()
         self.steps = 0
 
@@ -308,7 +308,8 @@ class FoxgloveScene:
         self.write("/foxglove/poses", {"timestamp": stamp(at), "frame_id": FRAME,
                                        "poses": [pose(x, y, 0.1, th) for x, y, th in poses]},
                    at, POSES_IN_FRAME)
-        self.trail.append(poses[:, :2].copy())
+        for rid, xy in zip(payload.robots, poses[:, :2]):  # a robot's trail is its own: the
+            self.trail.setdefault(rid, []).append(xy.copy())  # team may change on the way
         self.robots = tuple(payload.robots)
         self.steps += 1
         if self.steps % TRAIL_EVERY == 0:
@@ -338,10 +339,12 @@ class FoxgloveScene:
     def write_trails(self, robots, ns: int) -> None:
         """The whole trail so far (at 5 Hz, and the latest pose), in one self-contained
         message: a scene entered by seeking shows all of it."""
-        history = np.stack(self.trail[::2] + ([self.trail[-1]] if len(self.trail) % 2 == 0 else []))
-        entities = [entity(f"trail/{rid}", ns, lines=[line(history[:, k], robot_color(k), 0.03,
-                                                           z=0.04)])
-                    for k, rid in enumerate(robots)]
+        entities = []
+        for k, rid in enumerate(robots):
+            trail = self.trail.get(rid, [])
+            history = np.stack(trail[::2] + ([trail[-1]] if len(trail) % 2 == 0 else []))
+            entities.append(entity(f"trail/{rid}", ns, lines=[line(history, robot_color(k), 0.03,
+                                                                   z=0.04)]))
         self.write("/foxglove/trails", scene_update(*entities), ns)
 
     def on_episode(self, payload, ns: int) -> None:

@@ -221,11 +221,14 @@ def laplacian(p: np.ndarray) -> np.ndarray:
     return np.eye(len(p)) - a / np.sqrt(np.outer(d, d))
 
 
-def check_trajectories(data: dict, problem, *, final_team, goal=None, stopped: dict | None = None) -> None:
+def check_trajectories(data: dict, problem, *, final_team, goal=None, stopped: dict | None = None,
+                       restarts: int = 0) -> None:
     """What `eflux run`'s trajectories must satisfy, recomputed from the file alone:
     no body touches an obstacle, the boundary or another body at any sample; the final
     team's centroid ends at the goal in its nominal shape; L_total and T_tr are what the
-    file says; failed robots stay where they stopped."""
+    file says; failed robots stay where they stopped. With `restarts`, each robot makes
+    that many jumps no unicycle could (the world restarted with it elsewhere), which
+    L_total leaves out."""
     r = problem.team.robot_radius
     tolerance = problem.params.sim.goal_tolerance
     robots = {k: np.array(v, dtype=float) for k, v in data["robots"].items()}
@@ -250,7 +253,10 @@ def check_trajectories(data: dict, problem, *, final_team, goal=None, stopped: d
     assert set(data["nominal_offsets"]) == set(final_team)
     assert np.sum((laplacian(final) - laplacian(nominal)) ** 2) < 0.05
     metrics = data["metrics"]
-    length = sum(np.linalg.norm(np.diff(v[:, 1:3], axis=0), axis=1).sum() for v in robots.values())
+    steps = [np.linalg.norm(np.diff(v[:, 1:3], axis=0), axis=1) for v in robots.values()]
+    reach = 2 * problem.params.limits.v_max * np.diff(times) + 1e-6  # faster than any robot
+    assert all(int((d > reach).sum()) == restarts for d in steps), "jumps no robot could make"
+    length = sum(d[d <= reach].sum() for d in steps)
     assert metrics["L_total"] == pytest.approx(length, rel=1e-9)
     assert metrics["T_tr"] == pytest.approx(times[-1], abs=1e-9)
     assert metrics["contacts"] == 0

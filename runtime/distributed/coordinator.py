@@ -183,15 +183,20 @@ class Coordinator(Intake, Replanner):
                 continue
             self.pump(0.1)
             self.check_states()
+            if self.provisional and not self.recovering():
+                self.settle_provisional()
         self.finish_episode()
         self.outcome.wall = time.monotonic() - began
         return self.outcome
 
     def plan(self, problem: Problem, path: CentroidPath | None = None) -> PlanningResult:
         """Algorithm 1, at normal priority (the team stands while it plans)."""
-        with normal_while():
-            return Planner(problem, self.stages, self.bus, on_progress=self.progress_cb,
-                           path=path).run()
+        try:
+            with normal_while():
+                return Planner(problem, self.stages, self.bus, on_progress=self.progress_cb,
+                               path=path).run()
+        finally:
+            self.last_tick = time.monotonic()  # planning is not standing still
 
     def publish(self, kind: str, problem: Problem, timed: TimedPlan, robots, trigger,
                 path: CentroidPath | None, *, t0: float | None = None) -> PlanMessage:
@@ -272,7 +277,7 @@ class Coordinator(Intake, Replanner):
         """Notice that this process itself stood still for a lease (stopped, swapped
         out): what the network said meanwhile about the trackers is then provisional."""
         now = time.monotonic()
-        if now - self.last_tick > self.options.lease:
+        if now - self.last_tick > self.options.lease / 2:  # the links go after about a lease
             self.stalled(now - self.last_tick)
         self.last_tick = now
 
@@ -319,7 +324,7 @@ class Coordinator(Intake, Replanner):
                 self.handle(item)
         result, trajectory, as_episode = measured_episode(
             self.problem, self.ended, self.samples, self.history, self.commands, self.contacts,
-            self.first_t0, self.outcome.replans, self.lag_metrics())
+            self.first_t0, self.outcome.replans, self.lag_metrics(), self.jumps)
         self.outcome.result, self.outcome.trajectory = result, trajectory
         if as_episode:
             self.emit("episode", result)

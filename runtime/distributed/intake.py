@@ -59,6 +59,8 @@ class Intake:
         self.offsets: dict[str, float] = {}  # world -> mission time minus world time
         self.retired: set[str] = set()  # worlds that were replaced
         self.restarted: set[str] = set()  # new worlds a trigger was queued for
+        self.moved_worlds: set[str] = set()  # robots seen in a new world since the last sample
+        self.jumps: list[tuple[str, int]] = []  # (robot, sample) where it is in a new world
         self.now = 0.0  # mission time of the latest state
         self.world_t = 0.0  # world time of the latest state
         self._last_sample = -math.inf
@@ -72,6 +74,7 @@ class Intake:
         self.noticed: dict[str, float] = {}  # robot -> wall time its tracker went
         self.provisional: set[tuple[str, str]] = set()  # tokens gone while this process stood
         self.stall_until = 0.0
+        self.stall_seen = 0.0
         self.pause: str | None = None  # why the team is held outside a trigger
         self.world_silent = False
 
@@ -95,6 +98,7 @@ class Intake:
             return  # older than what this robot reported already
         if old is not None and old != world:
             self.on_new_world(robot, old, world)
+            self.moved_worlds.add(robot)
         self.worlds[robot], self.states[robot], self.state_mt[robot] = world, state, mt
         self.now, self.world_t = max(self.now, mt), state.t
         self.last_state_wall = time.monotonic()
@@ -130,6 +134,8 @@ class Intake:
         """One sample of the whole team, when every robot has reported since the last."""
         self.emit("team_state", TeamState(t=t, robots=tuple(poses), poses=tuple(poses.values())))
         if self.first_t0 is not None and t >= self.first_t0 - 1e-6 and self.ended is None:
+            self.jumps += [(r, len(self.samples)) for r in sorted(self.moved_worlds & set(poses))]
+            self.moved_worlds -= set(poses)
             self.samples.append((t, poses))
         if self.mode == "executing" and self.current is not None and \
                 self.current.kind in ("team", "resume") and self.ended is None:
@@ -274,11 +280,21 @@ class Intake:
             self.triggers.append((Trigger("robot_joined", robot=robot), None))
 
     def stalled(self, gap: float) -> None:
-        self.stall_until = time.monotonic() + self.options.lease + STALL_GRACE
+        self.stall_seen = time.monotonic()
+        self.stall_until = self.stall_seen + self.options.lease + STALL_GRACE
         if self.first_t0 is not None and self.ended is None:
             self.pause = self.pause or f"the coordinator itself stood still for {gap:.1f} s"
             self.line(f"coordinator: this process stood still for {gap:.1f} s; holding the "
                       f"team, then resuming")
+
+    def recovering(self) -> bool:
+        """Whether the trackers may still come back after this process stood still: a
+        lease for their tokens' disappearance to arrive, then until they are back (at
+        most STALL_GRACE more)."""
+        now = time.monotonic()
+        if now < self.stall_seen + self.options.lease:
+            return True
+        return bool(self.provisional) and now < self.stall_until
 
     def settle_provisional(self) -> None:
         """Tokens that went while this process stood still and did not come back."""

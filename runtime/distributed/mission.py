@@ -118,12 +118,15 @@ def measured_episode(problem: Problem, ended: tuple[str, str],
                      samples: Sequence[tuple[float, Poses]], history: Sequence[TeamPlan],
                      commands: Sequence[RobotCommand], contacts: Sequence[Contact],
                      first_t0: float | None, replans: Sequence[Replan],
-                     extra: dict[str, float] | None = None
+                     extra: dict[str, float] | None = None,
+                     jumps: Sequence[tuple[str, int]] = ()
                      ) -> tuple[EpisodeResult, TrajectoryFile | None, bool]:
     """The episode's result, with its metrics, and its trajectories; and whether the
     mission ended as an episode does (success, contact, deadlock, time limit; no states
     counts as the last), which then gets its `episode` event. An interrupted mission, or
-    one left without an admissible plan, has only its metrics."""
+    one left without an admissible plan, has only its metrics. `jumps` (robot, sample)
+    are where a robot appears in a restarted world: no path was driven there, and
+    L_total leaves it out."""
     outcome, message = ended
     episode = _episode_outcome(outcome)
     robots = sorted({r for _, poses in samples for r in poses})
@@ -142,6 +145,9 @@ def measured_episode(problem: Problem, ended: tuple[str, str],
                             message, times, poses, [executed], list(contacts))
     values = dict(result.metrics)
     values["e_sim"] = formation_error(history, times + (first_t0 or 0.0), poses[..., :2], robots)
+    values["L_total"] -= sum(float(np.linalg.norm(poses[k, robots.index(r), :2] -
+                                                  poses[k - 1, robots.index(r), :2]))
+                             for r, k in jumps if 0 < k < len(poses) and r in robots)
     values["replans"] = float(len(replans))
     values.update(extra or {})
     if replans:
@@ -184,17 +190,21 @@ def _episode_outcome(outcome: str) -> str | None:
 
 
 def _filled(samples, robots) -> np.ndarray:
-    """Poses (T, N, 3) of every robot at every sample: a robot missing from a sample keeps
-    its previous pose (or takes its first one)."""
+    """Poses (T, N, 3) of every robot at every sample: a robot missing from some samples
+    (its states came late, or not at all for a while) is interpolated in time between the
+    samples that have it, and keeps its first or last pose before or after them."""
+    times = np.array([t for t, _ in samples], dtype=float)
     out = np.full((len(samples), len(robots), 3), np.nan)
     for k, (_, poses) in enumerate(samples):
         for i, r in enumerate(robots):
             if r in poses:
                 out[k, i] = poses[r]
     for i in range(len(robots)):
-        column = out[:, i]
-        known = np.flatnonzero(~np.isnan(column[:, 0]))
-        index = np.maximum.accumulate(np.where(~np.isnan(column[:, 0]), np.arange(len(column)), -1))
-        index = np.where(index < 0, known[0], index)
-        out[:, i] = column[index]
+        known = np.flatnonzero(~np.isnan(out[:, i, 0]))
+        if len(known) == len(samples):
+            continue
+        for axis in (0, 1):
+            out[:, i, axis] = np.interp(times, times[known], out[known, i, axis])
+        heading = np.unwrap(out[known, i, 2])
+        out[:, i, 2] = np.interp(times, times[known], heading)
     return out

@@ -36,8 +36,9 @@ class Replanner:
         if trigger.kind == "robot_joined" and (trigger.robot in team.robots or
                                                trigger.robot not in self.trackers()):
             return  # it left again, or is a member already
-        if trigger.kind == "robot_failed" and trigger.robot not in team.robots:
-            return  # it left the team already
+        if trigger.kind == "robot_failed" and (trigger.robot not in team.robots or
+                                               trigger.robot in self.trackers()):
+            return  # it left the team already, or its tracker is back (a link that flapped)
         trigger_event = self.emit("trigger", trigger)
         self.line(f"coordinator: trigger: {trigger.summary()}; holding the team")
         self.pause = None
@@ -53,11 +54,13 @@ class Replanner:
             return
         base = self.new_world_problem(team.problem) if trigger.kind == "world_restarted" \
             else team.problem
+        left = [r for r in team.robots if r in poses and r != trigger.robot]
+        if not left or (trigger.kind == "robot_failed" and len(team.robots) <= 1):
+            self.end("no_admissible_plan", f"{trigger.summary()} and no robot of the team is "
+                                           f"left with a tracker and a state")
+            return
         snapshot = take_snapshot(trigger, t_plan, poses, team.path, team.timed)
         snap_event = self.emit("snapshot", snapshot, (trigger_event.seq,))
-        if trigger.kind == "robot_failed" and len(team.robots) <= 1:
-            self.end("no_admissible_plan", f"{trigger.summary()} and no robot is left")
-            return
         if self.replan(base, snapshot, snap_event.seq, began, asker):
             return
         if trigger.kind == "robot_failed":
@@ -146,7 +149,7 @@ class Replanner:
         """After a pause (the world or this process stood still, a tracker held on its
         own): once the world speaks and the trackers are back, stop the team where it is
         and resume the plan."""
-        if self.world_silent or time.monotonic() < self.stall_until:
+        if self.world_silent or self.recovering():
             self.pump(0.1)
             self.check_states()
             return

@@ -54,8 +54,8 @@ def within_limits(v: float, omega: float, measured_v: float, limits, dt: float
     step = limits.a_max * dt
     low = max(measured_v - step, -limits.v_max)
     high = min(measured_v + step, limits.v_max)
-    if low > high:  # measured beyond v_max: slow down towards it
-        low = high = math.copysign(max(abs(measured_v) - step, limits.v_max), measured_v)
+    if low > high:  # measured beyond v_max (a noisy driver): the speed limit comes first
+        low = high = math.copysign(limits.v_max, measured_v)
     new_v = min(max(v, low), high)
     new_omega = min(max(omega, -limits.omega_max), limits.omega_max)
     return new_v, new_omega, (new_v != v or new_omega != omega)
@@ -189,8 +189,9 @@ class RobotControl:
         dt = 1.0 / params.tracking.rate
         why = self.following(mission)
         if why:
-            return RobotCommand(robot=self.robot, plan_id=self.plan_id, t=state.t,
-                                v=brake(state.v, params.limits.a_max, dt), omega=0.0,
+            v, _, _ = within_limits(brake(state.v, params.limits.a_max, dt), 0.0, state.v,
+                                    params.limits, dt)
+            return RobotCommand(robot=self.robot, plan_id=self.plan_id, t=state.t, v=v, omega=0.0,
                                 status="idle" if why == "idle" else "hold",
                                 note="" if why in ("idle", "mission hold", "mission done") else why)
         others = [s.position_at(state.t) for rid, (s, w) in neighbours.items()

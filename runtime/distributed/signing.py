@@ -108,6 +108,11 @@ class Verifier:
         public = self.keys.get(envelope.signer)
         if public is None:
             raise Refused(f"signed by an unknown key ({envelope.signer})", envelope.sender)
+        last = self._seen(envelope, str(key_expr))
+        if last is not None and envelope.seq < last:
+            # not new, whether genuine or not: refused without the cost of a verification
+            raise Refused(f"a replay: message {envelope.seq} of session {envelope.session} is "
+                          f"older than {last}, already received", envelope.sender)
         from cryptography.exceptions import InvalidSignature
 
         try:
@@ -116,6 +121,11 @@ class Verifier:
             raise Refused("the signature does not match (forged or altered)",
                           envelope.sender) from None
         return envelope if self._fresh(envelope, str(key_expr)) else None
+
+    def _seen(self, envelope: Envelope, key_expr: str) -> int | None:
+        with self._lock:
+            last = self._last.get((envelope.signer, envelope.session, key_expr))
+        return None if last is None else last[0]
 
     def _parse(self, attachment: bytes | None) -> tuple[Envelope, bytes, bytes]:
         if not attachment or len(attachment) <= SIGNATURE:
@@ -156,8 +166,8 @@ class Security:
 
 
 class SecurityLog:
-    """Refused messages, reported without flooding: the first of each kind (key and
-    reason) at once, then a count every `every` seconds while more come. `report(note)`
+    """Refused messages, reported without flooding: the first of each kind of reason at
+    once, then a count every `every` seconds while more come. `report(note)`
     receives a `SecurityNote` for each line."""
 
     def __init__(self, node: str, report: Callable, *, every: float = 5.0) -> None:
@@ -171,7 +181,7 @@ class SecurityLog:
     def refused(self, key_expr: str, refusal: Refused) -> None:
         from eflux_runtime.distributed.messages import SecurityNote
 
-        entry = (self._kind(str(key_expr)), refusal.reason.split(":")[0])
+        entry = (refusal.reason.split(":")[0], "")
         now = time.monotonic()
         with self._lock:
             self.total += 1
@@ -192,14 +202,6 @@ class SecurityLog:
             due = [(k, s[1]) for k, s in self._pending.items() if s[1]]
             for k, _ in due:
                 self._pending[k][1] = 0
-        for (key, reason), count in due:
-            self.report(SecurityNote(node=self.node, key=key, reason=reason, sender="",
-                                     count=count, t=time.time()))
-
-    @staticmethod
-    def _kind(key_expr: str) -> str:
-        """The key without the team and robot ids (eflux/T/robot/r1/cmd -> robot/*/cmd)."""
-        parts = key_expr.split("/")[2:]
-        if len(parts) >= 3 and parts[0] == "robot":
-            parts[1] = "*"
-        return "/".join(parts)
+        for (reason, _), count in due:
+            self.report(SecurityNote(node=self.node, key="(several)", reason=reason,
+                                     sender="", count=count, t=time.time()))

@@ -23,6 +23,7 @@ coordinator, as soon as the token of a teammate of its plan disappears.
 
 from __future__ import annotations
 
+import math
 import queue
 import threading
 import time
@@ -126,6 +127,8 @@ class TrackerProcess:
         kind = item[0]
         if kind == "state":
             state, world = item[1], item[2]
+            if not all(map(math.isfinite, (state.t, *state.pose, state.v, state.omega))):
+                return None  # nonsense from the world: no command, so the robot brakes
             self.states[state.robot] = (state, world)
             control = self.controls.get(state.robot)
             if control is not None and control.observe(state, world):

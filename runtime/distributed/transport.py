@@ -106,6 +106,9 @@ def zenoh_config(options: NetworkOptions):
         config = zenoh.Config()
         config.insert_json5("mode", '"peer"')
         config.insert_json5("scouting/multicast/enabled", "false")
+        # a link lost (a peer that hung past its lease) comes back within a second
+        config.insert_json5("connect/retry", "{period_init_ms: 200, period_max_ms: 1000, "
+                                             "period_increase_factor: 2}")
     try:
         if options.connect:
             config.insert_json5("connect/endpoints", json.dumps(list(options.connect)))
