@@ -140,7 +140,7 @@ def world_figures(log: Path) -> dict:
             "world_latency_max": float(top) / 1e3}
 
 
-def launch_run(scenario: str, folder: Path, *, loaded: bool) -> dict:
+def launch_run(scenario: str, folder: Path, *, loaded: bool, extra: tuple[str, ...] = ()) -> dict:
     """One `eflux launch --real-time` of the scenario; its figures."""
     from eflux_runtime.distributed.priority import take
 
@@ -149,7 +149,7 @@ def launch_run(scenario: str, folder: Path, *, loaded: bool) -> dict:
     trajectory = folder / "launch.json"
     launch = subprocess.Popen(
         [sys.executable, "-m", "eflux_cli.main", "launch", scenario, "--real-time", "--no-record",
-         "--trajectory-json", trajectory, "--logs", folder / "logs"],
+         "--trajectory-json", trajectory, "--logs", folder / "logs", *extra],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, preexec_fn=_normal)
     watcher, peak = None, {"tracker": 0.0, "all": 0.0}
     done = threading.Event()

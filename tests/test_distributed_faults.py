@@ -78,7 +78,9 @@ class Launch:
     def finish(self) -> tuple[int, str]:
         out, _ = self.proc.communicate(timeout=WAIT)
         self.reader.join(timeout=10)
-        return self.proc.returncode, out + "".join(self.lines)
+        text = out + "".join(self.lines)
+        (self.tmp / "launch.txt").write_text(text)  # for a failure's post-mortem
+        return self.proc.returncode, text
 
     def close(self) -> None:
         if self.proc.poll() is None:

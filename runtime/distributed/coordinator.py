@@ -221,7 +221,7 @@ class Coordinator(Intake, Replanner):
                       robot_reference(self.keys.team, self.plan_id, self.world_time(t0, robot),
                                       robot, timed), (event.seq,))
         self.current = message
-        self.published_wall = time.monotonic()
+        self.published_wall, self.published_mt = time.monotonic(), self.now
         if kind in ("team", "resume"):
             self.team_plan = TeamPlan.for_message(message, path, t0=t0)
             self.history.append(self.team_plan)

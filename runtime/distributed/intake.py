@@ -47,6 +47,9 @@ STALE = 1.0
 #: After the coordinator itself stood still, wall time it waits for the trackers' tokens
 #: to come back before it takes a missing one for a failure.
 STALL_GRACE = 5.0
+#: A robot whose latest command answers a state this many control periods older than its
+#: latest state has missed its commands (a loaded machine): the team holds, then resumes.
+BEHIND = 4
 
 
 class Intake:
@@ -67,6 +70,7 @@ class Intake:
         self.last_state_wall = time.monotonic()
         self.lags: deque[float] = deque(maxlen=200_000)
         self.published_wall = math.inf  # wall time of the latest plan
+        self.published_mt = math.inf  # ... and its mission time
         self.tokens: set[tuple[str, str]] = set()  # live tracker tokens (robot, session)
         self.evidence: dict[tuple[str, str], float] = {}  # (robot, session) -> its last command
         self.confirmed: dict[str, set[str]] = {}  # robot -> tracker sessions: token and commands
@@ -75,6 +79,8 @@ class Intake:
         self.provisional: set[tuple[str, str]] = set()  # tokens gone while this process stood
         self.stall_until = 0.0
         self.stall_seen = 0.0
+        self.answered: dict[str, float] = {}  # robot -> mission time its latest command answers
+        self.heard: dict[str, float] = {}  # ... whatever plan that command was for
         self.pause: str | None = None  # why the team is held outside a trigger
         self.world_silent = False
 
@@ -108,6 +114,7 @@ class Intake:
         self.emit("robot_state", state)
         if self.first_t0 is None:
             return  # team samples start with the mission, over a settled set of robots
+        self.check_answered(robot, mt)
         fresh = {r: s for r, s in self.states.items() if self.now - self.state_mt[r] <= STALE}
         if not fresh:
             return
@@ -193,6 +200,18 @@ class Intake:
         """Robots with exactly one confirmed tracker."""
         return {r for r, sessions in self.confirmed.items() if len(sessions) == 1}
 
+    def check_answered(self, robot: str, mt: float) -> None:
+        """Hold the team (then resume) when a robot of the plan has missed its commands."""
+        plan, since = self.team_plan, self.published_mt
+        if self.mode != "executing" or self.pause is not None or plan is None or \
+                robot not in plan.robots or mt < since + 1.0:
+            return
+        behind = mt - max(self.answered.get(robot, -math.inf), since)
+        if behind > BEHIND * self._dt + 1e-6:
+            self.pause = (f"the tracker of {robot} fell {behind:.1f} s behind its robot (its "
+                          f"commands did not come: a loaded machine?)")
+            self.line(f"coordinator: {self.pause}; holding the team, then resuming")
+
     def on_command(self, cmd: RobotCommand, key: str, envelope) -> None:
         if self.keys.robot_of(key) != cmd.robot:
             return
@@ -202,6 +221,11 @@ class Intake:
             return
         session = envelope.session if envelope is not None else ""
         self.evidence[(cmd.robot, session)] = time.monotonic()
+        if math.isfinite(cmd.t):
+            mt = cmd.t + self.offsets.get(self.worlds.get(cmd.robot, ""), 0.0)
+            self.heard[cmd.robot] = max(self.heard.get(cmd.robot, -math.inf), mt)
+            if cmd.plan_id == self.plan_id:
+                self.answered[cmd.robot] = max(self.answered.get(cmd.robot, -math.inf), mt)
         self.commands.append(cmd)
         self.emit("robot_command", cmd)
         if (cmd.robot, session) in self.tokens:

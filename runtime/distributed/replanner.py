@@ -4,6 +4,7 @@ plan after a refused request or a pause; the full replan after the world restart
 
 from __future__ import annotations
 
+import math
 import time
 
 import attrs
@@ -21,7 +22,7 @@ from eflux_core.numerics.replanning import (
     resized_team,
     take_snapshot,
 )
-from eflux_runtime.distributed.intake import STALE
+from eflux_runtime.distributed.intake import BEHIND, STALE
 from eflux_runtime.distributed.messages import ControlReply
 from eflux_runtime.distributed.mission import Replan
 
@@ -159,8 +160,10 @@ class Replanner:
         if self.triggers:
             return
         team = self.team_plan
-        if any(r not in self.states or self.now - self.state_mt[r] > STALE for r in team.robots):
-            self.pump(0.1)
+        behind = BEHIND / self.problem.params.tracking.rate
+        if any(r not in self.states or self.now - self.state_mt[r] > STALE or
+               self.now - self.heard.get(r, -math.inf) > behind for r in team.robots):
+            self.pump(0.1)  # a robot without states, or whose tracker does not answer yet
             self.check_states()
             return
         reason, self.pause = self.pause, None
