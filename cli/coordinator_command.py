@@ -50,6 +50,7 @@ def add_to(subparsers) -> None:
                                       "and the team holds when the world is silent this long")
     network.add_priority_argument(group, 10, "realtime, planning at normal priority")
     common.add_recording_arguments(parser)
+    common.add_live_argument(parser)
     common.add_stage_arguments(parser)
     common.add_planning_arguments(parser)
     network.add_keys_argument(parser)
@@ -78,6 +79,8 @@ def run(args) -> int:
     prep = plan_command.prepare(args, "coordinator")
     problem, record_to = prep.problem, prep.record_to
     run_id = new_run_id()
+    # the live view's threads start before the priority is taken: they stay at the normal one
+    live = common.live_view(args, f"eflux coordinator {problem.name} (team {args.team})")
     network.set_priority(args, 10, prep.reporter.line)
     cap_memory()
     with network.stop_on_signals() as stop:
@@ -89,8 +92,9 @@ def run(args) -> int:
             transport.security = network.member_security(args, args.team, "coordinator")
             announce(transport, keys, "coordinator")
             observers = observers_of(
-                [prep.reporter, ZenohEventPublisher(transport, keys.events)], problem,
-                prep.stages, "coordinator", run_id, record_to)
+                [prep.reporter, ZenohEventPublisher(transport, keys.events),
+                 *([live] if live else [])], problem, prep.stages, "coordinator", run_id,
+                record_to)
             with Run(args.registry, problem, command="coordinator", stages=prep.stages,
                      observers=observers, run_id=run_id) as session:
                 coordinator = Coordinator(
@@ -108,6 +112,8 @@ def run(args) -> int:
                 code = finish(session, problem, outcome, coordinator, args)
         finally:
             transport.close()
+            if live is not None:
+                live.close()
     print_outcome(problem, outcome, coordinator, record_to, args)
     return code
 

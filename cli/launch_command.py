@@ -14,7 +14,7 @@ import threading
 import time
 from pathlib import Path
 
-from eflux_cli import common, network
+from eflux_cli import common, network, ros2_options
 
 #: Wall time the processes get to stop after SIGTERM before they are killed.
 GRACE = 5.0
@@ -37,15 +37,18 @@ def add_to(subparsers) -> None:
                     "a signal does not stop the launch: the team holds until a world comes "
                     "back (or the coordinator's --state-timeout passes). The trackers' and the "
                     "simulator's output goes to log files (their folder is printed if "
-                    "something fails).",
-        formatter_class=argparse.RawDescriptionHelpFormatter)
+                    "something fails). With --world ros2 there is no simulator: the trackers "
+                    "drive ROS 2 robots over Zenoh (`eflux tracker --ros2`), real ones through "
+                    "zenoh-bridge-ros2dds or `eflux sim --ros2`.",
+        epilog=ros2_options.ROS2_HELP, formatter_class=argparse.RawDescriptionHelpFormatter)
     common.add_scenario_argument(parser)
     parser.add_argument("--team", metavar="T",
                         help="the team name (default: launch-<pid>, so launches do not mix)")
     parser.add_argument("--trajectory-json", metavar="TRAJ.json", type=common.Path,
                         help="write the executed trajectories and metrics (as `eflux run`)")
     parser.add_argument("--real-time", action="store_true",
-                        help="simulate at wall-clock speed (default: lock-step, faster)")
+                        help="simulate at wall-clock speed (default: lock-step, faster; "
+                             "always with --live)")
     parser.add_argument("--robot", action="append", default=[], metavar="ID@X,Y[,THETA]",
                         help="an extra robot parked in the simulator, to join later with "
                              "`eflux tracker --robot ID --connect ...` (repeatable)")
@@ -71,9 +74,14 @@ def add_to(subparsers) -> None:
                         help="the team's key folder (default: the team's own, when `eflux "
                              "team init` made one, else keys made for this run in the logs "
                              "folder)")
+    parser.add_argument("--world", choices=("sim", "ros2"), default="sim",
+                        help="sim: start `eflux sim` (default); ros2: the robots are ROS 2 "
+                             "robots on Zenoh, started by you (docs/ros2.md)")
     common.add_recording_arguments(parser)
+    common.add_live_argument(parser)
     common.add_stage_arguments(parser)
     common.add_planning_arguments(parser)
+    ros2_options.add_ros2_arguments(parser, flag=False)
     parser.set_defaults(func=run)
 
 
@@ -183,20 +191,19 @@ def run(args) -> int:
             _wait_listening(endpoint, coordinator, stop)
             if coordinator.proc.poll() is not None or stop.is_set():
                 raise _Early()
-            sim_argv = ["sim", args.scenario, *joining, *[f"--robot={r}" for r in args.robot]]
-            if args.real_time:
-                sim_argv.append("--real-time")
-            if args.seed is not None:
-                sim_argv += ["--seed", str(args.seed)]
-            children.append(Child("sim", sim_argv, logs / "sim.log", relay_stderr=False))
+            sim_argv = _sim_argv(args, joining)
+            if args.world == "sim":
+                children.append(Child("sim", sim_argv, logs / "sim.log", relay_stderr=False))
+            world = ros2_options.passed_on(args) if args.world == "ros2" else []
             for group in groups:
                 children.append(Child(f"tracker {', '.join(group)}", [
                     "tracker", *joining, *[f"--robot={r}" for r in group],
                     *[f"--use={u}" for u in args.use if u.startswith("tracking=")],
-                    *[f"--option={o}" for o in args.option]],
+                    *[f"--option={o}" for o in args.option], *world],
                     logs / f"tracker-{'-'.join(group)}.log", relay_stderr=False))
+            what = "sim" if args.world == "sim" else "ROS 2 robots"
             _note(args, f"launch: team {team} on {endpoint}: coordinator (pid "
-                        f"{coordinator.proc.pid}), sim, {len(groups)} tracker process(es) for "
+                        f"{coordinator.proc.pid}), {what}, {len(groups)} tracker process(es) for "
                         f"{len(problem.team.robot_ids)} robots ({'; '.join(map(' '.join, groups))}); "
                         f"join with {' '.join(joining[:6])}; logs in {logs}")
             try:
@@ -262,6 +269,15 @@ def _run_keys(args, team: str, logs: Path) -> Path:
     return folder
 
 
+def _sim_argv(args, joining: list[str]) -> list[str]:
+    argv = ["sim", args.scenario, *joining, *[f"--robot={r}" for r in args.robot]]
+    if args.real_time or args.live is not None:  # a live view is watched in real time
+        argv.append("--real-time")
+    if args.seed is not None:
+        argv += ["--seed", str(args.seed)]
+    return argv
+
+
 def _note(args, text: str) -> None:
     if not args.quiet:
         print(text, file=sys.stderr, flush=True)
@@ -290,6 +306,8 @@ def _recording_flags(args) -> list[str]:
         out.append("--no-record")
     if args.trajectory_json:
         out += ["--trajectory-json", str(args.trajectory_json)]
+    if args.live is not None:
+        out += ["--live", args.live]
     return out
 
 
@@ -312,7 +330,8 @@ def _supervise(children: list[Child], stop, args, restart: str) -> int | None:
     fails on its own (an exit code) stops the launch; one killed by a signal leaves the
     team holding, for a world started again by hand (`restart`). The coordinator's code,
     or None if the launch was stopped first."""
-    coordinator, sim = children[0], children[1] if len(children) > 1 else None
+    coordinator = children[0]
+    sim = next((c for c in children if c.name == "sim"), None)
     reported: set[str] = set()
     while True:
         if stop.is_set():

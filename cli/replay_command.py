@@ -15,8 +15,9 @@ examples:
   eflux replay RUN.mcap --attempt 2              only what Stage III attempt 2 did
   eflux replay RUN.mcap --stage strategy         only Stage II (with its reasoning trace)
   eflux replay RUN.mcap --full | less -R         LLM prompts and answers unabridged
-  eflux replay RUN.mcap --from waypoints --use waypoints=anthropic -o new.mcap
+  eflux replay RUN.mcap --from waypoints --llm anthropic -o new.mcap
                                                  keep the recorded C and A, ask Stage III anew
+                                                 (after an API failure there, say)
   eflux replay RUN.mcap --from validation -o new.mcap
                                                  validate and refine the recorded candidates
                                                  with the current code
@@ -63,6 +64,10 @@ def add_to(subparsers) -> None:
     common.add_recording_arguments(parser)
     rerun.add_argument("--use", action="append", default=[], metavar="STAGE=ID",
                        help="choose a stage's implementation for the re-run (repeatable)")
+    rerun.add_argument("--llm", metavar="ID",
+                       help="ask this implementation again for the reasoning stages the re-run "
+                            "plans (those from --from on), e.g. --llm anthropic after an API "
+                            "failure in Stage III")
     common.add_option_argument(rerun)
     common.add_planning_arguments(parser)
     parser.set_defaults(func=run)

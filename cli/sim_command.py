@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import re
 
-from eflux_cli import common, network
+from eflux_cli import common, network, ros2_options
 
 
 def add_to(subparsers) -> None:
@@ -22,8 +22,13 @@ def add_to(subparsers) -> None:
                     "command asks is limited as a robot's drive limits it (a_max from the "
                     "speed applied, v_max, ω_max). States are signed with the team key and "
                     "commands checked; a second world for the same team is refused. A robot "
-                    "driver that publishes the same state messages replaces this process.",
-        epilog=network.NETWORK_HELP, formatter_class=argparse.RawDescriptionHelpFormatter)
+                    "driver that publishes the same state messages replaces this process. "
+                    "With --ros2 it plays a team of ROS 2 robots instead, in real time: each "
+                    "publishes nav_msgs/msg/Odometry and takes geometry_msgs/msg/Twist over "
+                    "Zenoh, as zenoh-bridge-ros2dds carries them (for `eflux tracker --ros2`; "
+                    "ROS 2 messages are unsigned CDR, as a ROS 2 robot speaks them).",
+        epilog=network.NETWORK_HELP + "\n" + ros2_options.ROS2_HELP,
+        formatter_class=argparse.RawDescriptionHelpFormatter)
     common.add_scenario_argument(parser)
     network.add_team_argument(parser)
     parser.add_argument("--real-time", action="store_true",
@@ -40,7 +45,10 @@ def add_to(subparsers) -> None:
                                        "quarter lease")
     network.add_priority_argument(parser, 20, "realtime with --real-time; normal in lock-step, which runs flat out")
     network.add_keys_argument(parser)
+    parser.add_argument("--ros2-rate", type=float, default=20.0, metavar="HZ",
+                        help="--ros2: how often each robot publishes its pose (default 20 Hz)")
     network.add_network_arguments(parser)
+    ros2_options.add_ros2_arguments(parser)
     parser.set_defaults(func=run)
 
 
@@ -76,7 +84,9 @@ def run(args) -> int:
     poses = start_poses(problem, parse_extra(args.robot, problem))
     options = network.network_options(args)
     line = network.say(args.quiet)
-    network.set_priority(args, 20, line, "realtime" if args.real_time else "normal")
+    network.set_priority(args, 20, line, "realtime" if args.real_time or args.ros2 else "normal")
+    if args.ros2:
+        return run_ros2(args, problem, poses, line)
     with network.stop_on_signals() as stop:
         transport = open_transport(options, "simulator", wait=line, stop=stop)
         try:
@@ -91,4 +101,26 @@ def run(args) -> int:
         finally:
             transport.close()
         line(f"world: stopped at t={node.t:.1f} s: {node.summary()}")
+        return network.exit_code(stop)
+
+
+def run_ros2(args, problem, poses, line) -> int:
+    """The robots as ROS 2 robots, on the ROS 2 network (--ros2-connect ...) or the team's."""
+    from eflux_core.kernel.errors import InputError
+    from eflux_runtime.distributed.transport import open_transport
+    from eflux_runtime.ros2.team import Ros2RobotTeam
+
+    if not 0 < args.ros2_rate <= 1000:
+        raise InputError(f"--ros2-rate must be between 0 and 1000 Hz, got {args.ros2_rate}")
+    topics = ros2_options.ros2_topics(args)
+    options = ros2_options.ros2_network(args) or network.network_options(args)
+    with network.stop_on_signals() as stop:
+        transport = open_transport(options, "ROS 2 robot team", wait=line, stop=stop)
+        try:
+            team = Ros2RobotTeam(transport, problem, {r: tuple(p) for r, p in poses.items()},
+                                 topics, rate=args.ros2_rate, say=line)
+            team.run(stop)
+        finally:
+            transport.close()
+        line(f"ros2 world: stopped after {team.steps} steps")
         return network.exit_code(stop)

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from eflux_cli import common, network
+from eflux_cli import common, network, ros2_options
 
 
 def add_to(subparsers) -> None:
@@ -21,8 +21,12 @@ def add_to(subparsers) -> None:
                     "speed. It refuses to start when one of its robots already has a tracker. "
                     "Until a plan arrives it waits and says what it waits for. When the "
                     "coordinator falls silent for a lease, it holds its robots. Stop it with "
-                    "Ctrl-C or SIGTERM; the coordinator then treats its robots as failed.",
-        epilog=network.NETWORK_HELP, formatter_class=argparse.RawDescriptionHelpFormatter)
+                    "Ctrl-C or SIGTERM; the coordinator then treats its robots as failed. "
+                    "With --ros2 the robots are ROS 2 robots: their poses come from their "
+                    "odometry topics and their commands go to their cmd_vel topics, over "
+                    "Zenoh (no `eflux sim`).",
+        epilog=network.NETWORK_HELP + "\n" + ros2_options.ROS2_HELP,
+        formatter_class=argparse.RawDescriptionHelpFormatter)
     network.add_team_argument(parser)
     parser.add_argument("--robot", action="append", required=True, metavar="ID",
                         help="a robot's id, e.g. r1; repeat it for several robots in this "
@@ -35,6 +39,7 @@ def add_to(subparsers) -> None:
     network.add_priority_argument(parser, 20, "realtime: a control loop must not wait behind other work")
     network.add_keys_argument(parser)
     network.add_network_arguments(parser)
+    ros2_options.add_ros2_arguments(parser)
     parser.set_defaults(func=run)
 
 
@@ -58,6 +63,10 @@ def run(args) -> int:
         raise InputError(f"eflux tracker only takes --use tracking=ID, not "
                          f"{', '.join(sorted(set(uses) - {'tracking'}))}")
     options = network.network_options(args)
+    if args.ros2_lease <= 0:
+        raise InputError(f"--ros2-lease must be positive, got {args.ros2_lease}")
+    topics = ros2_options.ros2_topics(args) if args.ros2 else None
+    ros_network = ros2_options.ros2_network(args) if args.ros2 else None
     stages = select_with(args.registry, uses,
                          [find_project().settings, *common.option_layers(args)])
     impl = stages["tracking"]
@@ -74,15 +83,33 @@ def run(args) -> int:
     name = f"tracker {', '.join(robots)}"
     with network.stop_on_signals() as stop:
         transport = open_transport(options, name, wait=line, stop=stop)
+        ros = world = None
         try:
             refuse_served(transport, keys, robots)
             transport.security = network.member_security(args, args.team, "tracker")
             announce(transport, keys, "tracker", robots=robots, endpoints=())
+            if topics is not None:
+                ros = transport if ros_network is None else open_transport(
+                    ros_network, f"{name} (ROS 2)", wait=line, stop=stop)
+                world = ros2_world(transport, ros, keys, robots, topics, args, line)
             node = TrackerProcess(transport, keys, robots, make_tracker, lease=args.lease,
-                                  say=line)
+                                  say=line, world=world, token=world is None)
             node.run(stop)
         finally:
+            if world is not None:
+                world.close()
+            if ros is not None and ros is not transport:
+                ros.close()
             transport.close()
         line(f"{name}: stopped after {node.commands} commands ({node.skipped} states "
              f"skipped: a newer one came before they were answered)")
         return network.exit_code(stop)
+
+
+def ros2_world(transport, ros, keys, robots, topics, args, line):
+    """The world link of ROS 2 robots: each robot's poses and commands on `ros`."""
+    from eflux_runtime.distributed.world_link import EfluxWorldLink
+    from eflux_runtime.ros2.link import Ros2Link, Ros2World
+
+    return Ros2World([Ros2Link(transport, ros, keys, r, topics, lease=args.ros2_lease, say=line)
+                      for r in robots], EfluxWorldLink(transport, keys))

@@ -101,8 +101,10 @@ def plan_path(query: PathQuery, ctx: StageContext) -> CentroidPath:
         log.info("%s found no exact path; retrying with RRTConnect", params.planner)
         raw = _solve(query, free, params, "rrtconnect", max(params.time_budget, FALLBACK_BUDGET))
     if raw is None:
-        raise NoPathFound(_no_path_message(
-            query, component, f"the planners found none in {time.perf_counter() - started:.2f} s"))
+        spent = time.perf_counter() - started
+        _raise_if_only_out_of_budget(query, params, spent)
+        raise NoPathFound(_no_path_message(query, component,
+                                           f"the planners found none in {spent:.2f} s"))
     points = resample(raw, spacing.turn_spacing, spacing.straight_spacing)
     return CentroidPath.from_points(points, raw=raw.tolist(), planner=f"ompl:{params.planner}",
                                     solve_time=time.perf_counter() - started,
@@ -113,13 +115,13 @@ def free_region(query: PathQuery):
     """Where a centre of clearance `query.clearance` may be, as a prepared shapely geometry."""
     from shapely import prepare
     from shapely.geometry import Polygon
-    from shapely.ops import unary_union
+
+    from eflux_core.numerics.geometry import obstacles_union
 
     c = query.clearance * INFLATION + CHECK_MARGIN
     region = Polygon(query.workspace.array).buffer(-c, quad_segs=QUAD_SEGMENTS, join_style="mitre")
     if query.obstacles:
-        blocked = unary_union([Polygon(o.array) for o in query.obstacles]).buffer(
-            c, quad_segs=QUAD_SEGMENTS)
+        blocked = obstacles_union(query.obstacles).buffer(c, quad_segs=QUAD_SEGMENTS)
         region = region.difference(blocked)
     prepare(region)
     return region
@@ -157,6 +159,24 @@ def _same_component(free, query: PathQuery):
                     "space"))
             return piece
     return None
+
+
+def _raise_if_only_out_of_budget(query: PathQuery, params: OmplSettings, spent: float) -> None:
+    """When a route wide enough for one robot exists, the planners ran out of budget (a
+    long maze of a map): say so, and how to give them more."""
+    from eflux_core.numerics.geometry import World
+    from eflux_core.numerics.passage import narrowest_passage
+
+    passage = narrowest_passage(World(query.workspace, query.obstacles), query.start, query.goal)
+    if passage is None or passage.width < 2 * query.clearance:
+        return
+    raise NoPathFound(
+        f"no path found: the planners stopped after {params.iterations} iterations or "
+        f"{spent:.2f} s, though a route exists whose narrowest passage ({passage.width:.2f} m "
+        f"near ({passage.point[0]:.2f}, {passage.point[1]:.2f})) is wider than one robot "
+        f"needs (2(r+δ) = {2 * query.clearance:.2f} m). Give them more: [plugins.ompl] "
+        f"iterations = {4 * params.iterations} and time_budget = {max(4 * params.time_budget, 5.0):g} "
+        f"in the scenario (or --option ompl.iterations=...), or another --seed.")
 
 
 def _no_path_message(query: PathQuery, component, why: str) -> str:

@@ -16,8 +16,9 @@ It runs the same tracker as the in-process simulator (the `tracking` stage, defa
   and the neighbours' states. Each state is answered at once with a command; a state of
   a new world (the world restarted) is never answered with a plan of the old one.
 
-It declares the liveliness token eflux/T/alive/<id>/<session> per robot, by which the
-coordinator and the world see it come and go, and holds, without waiting for the
+It declares the liveliness token eflux/T/alive/<id>/<session> per robot (or its world
+link does, `token=False`: a ROS 2 robot's link, once the robot's poses arrive), by which
+the coordinator and the world see it come and go, and holds, without waiting for the
 coordinator, as soon as the token of a teammate of its plan disappears.
 """
 
@@ -52,7 +53,7 @@ class TrackerProcess:
     def __init__(self, transport: Transport, keys: Keys, robots: Iterable[str],
                  make_tracker: Callable[[str, Any], Any], *, world: WorldLink | None = None,
                  lease: float = 1.0, say: Callable[[str], None] = print,
-                 report_every: float = 5.0) -> None:
+                 report_every: float = 5.0, token: bool = True) -> None:
         self.transport = transport
         self.keys = keys
         self.robots = tuple(robots)
@@ -61,6 +62,7 @@ class TrackerProcess:
         self.lease = lease
         self.say = say
         self.report_every = report_every
+        self.declares_tokens = token  # False: the world link declares them (eflux_runtime.ros2)
         self.inbox: queue.Queue = queue.Queue()
         self.mission: MissionState | None = None
         self.mission_wall = 0.0
@@ -86,8 +88,9 @@ class TrackerProcess:
             t.subscribe(k.reference(robot), RobotReference,
                         lambda m, key, e: put(("reference", m, e, key)), latched=True)
         self.world.start(None, lambda state, world: put(("state", state, world)))
-        for robot in self.robots:
-            t.token(k.alive(robot, t.session_id))
+        if self.declares_tokens:
+            for robot in self.robots:
+                t.token(k.alive(robot, t.session_id))
 
     def run(self, stop: threading.Event) -> None:
         self.start()
