@@ -305,3 +305,26 @@ def test_two_trackers_for_one_robot_stop_its_part_until_one_is_gone(transport, p
     assert "r2" not in c.trackers() and any("two trackers serve r2" in line for line in lines)
     c.handle(("alive", "r2", "second", False, time.monotonic()))
     assert "r2" in c.trackers() and any("one tracker again" in line for line in lines)
+
+
+@pytest.mark.parametrize("silent", [None, "r2"])
+def test_a_robot_whose_commands_stop_coming_holds_the_team(transport, planned, silent):
+    """A loaded machine: r2's states come but its tracker's answers do not (or all do)."""
+    c = coordinator(transport, planned, {})
+    lines: list[str] = []
+    c.line = lines.append
+    first = c.first_t0 if c.first_t0 is not None else 0.0
+    for k in range(1, 25):
+        t = first + k * DT
+        for robot, p in zip(PROBLEM.team.robot_ids, PROBLEM.start_positions()):
+            c.handle(("state", RobotState(robot=robot, t=t, pose=(*p, 0.0)), "a.0",
+                      time.monotonic()))
+            if robot != silent:
+                c.handle(("cmd", RobotCommand(robot=robot, plan_id=c.plan_id, t=t, v=0.0,
+                                              omega=0.0, status="ok"),
+                          f"eflux/unit/robot/{robot}/cmd", Envelope("tracker", f"s-{robot}", k, "team")))
+    if silent is None:
+        assert c.pause is None, lines
+    else:
+        assert c.pause is not None and f"the tracker of {silent} fell" in c.pause
+        assert any("holding the team, then resuming" in line for line in lines)
