@@ -86,7 +86,14 @@ def test_a_robot_takes_its_own_newer_plans_and_holds_when_told():
     assert command.status == "ok" and command.plan_id == 2 and command.v > 0
     held = control.command(RobotState(robot="r1", t=0.6, pose=(*START[0], 0.0), v=0.5), "w.0",
                            {}, MissionState(team="unit", plan_id=2, mode="hold", t=0.5))
-    assert held.status == "hold" and held.v == pytest.approx(0.4) and held.omega == 0.0
+    limits = PROBLEM.params.limits
+    assert held.status == "hold" and abs(held.v - 0.5) <= limits.a_max * DT + 1e-9
+    # it brakes along the plan: its reference stops v_max / a_max after the hold began,
+    # where the plan would have been half that time later (0.5 m/s from t = 0.5 s)
+    slowed, stop = control.tracker.reference, limits.v_max / limits.a_max
+    assert slowed.times[-1] == pytest.approx(0.5 + stop, abs=0.05)
+    assert np.allclose(slowed.positions[-1], START[0] + [min(0.5 * (0.5 + 0.5 * stop), 1.0), 0.0],
+                       atol=0.03)
     control.halt(f"{SILENT} for 1.2 s")
     halted = control.command(state, "w.0", {}, None)
     assert halted.status == "hold" and halted.note.startswith(f"{SELF_HOLD}: {SILENT}")

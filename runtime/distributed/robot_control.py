@@ -2,10 +2,14 @@
 
 What it accepts: a plan newer than the one it follows (plan ids increase; an older or
 repeated one is ignored) and, for that plan, a reference for its own robot id. It holds
-(brakes at a_max to a stop and stands) when the coordinator says hold or done, when the
-plan in force does not move it or was made for another world (the world restarted), and
-on the process's word (a teammate disappeared, the coordinator fell silent) until a newer
-plan. It is idle until it has a plan.
+when the coordinator says hold, and on the process's word (a teammate disappeared, the
+coordinator fell silent) until a newer plan: its reference slows to a stop along the
+plan's path in v_max / a_max from the moment the hold began (`reference.braked`), so a
+team braking from full speed keeps its validated formation instead of every robot running
+straight on (up to 2.4 m at the time-optimal 2.2 m/s); once stopped it stands. It brakes
+straight at a_max to a stop when the coordinator says done, when the plan in force does
+not move it or was made for another world (the world restarted). It is idle until it has
+a plan.
 
 Every solve starts from the measured state, speed and turn rate included (after a gap
 the robot is not moving as last commanded), and every command is kept within the
@@ -38,6 +42,8 @@ NEIGHBOUR_AGE = 1.0
 SELF_HOLD = "held by the tracker"
 #: Why a tracker holds when the coordinator it follows falls silent.
 SILENT = "no word from the coordinator"
+#: A robot slower than this has stopped (m/s).
+STANDING = 0.02
 
 
 def brake(v: float, a_max: float, dt: float) -> float:
@@ -75,6 +81,8 @@ class RobotControl:
         self.pending: dict[int, RobotReference] = {}
         self.halted_at: int | None = None  # plan id during which the process said hold
         self.hold_note = ""
+        self.hold_began: float | None = None  # world time the hold of the plan in force began
+        self._braking: tuple[float, Any] | None = None  # (hold began, the slowed reference)
         self.world: str | None = None
         self.own: RobotState | None = None
         self.answered: tuple[str, float] | None = None  # (world, t) of the last state answered
@@ -97,6 +105,7 @@ class RobotControl:
         self.plan, self.members = plan, members
         self.params = plan.problem.params
         self.tracker, self.reference = None, None
+        self.hold_began, self._braking = None, None
         for old in [p for p in self.pending if p < plan.plan_id]:
             del self.pending[old]
         if self.robot in plan.robots:
@@ -136,12 +145,19 @@ class RobotControl:
         self.plan, self.reference, self.tracker = None, None, None
         self.pending.clear()
         self.halted_at, self.hold_note = None, ""
+        self.hold_began, self._braking = None, None
 
     def halt(self, note: str) -> None:
         """Hold until a newer plan (the process's own decision)."""
         if self.plan is not None and self.halted_at != self.plan_id:
             self.halted_at, self.hold_note = self.plan_id, note
+            self.hold_from(self.own.t if self.own is not None else None)
             self.say(f"tracker {self.robot}: {note}; holding until a new plan")
+
+    def hold_from(self, t: float | None) -> None:
+        """The hold of the plan in force began at world time t (the first word counts)."""
+        if self.hold_began is None and t is not None and math.isfinite(t):
+            self.hold_began = t
 
     def refuse(self, why: str) -> None:
         self.rejected += 1
@@ -188,12 +204,26 @@ class RobotControl:
         params = self.params
         dt = 1.0 / params.tracking.rate
         why = self.following(mission)
-        if why:
-            v, _, _ = within_limits(brake(state.v, params.limits.a_max, dt), 0.0, state.v,
-                                    params.limits, dt)
-            return RobotCommand(robot=self.robot, plan_id=self.plan_id, t=state.t, v=v, omega=0.0,
-                                status="idle" if why == "idle" else "hold",
-                                note="" if why in ("idle", "mission hold", "mission done") else why)
+        if not why:
+            return self.track(state, world, neighbours)
+        note = "" if why in ("idle", "mission hold", "mission done") else why
+        if why == "mission hold" and mission is not None:
+            self.hold_from(mission.t)
+        if why == "mission hold" or why.startswith(SELF_HOLD):
+            along = self.brake_along_plan(state, world, neighbours, note)
+            if along is not None:
+                return along
+        v, _, _ = within_limits(brake(state.v, params.limits.a_max, dt), 0.0, state.v,
+                                params.limits, dt)
+        return RobotCommand(robot=self.robot, plan_id=self.plan_id, t=state.t, v=v, omega=0.0,
+                            status="idle" if why == "idle" else "hold", note=note)
+
+    def track(self, state: RobotState, world: str, neighbours: dict[str, tuple[RobotState, str]],
+              *, status: str | None = None, note: str = "") -> RobotCommand:
+        """The tracker's command for `state` (under `status`, or the tracker's own), within
+        the limits from the measured speed."""
+        params = self.params
+        dt = 1.0 / params.tracking.rate
         others = [s.position_at(state.t) for rid, (s, w) in neighbours.items()
                   if rid != self.robot and w == world and state.t - s.t <= NEIGHBOUR_AGE]
         measured = np.array([*state.pose, state.v, state.omega], dtype=float)
@@ -201,7 +231,28 @@ class RobotControl:
                                 np.array(others, dtype=float).reshape(-1, 2))
         v, omega, clipped = within_limits(float(cmd.v), float(cmd.omega), state.v,
                                           params.limits, dt)
-        note = cmd.note if not clipped else (cmd.note + "; " if cmd.note else "") + "limited"
+        note = "; ".join(filter(None, (note, cmd.note, "limited" if clipped else "")))
         return RobotCommand(robot=self.robot, plan_id=self.plan_id, t=state.t, v=v,
-                            omega=omega, status=cmd.status, solve_time=cmd.solve_time,
+                            omega=omega, status=status or cmd.status, solve_time=cmd.solve_time,
                             iterations=cmd.iterations, note=note)
+
+    def brake_along_plan(self, state: RobotState, world: str,
+                         neighbours: dict[str, tuple[RobotState, str]], note: str
+                         ) -> RobotCommand | None:
+        """While holding: the tracker's command on the reference slowed to a stop along the
+        plan's path from when the hold began; None once stopped (or with no hold to brake
+        from)."""
+        if self.hold_began is None or self.reference is None or self.tracker is None:
+            return None
+        limits = self.params.limits
+        if self._braking is None or self._braking[0] != self.hold_began:
+            from eflux_core.numerics.reference import Reference, braked
+
+            own = Reference.from_stations(self.reference.times, self.reference.positions)
+            slowed = braked(own, self.hold_began - self.reference.t0, limits.v_max / limits.a_max)
+            self.tracker.set_reference(slowed.times, slowed.positions)
+            self._braking = (self.hold_began, slowed)
+        slowed = self._braking[1]
+        if abs(state.v) <= STANDING and slowed.speed(state.t - self.reference.t0) <= STANDING:
+            return None  # stopped where the reference stops (or never moved): stand
+        return self.track(state, world, neighbours, status="hold", note=note)
