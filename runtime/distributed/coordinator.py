@@ -254,8 +254,8 @@ class Coordinator(Intake, Replanner):
         except queue.Empty:
             self.tick()
             return
-        self.tick()
         while item is not None:
+            self.tick()  # before each item: a put that blocked makes what came meanwhile provisional
             self.handle(item)
             if self.triggers:
                 return
