@@ -268,6 +268,10 @@ def print_team(scenario: str, base: dict, rows: list[dict]) -> int:
               f"{row['coordinator_lag_max'] * 1e3:7.1f}ms {row['min_separation']:7.3f}m "
               f"{row['closest_ratio']:6.2f} {row['tracker_mib_per_robot']:9.1f} "
               f"{row['launch_mib_per_robot']:9.1f} {row['load']:5.1f} {'yes' if meets else 'NO':>5s}")
+    for row in rows:
+        if not row["success"]:
+            print(f"a {'loaded' if row['loaded'] else 'quiet'} run failed; its coordinator said:\n  "
+                  + "\n  ".join(row.get("said", [])))
     print("lat: state to command as a watcher of the network sees it (unans.: states never "
           "answered while the team executed); world p99 / late: as the world saw it (from its "
           "state out to the command in; late: robot-periods without a command in time)")

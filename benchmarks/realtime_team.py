@@ -159,7 +159,9 @@ def launch_run(scenario: str, folder: Path, *, loaded: bool, extra: tuple[str, .
             if found:
                 watcher = Watcher(found.group(2), found.group(1))
                 break
-        threading.Thread(target=lambda: [None for _ in launch.stderr], daemon=True).start()
+        said: list[str] = []  # the coordinator's lines, for what a failed run says
+        threading.Thread(target=lambda: said.extend(t for t in launch.stderr if "coordinator:" in t),
+                         daemon=True).start()
 
         def sample() -> None:
             while not done.wait(0.5):
@@ -196,4 +198,5 @@ def launch_run(scenario: str, folder: Path, *, loaded: bool, extra: tuple[str, .
             "min_separation": metrics.get("min_separation", math.nan),
             "tracker_mib_per_robot": peak["tracker"] / robots,
             "launch_mib_per_robot": peak["all"] / robots,
-            "load": os.getloadavg()[0], "unanswered_at": sorted(unanswered, key=lambda e: e[1])[:300]}
+            "load": os.getloadavg()[0], "unanswered_at": sorted(unanswered, key=lambda e: e[1])[:300],
+            "said": [t.strip() for t in said[-12:]]}
