@@ -12,7 +12,8 @@ Prints:
   trackers) on the open room of tests/test_distributed.py; one tracker is killed with
   SIGKILL at world time 3 s; from the kill to the coordinator noticing it (its membership
   event; target 1 s) and to the new plan being published (target 2 s); the same with the
-  world in real time (the robots then take about a second to brake before the snapshot);
+  world in real time (target 3 s: the robots first brake along the plan before the
+  snapshot, from the time-optimal 2.2 m/s at 1 m/s^2, 2.2 s);
 - a hung tracker (SIGSTOP): from the stop to the coordinator noticing, with the trackers'
   default lease of 1 s (target: the lease plus one keep-alive period, 1.25 s);
 - a hung coordinator (SIGSTOP, real-time world): from the stop until every tracker
@@ -330,7 +331,8 @@ def main() -> int:
         published = [r["published"] for r in runs[name]]
         report.add(f"kill -9 -> noticed ({name} world): median", statistics.median(noticed), 1.0)
         report.add(f"kill -9 -> noticed ({name} world): max", max(noticed))
-        report.add(f"kill -9 -> new plan out ({name} world): median", statistics.median(published), 2.0)
+        report.add(f"kill -9 -> new plan out ({name} world): median", statistics.median(published),
+                   2.0 if name == "lock-step" else 3.0)
         report.add(f"kill -9 -> new plan out ({name} world): max", max(published))
     hung = [r["noticed"] for r in runs["hung"]]
     report.add("SIGSTOP -> noticed (lease 1 s): median", statistics.median(hung), 1.25)

@@ -76,8 +76,15 @@ class Launch:
         raise AssertionError(f"no {role} process of {self.team}")
 
     def finish(self) -> tuple[int, str]:
-        out, _ = self.proc.communicate(timeout=WAIT)
+        # not communicate(): it would also read stderr, racing the reader for its lines
+        chunks: list[str] = []
+        reading = threading.Thread(target=lambda: chunks.append(self.proc.stdout.read()),
+                                   daemon=True)
+        reading.start()
+        self.proc.wait(timeout=WAIT)
+        reading.join(timeout=10)
         self.reader.join(timeout=10)
+        out = "".join(chunks)
         text = out + "".join(self.lines)
         (self.tmp / "launch.txt").write_text(text)  # for a failure's post-mortem
         return self.proc.returncode, text

@@ -335,3 +335,19 @@ def test_a_robot_whose_commands_stop_coming_holds_the_team(transport, planned, s
     else:
         assert c.pause is not None and f"the tracker of {silent} fell" in c.pause
         assert any("holding the team, then resuming" in line for line in lines)
+
+
+def test_a_robot_whose_coordinator_goes_brakes_along_its_plan_then_stands():
+    control = following(2)
+    state = RobotState(robot="r1", t=0.5, pose=(*START[0], 0.0), v=0.5)
+    assert control.observe(state, "w.0") and control.command(state, "w.0", {}, None).status == "ok"
+    control.forget()  # the coordinator's token went: plans from id 1 again, but no swerve
+    assert control.plan_id == 0 and control.stopping is not None
+    stopping = control.command(RobotState(robot="r1", t=0.6, pose=(START[0][0] + 0.05, START[0][1], 0.0),
+                                          v=0.5), "w.0", {}, None)
+    assert stopping.status == "idle" and abs(stopping.v - 0.5) <= LIMITS.a_max * DT + 1e-9
+    end = control.stopping[2][1].positions[-1]  # where the slowed reference stops
+    stands = control.command(RobotState(robot="r1", t=9.0, pose=(*end, 0.0), v=0.0), "w.0", {}, None)
+    assert stands.status == "idle" and stands.v == 0.0 and control.stopping is None
+    control.accept_plan(message(1), frozenset())  # the next coordinator's plan 1
+    assert control.plan_id == 1 and control.stopping is None

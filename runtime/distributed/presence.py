@@ -21,6 +21,10 @@ from eflux_runtime.distributed.transport import Transport
 CONNECT_WAIT = 3.0
 #: How long it waits for the answers of a liveliness query.
 QUERY_WAIT = 1.0
+#: Liveliness queries a starting process makes before it takes "nobody" for an answer
+#: (a loaded router may answer the first one, just after the link came up, without the
+#: tokens it holds), and the pause between them.
+QUERIES, QUERY_PAUSE = 3, 0.2
 
 
 def announce(transport: Transport, keys: Keys, role: str, *, robots: tuple[str, ...] = (),
@@ -63,7 +67,13 @@ def wait_connected(transport: Transport, timeout: float = CONNECT_WAIT) -> bool:
 def others(transport: Transport, pattern: str) -> list[str]:
     """Live tokens matching `pattern` that are not this process's own."""
     own = transport.session_id
-    return [k for k in transport.tokens(pattern, QUERY_WAIT) if Keys.session_of(k) != own]
+    for attempt in range(QUERIES):
+        if attempt:
+            time.sleep(QUERY_PAUSE)
+        found = [k for k in transport.tokens(pattern, QUERY_WAIT) if Keys.session_of(k) != own]
+        if found:
+            return found
+    return []
 
 
 def info_of(transport: Transport, key: str) -> NodeInfo | None:
@@ -95,8 +105,9 @@ def refuse_second(transport: Transport, keys: Keys, role: str, what: str, fix: s
 def refuse_served(transport: Transport, keys: Keys, robots: tuple[str, ...]) -> None:
     """InputError when a robot of `robots` already has a live tracker."""
     wait_connected(transport)
+    served = others(transport, keys.alive())
     for robot in robots:
-        found = others(transport, keys.alive(robot))
+        found = [k for k in served if keys.robot_of(k) == robot]
         if not found:
             continue
         info = None

@@ -83,6 +83,7 @@ class RobotControl:
         self.hold_note = ""
         self.hold_began: float | None = None  # world time the hold of the plan in force began
         self._braking: tuple[float, Any] | None = None  # (hold began, the slowed reference)
+        self.stopping: tuple[Any, RobotReference, Any] | None = None  # a forgotten plan's
         self.world: str | None = None
         self.own: RobotState | None = None
         self.answered: tuple[str, float] | None = None  # (world, t) of the last state answered
@@ -105,7 +106,7 @@ class RobotControl:
         self.plan, self.members = plan, members
         self.params = plan.problem.params
         self.tracker, self.reference = None, None
-        self.hold_began, self._braking = None, None
+        self.hold_began, self._braking, self.stopping = None, None, None
         for old in [p for p in self.pending if p < plan.plan_id]:
             del self.pending[old]
         if self.robot in plan.robots:
@@ -141,11 +142,20 @@ class RobotControl:
                  f"t={reference.t0:.1f} s; MPC ready in {time.perf_counter() - start:.2f} s)")
 
     def forget(self) -> None:
-        """Without a coordinator: stop, and accept the plans of the next one from id 1."""
+        """Without a coordinator: stop, and accept the plans of the next one from id 1. A
+        robot under way still brakes along the plan it followed (`stopping`), so the team
+        stops on its validated paths."""
+        stopping = None
+        if self.tracker is not None and self.reference is not None:
+            self.hold_from(self.own.t if self.own is not None else None)
+            if self.hold_began is not None:
+                self.slow_down()
+                stopping = (self.tracker, self.reference, self._braking)
         self.plan, self.reference, self.tracker = None, None, None
         self.pending.clear()
         self.halted_at, self.hold_note = None, ""
         self.hold_began, self._braking = None, None
+        self.stopping = stopping
 
     def halt(self, note: str) -> None:
         """Hold until a newer plan (the process's own decision)."""
@@ -206,6 +216,11 @@ class RobotControl:
         why = self.following(mission)
         if not why:
             return self.track(state, world, neighbours)
+        if why == "idle" and self.stopping is not None:
+            along = self.stop_along(state, world, neighbours, *self.stopping, status="idle")
+            if along is not None:
+                return along
+            self.stopping = None
         note = "" if why in ("idle", "mission hold", "mission done") else why
         if why == "mission hold" and mission is not None:
             self.hold_from(mission.t)
@@ -219,16 +234,18 @@ class RobotControl:
                             status="idle" if why == "idle" else "hold", note=note)
 
     def track(self, state: RobotState, world: str, neighbours: dict[str, tuple[RobotState, str]],
-              *, status: str | None = None, note: str = "") -> RobotCommand:
+              *, status: str | None = None, note: str = "", tracker=None,
+              reference: RobotReference | None = None) -> RobotCommand:
         """The tracker's command for `state` (under `status`, or the tracker's own), within
         the limits from the measured speed."""
+        tracker, reference = tracker or self.tracker, reference or self.reference
         params = self.params
         dt = 1.0 / params.tracking.rate
         others = [s.position_at(state.t) for rid, (s, w) in neighbours.items()
                   if rid != self.robot and w == world and state.t - s.t <= NEIGHBOUR_AGE]
         measured = np.array([*state.pose, state.v, state.omega], dtype=float)
-        cmd = self.tracker.step(state.t - self.reference.t0, measured,
-                                np.array(others, dtype=float).reshape(-1, 2))
+        cmd = tracker.step(state.t - reference.t0, measured,
+                           np.array(others, dtype=float).reshape(-1, 2))
         v, omega, clipped = within_limits(float(cmd.v), float(cmd.omega), state.v,
                                           params.limits, dt)
         note = "; ".join(filter(None, (note, cmd.note, "limited" if clipped else "")))
@@ -244,15 +261,27 @@ class RobotControl:
         from)."""
         if self.hold_began is None or self.reference is None or self.tracker is None:
             return None
-        limits = self.params.limits
-        if self._braking is None or self._braking[0] != self.hold_began:
-            from eflux_core.numerics.reference import Reference, braked
+        self.slow_down()
+        return self.stop_along(state, world, neighbours, self.tracker, self.reference,
+                               self._braking, status="hold", note=note)
 
-            own = Reference.from_stations(self.reference.times, self.reference.positions)
-            slowed = braked(own, self.hold_began - self.reference.t0, limits.v_max / limits.a_max)
-            self.tracker.set_reference(slowed.times, slowed.positions)
-            self._braking = (self.hold_began, slowed)
-        slowed = self._braking[1]
-        if abs(state.v) <= STANDING and slowed.speed(state.t - self.reference.t0) <= STANDING:
+    def slow_down(self) -> None:
+        """Give the tracker its reference slowed to a stop from when the hold began."""
+        if self._braking is not None and self._braking[0] == self.hold_began:
+            return
+        from eflux_core.numerics.reference import Reference, braked
+
+        limits = self.params.limits
+        own = Reference.from_stations(self.reference.times, self.reference.positions)
+        slowed = braked(own, self.hold_began - self.reference.t0, limits.v_max / limits.a_max)
+        self.tracker.set_reference(slowed.times, slowed.positions)
+        self._braking = (self.hold_began, slowed)
+
+    def stop_along(self, state: RobotState, world: str, neighbours, tracker, reference,
+                   braking, *, status: str, note: str = "") -> RobotCommand | None:
+        """The command on a slowed reference; None once the robot stands where it stops."""
+        slowed = braking[1]
+        if abs(state.v) <= STANDING and slowed.speed(state.t - reference.t0) <= STANDING:
             return None  # stopped where the reference stops (or never moved): stand
-        return self.track(state, world, neighbours, status="hold", note=note)
+        return self.track(state, world, neighbours, status=status, note=note, tracker=tracker,
+                          reference=reference)
