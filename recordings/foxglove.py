@@ -156,8 +156,11 @@ class FoxgloveScene:
         self.static: dict[str, bytes] = {}     # topic -> its latest static scene update
         self.episode_start_ns: int | None = None
         self.episode_t0 = 0.0                  # the world time of the first team state
-        self.trail: dict[str, list[np.ndarray]] = {}  # robot -> its positions
+        self.trail: list[np.ndarray] = []
         self.robots: tuple[str, ...] = ()
+        #: trails of the robots before the team changed (a robot failed and the others
+        #: replanned): (T, 2) per robot, shown before the current trail
+        self.earlier: dict[str, np.ndarray] = {}
         self.steps = 0
         self.latest: dict[str, tuple[float, tuple[float, float, float]]] = {}  # robot states
 
@@ -279,10 +282,11 @@ class FoxgloveScene:
         self.write_robots(robots, np.array([self.latest[r][1] for r in robots], dtype=float), ns)
 
     def write_robots(self, robots: tuple[str, ...], poses: np.ndarray, ns: int) -> None:
+        if robots != self.robots and self.trail:
+            self.keep_earlier_trails()  # the team changed: its trail starts again
         self.write("/foxglove/robots", scene_update(self.robots_entity(robots, poses, ns)), ns)
         self.write("/foxglove/poses", poses_in_frame(ns, poses), ns, "PosesInFrame")
-        for rid, xy in zip(robots, poses[:, :2]):  # a robot's trail is its own: the team
-            self.trail.setdefault(rid, []).append(xy.copy())  # may change on the way
+        self.trail.append(poses[:, :2].copy())
         self.robots = robots
         self.steps += 1
         if self.steps % TRAIL_EVERY == 0:
@@ -312,15 +316,24 @@ class FoxgloveScene:
                   for k, (rid, (x, y, _)) in enumerate(zip(robots, poses))]
         return entity("robots", ns, cylinders=cylinders, arrows=arrows, lines=lines, texts=labels)
 
+    def keep_earlier_trails(self) -> None:
+        history = self.sampled_trail()
+        for k, rid in enumerate(self.robots):
+            self.earlier[rid] = np.concatenate([self.earlier.get(rid, np.zeros((0, 2))),
+                                                history[:, k]])
+        self.trail = []
+
+    def sampled_trail(self) -> np.ndarray:
+        """(T, N, 2): the current team's trail at 5 Hz, and the latest pose."""
+        return np.stack(self.trail[::2] + ([self.trail[-1]] if len(self.trail) % 2 == 0 else []))
+
     def write_trails(self, robots, ns: int) -> None:
         """The whole trail so far (at 5 Hz, and the latest pose), in one self-contained
         message: a scene entered by seeking shows all of it."""
-        entities = []
-        for k, rid in enumerate(robots):
-            trail = self.trail.get(rid, [])
-            history = np.stack(trail[::2] + ([trail[-1]] if len(trail) % 2 == 0 else []))
-            entities.append(entity(f"trail/{rid}", ns, lines=[line(history, robot_color(k), 0.03,
-                                                                   z=0.04)]))
+        history = self.sampled_trail()
+        entities = [entity(f"trail/{rid}", ns, lines=[line(
+            np.concatenate([self.earlier.get(rid, np.zeros((0, 2))), history[:, k]]),
+            robot_color(k), 0.03, z=0.04)]) for k, rid in enumerate(robots)]
         self.write("/foxglove/trails", scene_update(*entities), ns)
 
     def on_episode(self, payload, ns: int) -> None:
