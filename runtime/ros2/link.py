@@ -1,18 +1,26 @@
-"""A tracker's world link to a ROS 2 robot: its poses in, its commands out, over Zenoh.
+"""A tracker's world link to ROS 2 robots: their poses in, their commands out, over Zenoh.
 
-The tracker (`eflux_runtime.distributed.tracker`) is unchanged: it reads robot states on
-eflux/T/robot/*/state and answers its own robot's with a command on eflux/T/robot/ID/cmd.
-`Ros2Link` sits beside it in the same process and plays the robot's driver
+The tracker (`eflux_runtime.distributed.tracker.TrackerProcess`) is unchanged: it gets
+its robots' states and sends their commands through a `world_link.WorldLink`.
+`Ros2World` is that link for ROS 2 robots; it plays each robot's driver
 (docs/distributed.md): every pose message of the robot (Odometry or PoseStamped, in CDR)
-becomes a `RobotState` on eflux/T/robot/ID/state, in the map frame and stamped with the
-robot's clock, so the tracker, its neighbours and the coordinator see it as they see
-`eflux sim`; every command of the tracker becomes a Twist (or TwistStamped) on the
-robot's command topic.
+becomes a `RobotState`, in the map frame and stamped with the robot's clock, published
+signed on eflux/T/robot/ID/state, so the tracker, its neighbours and the coordinator see
+it as they see `eflux sim`; every command of the tracker is published signed on
+eflux/T/robot/ID/cmd (the coordinator watches them) and becomes a Twist (or TwistStamped)
+on the robot's command topic.
+
+The ROS 2 side is unsigned: a ROS 2 robot speaks plain CDR and knows no team key, as any
+ROS 2 robot does. What reaches it is only what this process decided from verified team
+messages; what it hears from it (odometry) can be forged by anyone on the ROS 2 network
+(docs/distributed.md, Security: keep that network to the robot, or behind the bridge's
+access control).
 
 Safety, as with the simulator:
-- the tracker's liveliness token (eflux/T/alive/ID) is declared here, once the robot's
-  poses arrive, and withdrawn when none has come for `lease` seconds: the coordinator
-  then treats the robot as failed (and sees it join again if its poses come back);
+- the tracker's liveliness token (eflux/T/alive/ID/<session>) is declared here, once the
+  robot's poses arrive, and withdrawn when none has come for `lease` seconds: the
+  coordinator then treats the robot as failed (and sees it join again if its poses come
+  back);
 - without a coordinator (its token gone, or not there yet), without fresh poses, or when
   the tracker's commands stop for three control periods, the robot is sent zero
   velocity, every control period.
@@ -24,16 +32,46 @@ import logging
 import math
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 
 from eflux_runtime.distributed.messages import Keys, RobotCommand, RobotState
 from eflux_runtime.distributed.transport import Transport
+from eflux_runtime.distributed.world_link import EfluxWorldLink, OnState
 from eflux_runtime.ros2.topics import Ros2Topics, command_bytes, read_pose, to_map, wrap
 
 log = logging.getLogger("eflux.ros2")
 
 #: Control periods without a command from the tracker before the robot is stopped.
 SILENT_PERIODS = 3
+
+
+class Ros2World:
+    """The world link of a tracker process whose robots are ROS 2 robots: one `Ros2Link`
+    per robot; the neighbours' states, as every tracker's, from the team's messages."""
+
+    def __init__(self, links: Iterable[Ros2Link], team: EfluxWorldLink) -> None:
+        self.links = {link.robot: link for link in links}
+        self.team = team
+
+    def start(self, robots: Iterable[str] | None, on_state: OnState) -> None:
+        for link in self.links.values():
+            link.start()
+        self.team.start(robots, on_state)
+
+    def send(self, command: RobotCommand) -> None:
+        link = self.links.get(command.robot)
+        if link is not None:
+            self.team.send(command)  # signed, for the coordinator
+            link.on_command(command)
+
+    def describe(self) -> str:
+        return "ROS 2 robots " + ", ".join(
+            f"{r} ({link.topics.pose_name(r)} in, {link.topics.cmd_name(r)} out)"
+            for r, link in self.links.items())
+
+    def close(self) -> None:
+        for link in self.links.values():
+            link.close()
 
 
 class Ros2Link:
@@ -60,10 +98,9 @@ class Ros2Link:
 
     def start(self) -> None:
         k, rid = self.keys, self.robot
-        self._publish_state = self.eflux.publisher(k.state(rid))
+        self._publish_state = self.eflux.publisher(k.state(rid), qos="control")
         self._put_command = self.ros.raw_publisher(self.topics.cmd_key(rid))
         self.ros.subscribe_raw(self.topics.pose_key(rid, subscribing=True), self.on_pose)
-        self.eflux.subscribe(k.cmd(rid), RobotCommand, lambda c, key: self.on_command(c))
         self.eflux.watch(k.node("coordinator"), lambda key, alive: self.on_coordinator(alive))
         threading.Thread(target=self._watch, name=f"ros2-link-{rid}", daemon=True).start()
         self.say(f"ros2 {rid}: poses from {self.topics.pose_name(rid)} "
@@ -100,10 +137,12 @@ class Ros2Link:
             self.poses += 1
             fresh = self._token is None
             if fresh:
-                self._token = self.eflux.token(self.keys.alive(self.robot))
+                self._token = self.eflux.token(self.keys.alive(self.robot,
+                                                               self.eflux.session_id))
         if fresh:
             self.say(f"ros2 {self.robot}: poses arrive (t={stamp:.2f} s at ({pose[0]:.2f}, "
                      f"{pose[1]:.2f}, {pose[2]:.2f})); the tracker is up")
+        # to the tracker of this process too: a session hears its own publications
         self._publish_state(RobotState(robot=self.robot, t=stamp, pose=pose, v=v, omega=omega))
 
     # ---- commands out ----------------------------------------------------------------------
