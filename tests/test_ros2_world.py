@@ -102,9 +102,11 @@ def test_without_a_coordinator_zero_velocity_and_without_odometry_a_failed_robot
     import zenoh
 
     ros_port, team_port = free_port(), free_port()
+    assert run_eflux("team", "init", "t", "--keys", tmp_path / "keys").returncode == 0
     team = fake_team(ros_port, tmp_path / "report.json", tmp_path)
     tracker = Process([sys.executable, "-m", "eflux_cli.main", "tracker", "--team", "t",
-                       "--robot", "r1", "--listen", f"tcp/127.0.0.1:{team_port}", "--ros2",
+                       "--robot", "r1", "--keys", str(tmp_path / "keys"),
+                       "--listen", f"tcp/127.0.0.1:{team_port}", "--ros2",
                        "--ros2-connect", f"tcp/127.0.0.1:{ros_port}", "--ros2-lease", "0.5"],
                       tmp_path)
     twists, tokens = [], []
@@ -124,7 +126,7 @@ def test_without_a_coordinator_zero_velocity_and_without_odometry_a_failed_robot
             sessions[0].declare_subscriber("r1/cmd_vel", lambda s: twists.append(
                 store.deserialize_cdr(s.payload.to_bytes(), "geometry_msgs/msg/Twist"))),
             sessions[1].liveliness().declare_subscriber(
-                "eflux/t/alive/r1", lambda s: tokens.append(s.kind == zenoh.SampleKind.PUT),
+                "eflux/t/alive/r1/*", lambda s: tokens.append(s.kind == zenoh.SampleKind.PUT),
                 history=True)]
         wait_until(lambda: tokens == [True], 60, what="the tracker's token, once poses arrive")
         wait_until(lambda: len(twists) >= 5, 30, what="commands to r1")
