@@ -2,7 +2,8 @@
 
 Every command reports problems as one paragraph on stderr and exits 2 for bad input
 (a scenario, a plan file, a flag), 1 when valid input could not be planned or executed,
-130 on Ctrl-C. An unexpected error writes its traceback to a file and says where.
+130 on SIGINT (Ctrl-C) and 143 on SIGTERM (eflux_core.kernel.interrupts: the recording is
+closed first). An unexpected error writes its traceback to a file and says where.
 """
 
 from __future__ import annotations
@@ -14,7 +15,14 @@ import sys
 import tempfile
 import traceback
 
-from eflux_cli import (
+from eflux_core.kernel import interrupts
+
+if __name__ == "__main__" or os.path.basename(sys.argv[0]) == "eflux":
+    # a signal during the imports below waits for main() instead of ending in a traceback
+    interrupts.handle_signals()
+    interrupts.hold()
+
+from eflux_cli import (  # noqa: E402
     audit_command,
     bench_command,
     check_plan_command,
@@ -48,7 +56,9 @@ examples:
   eflux plan my.toml --use scene=anthropic  Stage I by Claude, the rest deterministic
   eflux inspect eflux-runs/LAST.mcap        what a run did, event by event
 
-exit codes: 0 done, 1 no admissible plan or failed episode, 2 bad input, 130 interrupted.
+exit codes: 0 done, 1 no admissible plan or failed episode, 2 bad input, 130 interrupted
+(SIGINT, Ctrl-C), 143 terminated (SIGTERM); an interrupted run's recording is closed and
+`eflux audit` reads it whole.
 """
 
 BUILTIN_COMMANDS = (scenario_command, plugins_command, plan_command, check_plan_command,
@@ -131,9 +141,22 @@ def configure_logging(verbose: int, quiet: bool) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """The command line. SIGINT and SIGTERM are held while a command starts: one that
+    records (`set_defaults(opens_recording=True)`) raises them once its recording is open
+    (eflux_core.kernel.session.Run), any other when its work begins."""
+    argv = sys.argv[1:] if argv is None else list(argv)
+    held = interrupts.requested()  # a signal that came during the imports
+    interrupts.reset()
+    with interrupts.signals_handled():
+        interrupts.hold()
+        if held is not None:
+            interrupts.request(held)
+        return _main(argv)
+
+
+def _main(argv: list[str]) -> int:
     from eflux_core.kernel.errors import EfluxError
 
-    argv = sys.argv[1:] if argv is None else list(argv)
     try:
         registry = OnDemandRegistry()
         parser = build_parser(None)
@@ -145,13 +168,15 @@ def main(argv: list[str] | None = None) -> int:
             parser.print_help()
             return 2
         args.registry = registry
+        opens = getattr(args, "opens_recording", False)
+        if not (opens(args) if callable(opens) else opens):
+            interrupts.release()
         return int(args.func(args) or 0)
     except EfluxError as exc:
         print(f"eflux: error: {exc.message}", file=sys.stderr)
         return exc.exit_code
-    except KeyboardInterrupt:
-        print("eflux: interrupted", file=sys.stderr)
-        return 130
+    except KeyboardInterrupt as exc:
+        return _report_interrupt(exc)
     except BrokenPipeError:
         return 0
     except Exception:
@@ -185,6 +210,18 @@ def _plugin_commands_needed(argv: list[str], builtin: argparse.ArgumentParser) -
         return True
     commands = builtin._subparsers._group_actions[0].choices
     return words[0] not in commands
+
+
+def _report_interrupt(exc: KeyboardInterrupt) -> int:
+    """130 after SIGINT, 143 after SIGTERM; what the command said about resuming was
+    printed where it knew (the recording, the bench cache)."""
+    code = exc.exit_code if isinstance(exc, interrupts.Interrupted) else interrupts.exit_code()
+    name = exc.name if isinstance(exc, interrupts.Interrupted) else "SIGINT"
+    try:
+        print(f"eflux: interrupted by {name}", file=sys.stderr)
+    except (OSError, ValueError):
+        pass
+    return code
 
 
 def _report_internal_error() -> int:

@@ -29,7 +29,7 @@ def add_to(subparsers) -> None:
     common.add_recording_arguments(parser)
     common.add_stage_arguments(parser)
     common.add_planning_arguments(parser)
-    parser.set_defaults(func=run)
+    parser.set_defaults(func=run, opens_recording=True)
 
 
 @define

@@ -70,7 +70,7 @@ def add_to(subparsers) -> None:
                             "failure in Stage III")
     common.add_option_argument(rerun)
     common.add_planning_arguments(parser)
-    parser.set_defaults(func=run)
+    parser.set_defaults(func=run, opens_recording=lambda args: bool(args.from_stage))
 
 
 def run(args) -> int:

@@ -31,7 +31,7 @@ def add_to(subparsers) -> None:
     common.add_live_argument(parser, pace=True)
     common.add_stage_arguments(parser)
     common.add_planning_arguments(parser)
-    parser.set_defaults(func=run)
+    parser.set_defaults(func=run, opens_recording=True)
 
 
 def run(args) -> int:

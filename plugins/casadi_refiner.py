@@ -19,6 +19,7 @@ import time
 
 import numpy as np
 
+from eflux_core.kernel import interrupts
 from eflux_core.kernel.contracts import RefineRequest, RefineResult, Registration, StageContext
 from eflux_core.kernel.hookspec import hookimpl
 from eflux_core.numerics.geometry import World
@@ -165,8 +166,9 @@ def solve(original: np.ndarray, current: np.ndarray, rows: Constraints, params
                                 "eps_abs": 1e-6, "eps_rel": 1e-6, "polish": True},
                        "error_on_fail": False})
     x0 = np.concatenate([current.reshape(-1), np.zeros(n_t + n_e)])
-    sol = solver(h=h, g=g, a=a, lba=np.array(lba), uba=np.full(n_rows, np.inf), lbx=lbx,
-                 ubx=ubx, x0=x0)
+    with interrupts.native():
+        sol = solver(h=h, g=g, a=a, lba=np.array(lba), uba=np.full(n_rows, np.inf), lbx=lbx,
+                     ubx=ubx, x0=x0)
     stats = solver.stats()
     ok = bool(stats.get("success", False))
     x = np.asarray(sol["x"]).reshape(-1)[:n_x].reshape(original.shape)

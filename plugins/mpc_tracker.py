@@ -52,6 +52,7 @@ from typing import Any
 import numpy as np
 from attrs import frozen
 
+from eflux_core.kernel import interrupts
 from eflux_core.kernel.contracts import Registration, StageContext, TrackerRequest
 from eflux_core.kernel.hookspec import hookimpl
 from eflux_core.model.execution import TrackerCommand
@@ -292,8 +293,9 @@ class MpcTracker:
         start = time.perf_counter()
         try:
             solver = self.solver
-            sol = solver(x0=self._initial_guess(t, state), p=p, lbx=self._lbx, ubx=self._ubx,
-                         lbg=self._lbg, ubg=self._ubg)
+            with interrupts.native():  # a signal waits for the solve, then stops the run
+                sol = solver(x0=self._initial_guess(t, state), p=p, lbx=self._lbx,
+                             ubx=self._ubx, lbg=self._lbg, ubg=self._ubg)
             stats = solver.stats()
         except RuntimeError as exc:  # CasADi raises when an evaluation fails
             self._warm = None

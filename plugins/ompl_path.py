@@ -28,6 +28,7 @@ from typing import Literal
 import numpy as np
 from attrs import frozen
 
+from eflux_core.kernel import interrupts
 from eflux_core.kernel.contracts import PathQuery, Registration, StageContext
 from eflux_core.kernel.errors import NoPathFound
 from eflux_core.kernel.hookspec import hookimpl
@@ -222,25 +223,31 @@ def _solve(query: PathQuery, free, params: OmplSettings, planner_name: str,
     planner = getattr(og, PLANNERS[planner_name])(info)
     setup.setPlanner(planner)
     deadline = ob.timedPlannerTerminationCondition(budget)
-    if hasattr(planner, "numIterations"):
-        limit = int(params.iterations)
-        iterations = planner.numIterations
-        enough = ob.PlannerTerminationCondition(lambda: iterations() >= limit)
-        setup.solve(ob.plannerOrTerminationCondition(enough, deadline))
-        del enough, iterations
-        if planner.numIterations() < limit and not setup.haveExactSolutionPath():
-            log.warning("the path planner hit its time cap (%.2f s) before %d iterations; "
-                        "γ now depends on this machine's speed", budget, limit)
-    else:
-        setup.solve(deadline)
+    # a signal ends the search at once (OMPL polls this), then stops the run on return
+    stopped = ob.PlannerTerminationCondition(lambda: interrupts.requested() is not None)
+    deadline = ob.plannerOrTerminationCondition(stopped, deadline)
+    with interrupts.native():
+        if hasattr(planner, "numIterations"):
+            limit = int(params.iterations)
+            iterations = planner.numIterations
+            enough = ob.PlannerTerminationCondition(lambda: iterations() >= limit)
+            setup.solve(ob.plannerOrTerminationCondition(enough, deadline))
+            del enough, iterations
+            if planner.numIterations() < limit and not setup.haveExactSolutionPath():
+                log.warning("the path planner hit its time cap (%.2f s) before %d iterations; "
+                            "γ now depends on this machine's speed", budget, limit)
+        else:
+            setup.solve(deadline)
     points = None
     if setup.haveExactSolutionPath():
         if params.simplify_time > 0:
-            setup.simplifySolution(params.simplify_time)
+            with interrupts.native():
+                setup.simplifySolution(ob.plannerOrTerminationCondition(
+                    stopped, ob.timedPlannerTerminationCondition(params.simplify_time)))
         path = setup.getSolutionPath()
         points = np.array([(s[0], s[1]) for s in path.getStates()], dtype=float)
         del path
-    del setup, planner, objective, info, space, bounds, start, goal
+    del setup, planner, objective, info, space, bounds, start, goal, stopped, deadline
     return points
 
 

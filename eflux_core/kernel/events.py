@@ -31,6 +31,7 @@ import attrs
 from attrs import field, frozen
 
 from eflux_core import __version__
+from eflux_core.kernel import interrupts
 from eflux_core.kernel.fields import to_tuple
 
 
@@ -192,7 +193,8 @@ class EventBus:
         from eflux_core.kernel.codec import to_data
 
         payload_hash = payload_hash_of(to_data(payload))
-        with self._lock:
+        # an event reaches every observer whole, or none: a signal waits until it is written
+        with interrupts.deferred(), self._lock:
             parents = tuple(derived_from)
             unknown = [p for p in parents if not 0 <= p < self._seq]
             if unknown:

@@ -9,6 +9,7 @@ from types import TracebackType
 from typing import TYPE_CHECKING, Any
 
 from eflux_core import __version__
+from eflux_core.kernel import interrupts
 from eflux_core.kernel.codec import to_data
 from eflux_core.kernel.contracts import Selection
 from eflux_core.kernel.errors import (
@@ -49,6 +50,8 @@ def run_metadata(problem: Problem, stages: Selection, command: str,
 def outcome_of(exc: BaseException | None) -> tuple[RunOutcome, int]:
     if exc is None:
         return "admissible", 0
+    if isinstance(exc, interrupts.Interrupted):
+        return "interrupted", exc.exit_code
     if isinstance(exc, KeyboardInterrupt):
         return "interrupted", 130
     if isinstance(exc, InputError):
@@ -62,6 +65,16 @@ def outcome_of(exc: BaseException | None) -> tuple[RunOutcome, int]:
     if isinstance(exc, EfluxError):
         return "internal_error", exc.exit_code
     return "internal_error", 1
+
+
+def outcome_message(exc: BaseException | None) -> str:
+    if exc is None:
+        return ""
+    if isinstance(exc, interrupts.Interrupted):
+        return f"interrupted by {exc.name}"
+    if isinstance(exc, KeyboardInterrupt):
+        return "interrupted by SIGINT"
+    return getattr(exc, "message", None) or f"{type(exc).__name__}: {exc}"
 
 
 class Run:
@@ -97,6 +110,13 @@ class Run:
         except BaseException:
             self._close_observers()
             raise
+        # the recording is open and says the run started: a signal held while the command
+        # started is raised now, and the exit records the run as interrupted
+        try:
+            interrupts.release()
+        except BaseException as exc:
+            self.__exit__(type(exc), exc, exc.__traceback__)
+            raise
         return self
 
     def finish(self, outcome: RunOutcome, exit_code: int, message: str = "", *,
@@ -112,13 +132,13 @@ class Run:
 
     def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
                  tb: TracebackType | None) -> None:
-        try:
-            if not self.finished:
-                outcome, code = outcome_of(exc)
-                message = getattr(exc, "message", None) or (f"{type(exc).__name__}: {exc}" if exc else "")
-                self.finish(outcome, code, message)
-        finally:
-            self._close_observers()
+        with interrupts.deferred():  # a second signal must not leave the recording open
+            try:
+                if not self.finished:
+                    outcome, code = outcome_of(exc)
+                    self.finish(outcome, code, outcome_message(exc))
+            finally:
+                self._close_observers()
 
     def _close_observers(self) -> None:
         for observer in self.observers:

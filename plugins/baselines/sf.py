@@ -37,6 +37,7 @@ import time
 import numpy as np
 from attrs import frozen
 
+from eflux_core.kernel import interrupts
 from eflux_core.kernel.contracts import NavigationContext, NavigationRequest, Registration
 from eflux_core.kernel.hookspec import hookimpl
 from eflux_core.model.execution import NavigationOutcome
@@ -308,8 +309,9 @@ class SfPlanner:
             lbx, ubx = np.full(nz, 0.0), np.full(nz, np.inf)
             flat = x.reshape(-1)
             lbx[:flat.size], ubx[:flat.size] = flat - bound, flat + bound
-            sol = solver(x0=z0 if z0 is not None else np.concatenate([flat, np.zeros(nz - flat.size)]),
-                         p=p, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
+            with interrupts.native():
+                sol = solver(x0=z0 if z0 is not None else np.concatenate([flat, np.zeros(nz - flat.size)]),
+                             p=p, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
             self.solves += 1
             z = np.asarray(sol["x"]).reshape(-1)
             if not np.isfinite(z).all():
