@@ -68,7 +68,7 @@ def run(args) -> int:
 
     def make_tracker(robot_id: str, problem):
         ctx = StageContext.for_stage(problem, stages, bus, "tracking")
-        return impl.function(TrackerRequest(robot_id, problem), ctx)
+        return impl.function(TrackerRequest(robot_id, problem, real_time=True), ctx)
 
     line = network.say(args.quiet)
     with network.stop_on_signals() as stop:

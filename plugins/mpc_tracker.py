@@ -38,8 +38,10 @@ Solver choices, all measured (see benchmarks/bench_tracking.py):
   shifted by one step, or a pursuit rollout after a failure.
 
 A solve that fails (an error, a non-finite result, or an inexact result when those are
-not accepted), takes longer than Θ.tracking.late_after, or is given a non-finite state
-falls back to braking at a_max; the command says which.
+not accepted), or is given a non-finite state falls back to braking at a_max; the command
+says which. So does a solve slower than Θ.tracking.late_after, but only in real time (a
+tracker process, whose world does not wait for it): in a lock-step simulation the result
+depends on the seed alone, never on the machine's load.
 """
 
 from __future__ import annotations
@@ -81,11 +83,11 @@ def eflux_register_trackers() -> list[Registration]:
 
 
 def track(request: TrackerRequest, ctx: StageContext) -> MpcTracker:
-    return make_tracker(request.robot_id, request.problem, ctx)
+    return make_tracker(request.robot_id, request.problem, ctx, real_time=request.real_time)
 
 
-def make_tracker(robot_id: str, problem, ctx=None) -> MpcTracker:
-    return MpcTracker(robot_id, problem)
+def make_tracker(robot_id: str, problem, ctx=None, *, real_time: bool = False) -> MpcTracker:
+    return MpcTracker(robot_id, problem, real_time=real_time)
 
 
 # ---- the NLP, built once per shape ----------------------------------------------------------
@@ -237,9 +239,10 @@ class MpcTracker:
     broadcast positions, nothing else: the same object runs in the simulator and in a
     tracker process on a robot."""
 
-    def __init__(self, robot_id: str, problem) -> None:
+    def __init__(self, robot_id: str, problem, *, real_time: bool = False) -> None:
         params = problem.params
         self.robot_id = robot_id
+        self.real_time = real_time
         self.tracking = params.tracking
         self.limits = params.limits
         self.radius = problem.team.robot_radius
@@ -313,7 +316,7 @@ class MpcTracker:
             self._warm = None
             return self._brake("failed", elapsed, iterations, status)
         self._warm = w
-        if elapsed > self.tracking.late_after:
+        if self.real_time and elapsed > self.tracking.late_after:
             return self._brake("late", elapsed, iterations, f"solve took {elapsed * 1e3:.1f} ms")
         v, omega = float(self.u_prev[0] + w[0]), float(w[1])
         self.u_prev = np.array([v, omega])

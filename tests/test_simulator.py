@@ -4,6 +4,11 @@ with a seed, and the events it emits."""
 
 from __future__ import annotations
 
+import os
+import subprocess
+import sys
+from contextlib import contextmanager
+
 import numpy as np
 import pytest
 from execution_fixtures import (
@@ -134,6 +139,46 @@ def test_noise_is_reproducible_with_a_seed():
     assert np.array_equal(a.poses, b.poses)
     assert not np.array_equal(a.poses, c.poses)
     assert a.result.outcome == "success"
+
+
+BURN = "import sys; print('burning', flush=True); sys.stdin.close()\nwhile True: pass"
+
+
+@contextmanager
+def every_core_busy():
+    """One CPU-burning process per core (and one more), running until the block ends."""
+    burners = [subprocess.Popen([sys.executable, "-c", BURN], stdout=subprocess.PIPE,
+                                stdin=subprocess.DEVNULL, text=True)
+               for _ in range((os.cpu_count() or 1) + 1)]
+    try:
+        for burner in burners:  # each says so once it is running
+            assert burner.stdout.readline().strip() == "burning"
+        yield
+    finally:
+        for burner in burners:
+            burner.kill()
+        for burner in burners:
+            burner.wait()
+            burner.stdout.close()
+
+
+def test_the_same_seed_gives_the_same_trajectory_on_a_busy_machine():
+    # a lock-step simulation: however long a solve takes, the next step waits for it
+    problem = problem_from(SQUARE_OPEN, sim={"seed": 5, "actuation_noise": 0.02,
+                                             "sensing_noise": 0.01},
+                           tracking={"late_after": 1e-3})  # a busy machine's solves are "late"
+    timed = timed_plan_along(problem, [(3.0, 5.0), (21.0, 5.0)])
+    idle = simulate(problem, timed, make_tracker)
+    with every_core_busy():
+        busy = simulate(problem, timed, make_tracker)
+    assert idle.result.outcome == busy.result.outcome == "success"
+    assert np.array_equal(idle.poses, busy.poses)
+    assert np.array_equal(idle.times, busy.times)
+    def outcome(metrics):  # without the solve times, which measure the machine
+        return {k: v for k, v in metrics.items() if not k.startswith("solve_ms")}
+
+    assert outcome(idle.result.metrics) == outcome(busy.result.metrics)
+    assert busy.result.metrics["fallbacks"] == 0
 
 
 def test_events_describe_every_control_step():

@@ -128,13 +128,16 @@ def test_a_non_finite_state_brakes_without_calling_the_solver():
     assert tracker.step(1.6, state, np.zeros((0, 2))).status == "ok"
 
 
-def test_a_late_solve_brakes():
+def test_a_late_solve_brakes_in_real_time_only():
     problem = problem_from(ONE_ROBOT, tracking={"late_after": 1e-9})
-    tracker = make_tracker("r1", problem)
+    tracker = make_tracker("r1", problem, real_time=True)
     commands = closed_loop(tracker, straight_reference(problem), 5)
     assert [c.status for c in commands] == ["late"] * 5
     assert all(c.v == 0.0 and c.omega == 0.0 for c in commands)  # braking from rest
     assert all(c.solve_time > 0 for c in commands)
+    # lock-step (the simulator's default): the wall clock does not decide the command
+    commands = closed_loop(make_tracker("r1", problem), straight_reference(problem), 5)
+    assert [c.status for c in commands] == ["ok"] * 5
 
 
 def test_commands_respect_the_limits_far_from_the_reference():

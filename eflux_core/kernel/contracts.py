@@ -171,10 +171,13 @@ class TimingRequest:
 
 @frozen
 class TrackerRequest:
-    """Make the tracker of one robot."""
+    """Make the tracker of one robot. `real_time`: its commands drive a robot (or a world
+    integrated at wall-clock speed), so a solve slower than Θ.tracking.late_after is late;
+    in a lock-step simulation (the default) results depend on the seed only."""
 
     robot_id: str
     problem: Problem
+    real_time: bool = False
 
 
 @frozen

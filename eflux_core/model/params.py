@@ -190,7 +190,9 @@ class TrackingParams:
                                    unit="m", minimum=0)
     solver: Literal["sqp", "ipopt"] = param("sqp", "CasADi solver for each MPC: sqpmethod with "
                                             "qrqp and a Gauss-Newton Hessian, or IPOPT")
-    late_after: float = param(0.05, "a solve slower than this falls back to braking", unit="s",
+    late_after: float = param(0.05, "in real time (a tracker process), a solve slower than this "
+                              "falls back to braking; a lock-step simulation ignores it",
+                              unit="s",
                               exclusive_minimum=0)
     max_iterations: int = param(15, "iteration limit of each MPC solve", minimum=1)
     accept_inexact: bool = param(True, "use the last iterate of a solve that stops at its "
