@@ -49,6 +49,9 @@ def one_run(args, where: Path, delay: float, signum: int) -> dict:
     command = EFLUX + [args.command, args.scenario, "-o", str(path), "-q"]
     proc = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     time.sleep(delay)
+    if proc.poll() is not None:  # it finished first: nothing to interrupt
+        proc.communicate()
+        return {"delay": delay, "rc": proc.returncode, "finished": True}
     sent = time.monotonic()
     proc.send_signal(signum)
     try:
@@ -93,6 +96,9 @@ def main() -> int:
         for _ in range(args.runs):
             delay = rng.uniform(0.3, duration)
             r = one_run(args, where, delay, signum)
+            if r.get("finished"):
+                print(f"skip at {delay:6.2f} s: it had finished (exit {r['rc']})")
+                continue
             recording_ok = r["audit"] == "clean" and r.get("complete") and \
                 r.get("outcome") == "interrupted"
             no_recording_yet = r["audit"] == "no recording" and delay < 1.0
@@ -102,8 +108,8 @@ def main() -> int:
             print(f"{'ok  ' if ok else 'FAIL'} at {delay:6.2f} s: exit {r['rc']}, stopped in "
                   f"{r['latency']:.2f} s, audit {r['audit']}, complete {r.get('complete')}, "
                   f"outcome {r.get('outcome')} {' '.join(r['stderr'])}")
-        print(f"# {args.runs - failures}/{args.runs} ok; stop latency median "
-              f"{statistics.median(latencies):.2f} s, max {max(latencies):.2f} s")
+        print(f"# {len(latencies) - failures}/{len(latencies)} interrupted runs ok; stop latency median "
+              f"{statistics.median(latencies or [0.0]):.2f} s, max {max(latencies or [0.0]):.2f} s")
     return 1 if failures else 0
 
 

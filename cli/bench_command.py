@@ -18,6 +18,7 @@ from pathlib import Path
 import attrs
 
 from eflux_cli import common
+from eflux_core.kernel import interrupts
 
 DEFAULT_OUTPUT = Path("eflux-bench")
 
@@ -246,7 +247,7 @@ def run(args) -> int:
         common.err(f"eflux bench: interrupted after {p.done} of {p.total} episodes. The "
                    f"{p.done - p.errors} finished ones are cached in {args.output / 'cache'}; "
                    f"run the same command again to continue from there.")
-        return 130
+        return interrupts.exit_code()
     bar.close()
     wall = time.monotonic() - started
     styled = sys.stdout.isatty() and not os.environ.get("NO_COLOR")

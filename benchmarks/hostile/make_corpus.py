@@ -149,7 +149,7 @@ def scenarios(out: Path) -> dict[str, bytes | str]:
     # -- counts of geometry
     rng = random.Random(14)
     many = [base("many-obstacles")]
-    for k in range(20000):
+    for _ in range(20000):
         x, y = rng.uniform(0, 20), rng.uniform(0, 8)
         many.append(f"[[obstacles]]\ncircle = {{ center = [{x:.3f}, {y:.3f}], radius = 0.01 }}\n")
     s["obstacles-20000"] = "\n".join(many)
