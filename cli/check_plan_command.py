@@ -29,19 +29,35 @@ def add_to(subparsers) -> None:
 def read_plan(path) -> dict:
     from eflux_core.kernel.errors import InputError
 
+    hint = "Write it with `eflux plan --plan-json`."
     try:
-        text = path.read_text(encoding="utf-8")
+        raw = path.read_bytes()
     except OSError as exc:
         raise InputError(f"cannot read the plan {path}: {exc.strerror or exc}") from exc
     try:
-        data = json.loads(text)
+        text = raw.decode("utf-8-sig")
+    except UnicodeDecodeError as exc:
+        raise InputError(f"{path} is not UTF-8 text (byte {raw[exc.start]:#04x} at offset "
+                         f"{exc.start}): is it a plan file at all? {hint}") from exc
+    try:
+        data = json.loads(text, parse_constant=_not_a_number)
     except json.JSONDecodeError as exc:
         raise InputError(f"{path} is not JSON: {exc.msg} at line {exc.lineno}, column "
-                         f"{exc.colno}. Write it with `eflux plan --plan-json`.") from exc
+                         f"{exc.colno}. {hint}") from exc
+    except RecursionError as exc:
+        raise InputError(f"{path} nests arrays or objects too deeply to be a plan. "
+                         f"{hint}") from exc
+    except ValueError as exc:  # NaN or Infinity, an integer of thousands of digits
+        problem = str(exc) if "JSON allows" in str(exc) else "it holds a number too long to read"
+        raise InputError(f"{path}: {problem}. {hint}") from exc
     if not isinstance(data, dict):
         raise InputError(f"{path} must hold a JSON object with 'robots' and 'stations', "
                          f"got {type(data).__name__}")
     return data
+
+
+def _not_a_number(name: str):
+    raise ValueError(f"{name} is not a number JSON allows (positions and times must be finite)")
 
 
 def run(args) -> int:

@@ -16,7 +16,9 @@ def add_to(subparsers) -> None:
     sub = parser.add_subparsers(dest="scenario_command", metavar="ACTION", required=True)
 
     check = sub.add_parser("check", help="validate a scenario file",
-                           description="Load and validate a scenario. Exit 0 with a one-line "
+                           description="Load and validate a scenario, and resolve its [plugins] "
+                                       "choices and settings against the installed plugins. "
+                                       "Exit 0 with a one-line "
                                        "summary, what a map yielded (cells, obstacles, edges) "
                                        "and the narrowest passage between start and goal; or "
                                        "exit 2 with what is wrong and where.")
@@ -54,7 +56,12 @@ def one_line(problem) -> str:
 def run_check(args: argparse.Namespace) -> int:
     from eflux_core.inputs import scenario
 
+    from eflux_core.kernel.pipeline import preflight
+
     problem = scenario.load(args.scenario)
+    # the [plugins] choices and settings resolve as `eflux plan` resolves them, so check and
+    # plan agree on every file
+    preflight(problem, common.select_stages(args, problem, uses={}))
     print("ok: " + one_line(problem))
     for line in details(problem):
         print("  " + line)

@@ -16,6 +16,7 @@ import math
 import numpy as np
 from attrs import frozen
 
+from eflux_core.inputs import sizes
 from eflux_core.kernel.contracts import AnalysisRequest, Registration, StageContext
 from eflux_core.kernel.hookspec import hookimpl
 from eflux_core.model.path import CentroidPath
@@ -36,6 +37,7 @@ def eflux_register_environment_analysers() -> list[Registration]:
 
 def analyse(request: AnalysisRequest, ctx: StageContext) -> EnvironmentRecords:
     problem, path = request.problem, request.path
+    sizes.require(problem, path.length)  # before the measurements are allocated
     params = ctx.params.analysis
     team = problem.team
     world = World(problem.workspace, problem.obstacles)

@@ -29,6 +29,7 @@ import math
 import attrs
 import numpy as np
 
+from eflux_core.inputs import sizes
 from eflux_core.kernel.contracts import PathQuery, Registration, StageContext, WaypointRequest
 from eflux_core.kernel.errors import NoPathFound
 from eflux_core.kernel.hookspec import hookimpl
@@ -58,6 +59,7 @@ def eflux_register_waypoint_generators() -> list[Registration]:
 
 def generate(request: WaypointRequest, ctx: StageContext) -> WaypointPlan:
     problem, path = request.problem, request.path
+    sizes.require(problem, path.length)  # before the stations are allocated
     s = station_arc_lengths(path.length, ctx.params.waypoints.station_spacing)
     adaptations, note = tuned_adaptations(request, s)
     frame = Frame(path, problem)
@@ -112,7 +114,8 @@ class Frame:
         self.start_heading = problem.task.initial_heading()
         fine = np.linspace(0.0, self.length, max(int(self.length / 0.05), 2) + 1)
         tangent = path.tangent(fine)
-        width = max(int(HEADING_WINDOW / max(fine[1] - fine[0], 1e-9)), 1)
+        # no wider than γ: a very short γ (a goal millimetres away) would ask for billions
+        width = min(max(int(HEADING_WINDOW / max(fine[1] - fine[0], 1e-9)), 1), len(fine))
         kernel = np.ones(width) / width
         smooth = np.column_stack([np.convolve(np.pad(tangent[:, i], width, mode="edge"), kernel,
                                               mode="same")[width:-width] for i in range(2)])
@@ -197,7 +200,7 @@ def fitted_bias(frame: Frame, s: np.ndarray, shape: np.ndarray, preferred: float
     lo = (clearance - right - shape[None, :, 1]).max(axis=1)
     hi = (left - clearance - shape[None, :, 1]).min(axis=1)
     bias = np.where(lo <= hi, np.clip(preferred, lo, hi), 0.5 * (lo + hi))
-    width = max(int(round(FIT_SMOOTHING / max(s[1] - s[0], 1e-9))), 1) | 1
+    width = min(max(int(round(FIT_SMOOTHING / max(s[1] - s[0], 1e-9))), 1), len(s)) | 1
     padded = np.pad(bias, width // 2, mode="edge")
     return np.convolve(padded, np.ones(width) / width, mode="valid")
 

@@ -66,15 +66,15 @@ class OmplSettings:
         "`cost_threshold`)")
     iterations: int = param(3000, "planner iterations: the budget that keeps γ reproducible for "
                             "a seed (planners without an iteration count use `time_budget`)",
-                            minimum=1)
+                            minimum=1, maximum=1_000_000)
     time_budget: float = param(1.0, "hard cap on planning time; a plan stopped by it depends on "
-                               "the machine's speed", unit="s", exclusive_minimum=0)
+                               "the machine's speed", unit="s", minimum=0.001, maximum=600)
     simplify_time: float = param(1.0, "cap on OMPL's path simplification, which stops when it "
                                  "converges (within tens of ms on the built-in maps); a cap it "
                                  "reaches, as a short one can on a loaded machine, makes γ "
-                                 "depend on the load", unit="s", minimum=0)
+                                 "depend on the load", unit="s", minimum=0, maximum=60)
     cost_threshold: float = param(1.02, "stop early once the path is at most this factor "
-                                  "longer than the straight line", minimum=1)
+                                  "longer than the straight line", minimum=1, maximum=100)
     seed: int = param(1, "seed of OMPL's random number generator; the same seed gives the same path",
                       minimum=0)
 

@@ -83,6 +83,6 @@ def test_a_moved_parameter_is_an_input_error_that_says_where(eflux, corridor_fil
 def test_eflux_plugins_lists_every_setting(eflux):
     result = eflux("plugins")
     assert result.returncode == 0, result.stderr
-    assert "[plugins.ompl]" in result.stdout and "iterations = 3000 (≥ 1)" in result.stdout
+    assert "[plugins.ompl]" in result.stdout and "iterations = 3000 (≥ 1, ≤ 1000000)" in result.stdout
     data = json.loads(eflux("plugins", "--json").stdout)
     assert data["settings"]["anthropic"]["properties"]["retries"]["minimum"] == 0

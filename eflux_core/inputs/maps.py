@@ -147,7 +147,11 @@ def _ros_meta(path: Path) -> dict[str, Any]:
     except (OSError, UnicodeDecodeError) as exc:
         raise ScenarioError(f"{path}: cannot be read: {exc}") from exc
     except yaml.YAMLError as exc:
-        raise ScenarioError(f"{path}: not valid YAML: {exc}") from exc
+        problem = " ".join(str(exc).split())  # one paragraph, without PyYAML's caret lines
+        raise ScenarioError(f"{path}: not valid YAML: {problem}") from exc
+    except RecursionError as exc:
+        raise ScenarioError(f"{path}: nests lists or mappings too deeply to be a ROS map "
+                            f"YAML.") from exc
     if not isinstance(data, dict):
         raise ScenarioError(f"{path}: a ROS map YAML must be a mapping with the keys "
                             f"{', '.join(ROS_KEYS)}.")

@@ -22,6 +22,7 @@ from typing import Any
 
 import attrs
 
+from eflux_core.inputs import sizes
 from eflux_core.kernel.errors import ScenarioError
 from eflux_core.model.formations import (
     allowed_counts,
@@ -70,8 +71,12 @@ def load(ref: str | Path) -> Problem:
     path = resolve(ref)
     try:
         text = path.read_text(encoding="utf-8")
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ScenarioError(f"{path}: cannot be read: {exc}") from exc
+    except OSError as exc:
+        raise ScenarioError(f"{path}: cannot be read: {exc.strerror or exc}") from exc
+    except UnicodeDecodeError as exc:
+        raise ScenarioError(f"{path}: is not UTF-8 text (byte {exc.object[exc.start]:#04x} at "
+                            f"offset {exc.start}); a scenario is a TOML file, saved as "
+                            f"UTF-8.") from exc
     return loads(text, source_name=str(path), base_dir=path.parent)
 
 
@@ -79,11 +84,14 @@ def loads(text: str, source_name: str = "<scenario>", base_dir: str | Path | Non
     """Load scenario text; a map file it names is looked for relative to `base_dir`
     (default: the working directory)."""
     try:
-        data = tomllib.loads(text)
+        data = tomllib.loads(text.removeprefix("\ufeff"))
+        return _Loader(data, text, source_name, Path(base_dir or ".")).problem()
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError(f"{source_name}: not valid TOML: {exc}. Check the quoting, "
                             f"brackets and commas on that line.") from exc
-    return _Loader(data, text, source_name, Path(base_dir or ".")).problem()
+    except RecursionError as exc:
+        raise ScenarioError(f"{source_name}: nests tables or arrays too deeply to be a "
+                            f"scenario.") from exc
 
 
 # ---- structure ---------------------------------------------------------------------------
@@ -126,8 +134,8 @@ class _Loader:
 
     def problem(self) -> Problem:
         self.check_moved()
-        self.check_structure()
         self.check_finite(self.data, [])
+        self.check_structure()
         workspace = self.workspace()
         obstacles = self.obstacles(workspace)
         team = self.team()
@@ -138,6 +146,8 @@ class _Loader:
             name=self.data["name"], description=self.data.get("description", ""),
             workspace=workspace, obstacles=obstacles, team=team, task=task, params=params,
             plugins=choices, settings=settings, source=self.recorded_text(workspace))
+        for path, message in sizes.overruns(problem, sizes.straight_length(problem)):
+            raise self.fail(path, message)
         problem = self.fitting_heading(problem)
         self.check_start_clear(problem)
         return problem
@@ -235,7 +245,10 @@ class _Loader:
         if kind in ("exclusiveMinimum", "minimum", "maximum"):
             op = {"exclusiveMinimum": "greater than", "minimum": "at least",
                   "maximum": "at most"}[kind]
-            return f"must be {op} {schema[kind]}, got {value!r}."
+            bounds = [f"{sign} {schema[k]:g}" for k, sign in (
+                ("minimum", "≥"), ("exclusiveMinimum", ">"), ("maximum", "≤")) if k in schema]
+            allowed = f" (allowed: {', '.join(bounds)})" if len(bounds) > 1 else ""
+            return f"must be {op} {schema[kind]:g}, got {value!r}{allowed}."
         if kind in ("minItems", "maxItems"):
             n = schema.get("minItems"), schema.get("maxItems")
             want = f"exactly {n[0]}" if n[0] == n[1] else (f"at least {n[0]}" if kind == "minItems" else f"at most {n[1]}")

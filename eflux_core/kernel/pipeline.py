@@ -18,6 +18,7 @@ Every intermediate is emitted as an event, derived from the events it was comput
 from __future__ import annotations
 
 import logging
+import math
 import time
 from collections.abc import Callable, Mapping
 from typing import TYPE_CHECKING, Any
@@ -215,6 +216,8 @@ class Planner:
 
         # line 1: (γ, B) ← EnvironmentAnalysis(I, Θ)
         path: CentroidPath
+        if self.given.get("path") is None and self.given_path is None:
+            refuse_degenerate(problem)
         if self.given.get("path") is not None:
             path, path_event = self._reuse("path")
             self._replan_reused_path(path)
@@ -387,6 +390,22 @@ class Planner:
                           parents=(plan_event.seq,))
         self.result.timed = timed
         self.emit("timing", "trajectory", timed, (plan_event.seq,))
+
+
+#: m: a goal closer than this to the start leaves γ no length to place stations along
+HOLD_DISTANCE = 0.01
+
+
+def refuse_degenerate(problem: Problem) -> None:
+    """A team that starts at its goal has nothing to plan: a clear refusal (exit 1), not
+    a search for a path of zero length."""
+    task = problem.task
+    gap = math.dist(task.start, task.goal)
+    if task.positions is None and gap < HOLD_DISTANCE:
+        raise PlanningFailed(
+            f"the goal is {gap * 1e3:.3g} mm from the start: the team is already there in "
+            f"its nominal formation, so there is nothing to plan. Give a [task] goal at "
+            f"least {HOLD_DISTANCE * 100:g} cm from the start.")
 
 
 def preflight(problem: Problem, stages: Selection) -> None:

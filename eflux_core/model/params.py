@@ -50,10 +50,15 @@ def parameter_rows(cls: type) -> list[ParameterRow]:
             allowed.append("one of " + ", ".join(map(str, get_args(types[f.name]))))
         for key, op in (("minimum", "≥"), ("exclusiveMinimum", ">"), ("maximum", "≤")):
             if key in meta:
-                allowed.append(f"{op} {meta[key]:g}")
+                allowed.append(f"{op} {_bound_text(meta[key])}")
         rows.append(ParameterRow(f.name, shown, meta.get("unit", ""), ", ".join(allowed),
                                  meta.get("doc", "")))
     return rows
+
+
+def _bound_text(value: float) -> str:
+    """1000000 rather than 1e+06, 0.01 as it is."""
+    return str(int(value)) if float(value).is_integer() and abs(value) < 1e15 else f"{value:g}"
 
 
 def param(default: Any, doc: str, *, unit: str = "", minimum: float | None = None,
@@ -75,9 +80,9 @@ class PathParams:
     itself is the path planner's (the `ompl` plugin's settings)."""
 
     turn_spacing: float = param(0.25, "sample spacing of the resampled γ at sharp turns", unit="m",
-                                exclusive_minimum=0)
+                                minimum=0.01, maximum=10)
     straight_spacing: float = param(1.0, "sample spacing of the resampled γ on straight runs",
-                                    unit="m", exclusive_minimum=0)
+                                    unit="m", minimum=0.01, maximum=50)
 
 
 @frozen
@@ -85,19 +90,22 @@ class AnalysisParams:
     """Environment analysis: measurement waypoints q_m and narrow-region records B."""
 
     measure_step: float = param(0.1, "spacing of the measurement waypoints q_m along γ", unit="m",
-                                exclusive_minimum=0)
+                                minimum=0.01, maximum=10)
     ray_pairs: int = param(36, "opposing ray pairs cast over 360 degrees for the corridor width",
-                           minimum=2)
+                           minimum=2, maximum=720)
     ray_range: float = param(3.0, "rays see this far each way; wider corridors count as twice this",
-                             unit="m", exclusive_minimum=0)
+                             unit="m", exclusive_minimum=0, maximum=1000)
     cross_section_range: float = param(5.0, "how far each side of γ the lateral free-space profile "
-                                       "of a narrow region reaches", unit="m", exclusive_minimum=0)
+                                       "of a narrow region reaches", unit="m", exclusive_minimum=0,
+                                       maximum=1000)
     context_radius: float = param(1.5, "obstacles this close to a narrow region, but not bounding "
-                                  "it, are listed as its context", unit="m", minimum=0)
+                                  "it, are listed as its context", unit="m", minimum=0,
+                                  maximum=1000)
     continuous_gap: float = param(1.0, "regions closer than this along γ are `continuous`",
-                                  unit="m", minimum=0)
+                                  unit="m", minimum=0, maximum=1e4)
     independent_gap: float = param(4.0, "regions at least this far apart are `independent`; "
-                                   "in between they are `progressive`", unit="m", minimum=0)
+                                   "in between they are `progressive`", unit="m", minimum=0,
+                                   maximum=1e4)
 
 
 @frozen
@@ -106,13 +114,13 @@ class StrategyParams:
 
     max_distortion: float = param(0.3, "largest formation-shape error e_sim a connected deformation "
                                   "may cause before reconfiguration is preferred where channels "
-                                  "exist", minimum=0)
+                                  "exist", minimum=0, maximum=10)
     lead_in: float = param(1.5, "distance before a narrow region over which the team adapts",
-                           unit="m", minimum=0)
+                           unit="m", minimum=0, maximum=1000)
     recovery: float = param(1.5, "distance after a narrow region over which the team recovers "
-                            "its nominal formation", unit="m", minimum=0)
+                            "its nominal formation", unit="m", minimum=0, maximum=1000)
     width_slack: float = param(0.05, "extra lateral room kept beyond the safe width when choosing "
-                               "a target width", unit="m", minimum=0)
+                               "a target width", unit="m", minimum=0, maximum=100)
 
 
 @frozen
@@ -120,7 +128,7 @@ class WaypointParams:
     """Stage III: synchronized stations."""
 
     station_spacing: float = param(0.4, "arc-length spacing of the synchronized stations along γ",
-                                   unit="m", exclusive_minimum=0)
+                                   unit="m", minimum=0.01, maximum=50)
 
 
 @frozen
@@ -128,25 +136,26 @@ class ValidationParams:
     """The deterministic validator M."""
 
     progress_tolerance: float = param(0.3, "largest backwards step of the centroid's progress "
-                                      "along γ", unit="m", minimum=0)
+                                      "along γ", unit="m", minimum=0, maximum=1000)
     direction_tolerance: float = param(1.5708, "largest angle between the centroid's motion and "
-                                       "γ's tangent", unit="rad", minimum=0)
+                                       "γ's tangent", unit="rad", minimum=0, maximum=3.1416)
     turn_limit: float = param(2.0, "turn angles above this at a station are reported as "
-                              "non-smooth", unit="rad", minimum=0)
+                              "non-smooth", unit="rad", minimum=0, maximum=6.2832)
     endpoint_tolerance: float = param(0.05, "the first station must put every robot this close to "
                                       "its start, the last one the nominal formation this close to "
-                                      "the goal (any orientation)", unit="m", exclusive_minimum=0)
+                                      "the goal (any orientation)", unit="m", exclusive_minimum=0,
+                                      maximum=100)
 
 
 @frozen
 class PlanningParams:
     """Algorithm 1: attempts, refinement and repair mode."""
 
-    attempts: int = param(5, "maximum Stage III attempts K", minimum=1)
+    attempts: int = param(5, "maximum Stage III attempts K", minimum=1, maximum=100)
     refine: bool = param(True, "run the local refiner on candidates with blocking violations")
     local_fix_violations: int = param(6, "the best candidate counts as nearly feasible (repair "
                                       "mode local-fix) with at most this many blocking violations",
-                                      minimum=0)
+                                      minimum=0, maximum=1e6)
 
 
 @frozen
@@ -154,24 +163,26 @@ class RefineParams:
     """The CasADi local refiner."""
 
     trust_region: float = param(0.3, "largest move of any waypoint coordinate, δ_max", unit="m",
-                                exclusive_minimum=0)
+                                exclusive_minimum=0, maximum=100)
     repulsion_weight: float = param(0.05, "λ_rep, weight of the repulsion from nearby obstacles",
-                                    minimum=0)
+                                    minimum=0, maximum=1e6)
     repulsion_range: float = param(0.3, "clearance beyond r+δ within which waypoints are repelled",
-                                   unit="m", minimum=0)
-    slack_weight: float = param(1.0e4, "λ_ε, weight of the constraint slack", minimum=0)
-    max_iterations: int = param(200, "iteration limit of the nonlinear solver", minimum=1)
+                                   unit="m", minimum=0, maximum=100)
+    slack_weight: float = param(1.0e4, "λ_ε, weight of the constraint slack", minimum=0, maximum=1e9)
+    max_iterations: int = param(200, "iteration limit of the nonlinear solver", minimum=1,
+                                maximum=10000)
 
 
 @frozen
 class LimitParams:
     """Dynamic limits of every robot, shared by time parameterization and tracking."""
 
-    v_max: float = param(2.2, "largest linear speed", unit="m/s", exclusive_minimum=0)
-    omega_max: float = param(2.0, "largest turn rate", unit="rad/s", exclusive_minimum=0)
-    a_max: float = param(1.0, "largest linear acceleration", unit="m/s^2", exclusive_minimum=0)
+    v_max: float = param(2.2, "largest linear speed", unit="m/s", minimum=0.01, maximum=100)
+    omega_max: float = param(2.0, "largest turn rate", unit="rad/s", minimum=0.01, maximum=100)
+    a_max: float = param(1.0, "largest linear acceleration", unit="m/s^2", minimum=0.01,
+                         maximum=100)
     cruise_fraction: float = param(0.5, "fraction of v_max the reference trajectories use, so "
-                                   "trackers keep headroom to correct errors", exclusive_minimum=0,
+                                   "trackers keep headroom to correct errors", minimum=0.01,
                                    maximum=1)
 
 
@@ -179,22 +190,21 @@ class LimitParams:
 class TrackingParams:
     """One MPC per robot on unicycle kinematics."""
 
-    rate: float = param(10.0, "control rate", unit="Hz", exclusive_minimum=0)
-    horizon: int = param(12, "prediction steps", minimum=2)
-    position_weight: float = param(10.0, "weight of the position tracking error", minimum=0)
-    heading_weight: float = param(0.5, "weight of the heading tracking error", minimum=0)
-    control_weight: float = param(0.05, "weight of the control effort", minimum=0)
-    smoothness_weight: float = param(0.5, "weight of control changes between steps", minimum=0)
-    avoidance_weight: float = param(50.0, "weight of the short-range soft avoidance term", minimum=0)
+    rate: float = param(10.0, "control rate", unit="Hz", minimum=0.1, maximum=100)
+    horizon: int = param(12, "prediction steps", minimum=2, maximum=200)
+    position_weight: float = param(10.0, "weight of the position tracking error", minimum=0, maximum=1e6)
+    heading_weight: float = param(0.5, "weight of the heading tracking error", minimum=0, maximum=1e6)
+    control_weight: float = param(0.05, "weight of the control effort", minimum=0, maximum=1e6)
+    smoothness_weight: float = param(0.5, "weight of control changes between steps", minimum=0, maximum=1e6)
+    avoidance_weight: float = param(50.0, "weight of the short-range soft avoidance term", minimum=0, maximum=1e6)
     avoidance_range: float = param(0.15, "extra distance beyond contact at which avoidance starts",
-                                   unit="m", minimum=0)
+                                   unit="m", minimum=0, maximum=100)
     solver: Literal["sqp", "ipopt"] = param("sqp", "CasADi solver for each MPC: sqpmethod with "
                                             "qrqp and a Gauss-Newton Hessian, or IPOPT")
     late_after: float = param(0.05, "in real time (a tracker process), a solve slower than this "
                               "falls back to braking; a lock-step simulation ignores it",
-                              unit="s",
-                              exclusive_minimum=0)
-    max_iterations: int = param(15, "iteration limit of each MPC solve", minimum=1)
+                              unit="s", exclusive_minimum=0, maximum=60)
+    max_iterations: int = param(15, "iteration limit of each MPC solve", minimum=1, maximum=1000)
     accept_inexact: bool = param(True, "use the last iterate of a solve that stops at its "
                                  "iteration limit (it is feasible and improves on the warm "
                                  "start); off: such a solve falls back to braking")
@@ -204,23 +214,24 @@ class TrackingParams:
 class SimParams:
     """The kinematic simulator that executes plans."""
 
-    substeps: int = param(10, "integration steps per control period", minimum=1)
+    substeps: int = param(10, "integration steps per control period", minimum=1,
+                          maximum=100)
     actuation_noise: float = param(0.0, "standard deviation of the noise added to commands, as a "
-                                   "fraction of the limits", minimum=0)
+                                   "fraction of the limits", minimum=0, maximum=10)
     sensing_noise: float = param(0.0, "standard deviation of the noise on reported positions",
-                                 unit="m", minimum=0)
+                                 unit="m", minimum=0, maximum=100)
     seed: int = param(0, "seed of the simulator's noise", minimum=0)
     deadlock_time: float = param(8.0, "no centroid progress for this long is a deadlock", unit="s",
-                                 exclusive_minimum=0)
+                                 exclusive_minimum=0, maximum=3600)
     time_limit: float = param(300.0, "an episode longer than this fails", unit="s",
-                              exclusive_minimum=0)
+                              exclusive_minimum=0, maximum=3600)
     goal_tolerance: float = param(0.3, "the centroid must end this close to the goal", unit="m",
-                                  exclusive_minimum=0)
+                                  exclusive_minimum=0, maximum=100)
     slot_tolerance: float = param(0.3, "every robot must end this close to its nominal slot",
-                                  unit="m", exclusive_minimum=0)
+                                  unit="m", exclusive_minimum=0, maximum=100)
     progress_step: float = param(0.05, "the centroid's advance along the planned centroid "
                                  "trajectory that counts as progress for deadlock detection",
-                                 unit="m", exclusive_minimum=0)
+                                 unit="m", minimum=1e-4, maximum=100)
     stop_on_contact: bool = param(True, "end the episode at the first contact; otherwise run on "
                                   "and count every contact onset")
 

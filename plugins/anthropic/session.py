@@ -57,23 +57,26 @@ class AnthropicSettings:
     api_version: str = param("", "anthropic-version header; empty: the SDK's own. 2023-06-01 "
                              "lets models before Claude Opus 4.7 take anthropic.temperature")
     max_tokens: int = param(0, "cap on the output tokens of any reply; 0: the model's own limit",
-                            minimum=0)
+                            minimum=0, maximum=1_000_000)
     reply_tokens: int = param(16384, "output tokens allowed for a reply's reasoning and text "
                               "(all of a Stage I or II reply); Stage III adds the plan's share",
-                              minimum=1)
+                              minimum=1, maximum=1_000_000)
     position_tokens: int = param(16, "output tokens Stage III reserves per robot position of "
-                                 "the plan it asks for", minimum=1)
+                                 "the plan it asks for", minimum=1, maximum=10_000)
     idle_timeout: float = param(90.0, "longest silence while a reply streams before the request "
-                                "counts as timed out", unit="s", exclusive_minimum=0)
+                                "counts as timed out", unit="s", exclusive_minimum=0, maximum=3600)
     deadline: float = param(1800.0, "most time the LLM requests of one plan may take together, "
-                            "retries and back-off included", unit="s", exclusive_minimum=0)
-    retries: int = param(2, "retries of rate-limited, failed or timed-out requests", minimum=0)
+                            "retries and back-off included", unit="s", exclusive_minimum=0,
+                            maximum=86400)
+    retries: int = param(2, "retries of rate-limited, failed or timed-out requests", minimum=0,
+                        maximum=20)
     cache_ttl: Literal["5m", "1h"] = param("5m", "lifetime of the prompt-cache entries of the "
                                            "stable prefix (tools, system prompt, grounding)")
     tool_rounds: int = param(8, "largest number of tool-calling rounds in one Stage III attempt",
-                             minimum=0)
+                             minimum=0, maximum=100)
     corrections: int = param(2, "times Stage I (per region) or Stage II asks again after an "
-                             "answer that is unusable or inconsistent with B", minimum=0)
+                             "answer that is unusable or inconsistent with B", minimum=0,
+                             maximum=20)
     scene_radius: float = param(3.0, "Stage I shows the model the obstacles and the stretch of γ "
                                 "within this distance of the narrow region it asks about",
                                 unit="m", exclusive_minimum=0)
