@@ -14,7 +14,9 @@ def add_to(subparsers) -> None:
         description="Validate a plan in the stable --plan-json form (written by `eflux plan` or "
                     "by any other tool) with the deterministic validator: plans the centroid "
                     "path γ for the scenario (progress and direction are measured along it), "
-                    "then prints every violation. Exit 0 if the plan is admissible, 1 if not, "
+                    "then prints every violation. Station times, where the plan has them, must "
+                    "be finite, start at 0, increase, and keep every robot within v_max, "
+                    "omega_max and a_max of Θ.limits. Exit 0 if the plan is admissible, 1 if not, "
                     "2 if the scenario or the file cannot be read.")
     common.add_scenario_argument(parser)
     parser.add_argument("plan", metavar="PLAN.json", type=common.Path)

@@ -31,12 +31,14 @@ from eflux_core.kernel.verdict import Verdict, Violation
 from eflux_core.model.path import CentroidPath
 from eflux_core.model.plan import WaypointPlan
 from eflux_core.model.problem import Problem
+from eflux_core.numerics.dynamics import segment_speeds, station_accelerations, turn_rates
 from eflux_core.numerics.geometry import GEOMETRIC_TOLERANCE, World
 from eflux_core.numerics.metrics import algebraic_connectivity, normalized_laplacian, shape_error
 
 REACH_MARGIN = 0.5  # m: clearances are exact up to required + this, lower bounds beyond
 SCHEMA_LIMIT = 20   # schema records kept per plan
 COORDINATE_LIMIT = 1e6  # m; beyond this a coordinate is garbage, not geometry
+LIMIT_SLACK = 1.001  # station times are written to the microsecond: limits hold to 0.1 %
 
 
 @hookimpl
@@ -135,6 +137,7 @@ class GeometricValidator:
         x = parsed.array[:, [column[r] for r in self.robots]]  # team order from here on
         violations: list[Violation] = []
         violations += self._endpoints(x)
+        violations += self._timing(parsed, x)
         station_sep, sep_records = self._separation(x)
         violations += sep_records
         violations += self._swept_separation(x, station_sep)
@@ -354,17 +357,57 @@ class GeometricValidator:
                                        f"(λ2 = 0); add edges or regroup", error=1.0))
         return records
 
+    # -- time, where the plan has station times
+
+    def _timing(self, plan: WaypointPlan, x: np.ndarray) -> list[Violation]:
+        """Times finite, from 0 and increasing; then every robot within v_max, ω_max and
+        a_max of Θ.limits on every segment."""
+        times = plan.times
+        if times is None:
+            untimed = [k for k, s in enumerate(plan.stations) if s.t is None]
+            if len(untimed) == len(plan.stations):
+                return []
+            return [_record("timing", (), None, (untimed[0], untimed[-1]), None, 0.0, 0.0,
+                            f"stations {', '.join(map(str, untimed[:10]))} have no time t "
+                            f"while the others have one; time every station or none",
+                            error=1.0)]
+        out = [_record("timing", (), None, (first, last), None, 0.0, 0.0,
+                       f"the time of stations {_span(first, last)} is not a finite number",
+                       error=1.0) for _, first, last in _runs(~np.isfinite(times))]
+        if out:
+            return out
+        if abs(times[0]) > 1e-6:
+            out.append(_record("timing", (), None, (0, 0), 0.0, float(times[0]), 0.0,
+                               f"the first station's time is {times[0]:g} s; times start at 0",
+                               error=abs(float(times[0]))))
+        for _, first, last in _runs(np.diff(times) <= 0):
+            out.append(_record("timing", (), None, (first, last + 1), None, 0.0, 0.0,
+                               f"station times do not increase over segments "
+                               f"{_span(first, last)}", error=1.0))
+        return out or self._dynamics(x, times)
+
+    def _dynamics(self, x: np.ndarray, times: np.ndarray) -> list[Violation]:
+        limits, out = self.problem.params.limits, []
+        for values, limit, what, unit, key, per_segment in (
+                (segment_speeds(x, times), limits.v_max, "speed", "m/s", "v_max", True),
+                (turn_rates(x, times), limits.omega_max, "turn rate", "rad/s", "omega_max", True),
+                (station_accelerations(x, times), limits.a_max, "acceleration", "m/s^2", "a_max",
+                 False)):
+            for col, first, last in _runs(values > limit * LIMIT_SLACK):
+                worst, rid = float(values[first:last + 1, col].max()), self.robots[col]
+                where = (f"over segments {_span(first, last)}" if per_segment
+                         else f"at stations {_span(first, last)}")
+                out.append(_record(
+                    "dynamics", (rid,), None, (first, last + 1) if per_segment else (first, last),
+                    (first, last) if per_segment else None, limit, worst,
+                    f"robot {rid}'s {what} reaches {worst:.4g} {unit} {where}, above "
+                    f"Θ.limits.{key} = {limit:g} {unit}", error=worst - limit))
+        return out
+
     # -- diagnostics
 
     def _diagnostics(self, plan: WaypointPlan, x: np.ndarray, errors: np.ndarray) -> list[Violation]:
         out = []
-        times = plan.times
-        if times is not None and len(times) > 1:
-            backwards = np.diff(times) <= 0
-            for _, first, last in _runs(backwards[:, None]):
-                out.append(_diagnostic("temporal_order", (), (first, last), None, None,
-                                       f"station times do not increase over segments "
-                                       f"{_span(first, last)}"))
         limit = self.problem.params.strategy.max_distortion
         for _, first, last in _runs((errors > limit)[:, None]):
             worst = float(errors[first:last + 1].max())

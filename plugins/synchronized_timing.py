@@ -4,7 +4,9 @@ All robots reach each station together. A segment takes at least as long as its
 longest robot move at the cruise speed (Θ.limits.cruise_fraction of v_max) and its
 sharpest turn at the cruise turn rate; the team's progress speed then starts and ends
 at rest and changes by at most a_max between stations (a forward and a backward pass
-over the stations, as for a trapezoidal profile).
+over the stations, as for a trapezoidal profile). Where the formation changes shape a robot
+other than the lead may speed up faster than the lead does: the segments around such a
+station are stretched until every robot stays within a_max.
 """
 
 from __future__ import annotations
@@ -14,8 +16,10 @@ import numpy as np
 from eflux_core.kernel.contracts import Registration, StageContext, TimingRequest
 from eflux_core.kernel.hookspec import hookimpl
 from eflux_core.model.plan import TimedPlan, WaypointPlan
+from eflux_core.numerics.dynamics import station_accelerations, turn_angles
 
 MIN_SEGMENT_TIME = 0.05  # s, so station times always increase
+STRETCH_ROUNDS = 50  # local stretches of segments before the whole plan is slowed down
 
 
 @hookimpl
@@ -27,8 +31,9 @@ def eflux_register_time_parameterizers() -> list[Registration]:
 def parameterize(request: TimingRequest, ctx: StageContext) -> TimedPlan:
     plan = request.plan
     limits = ctx.params.limits
-    times = station_times(plan.array, limits.v_max * limits.cruise_fraction,
-                          limits.omega_max * limits.cruise_fraction, limits.a_max)
+    times = within_acceleration(plan.array, station_times(
+        plan.array, limits.v_max * limits.cruise_fraction,
+        limits.omega_max * limits.cruise_fraction, limits.a_max), limits.a_max)
     step = np.diff(plan.array, axis=0)
     dt = np.diff(times)
     speed = np.linalg.norm(step, axis=-1) / dt[:, None]
@@ -39,18 +44,6 @@ def parameterize(request: TimingRequest, ctx: StageContext) -> TimedPlan:
     return TimedPlan(plan=timed, duration=round(float(times[-1]), 6),
                      peak_speed=round(float(speed.max(initial=0.0)), 6),
                      peak_turn_rate=round(float(turn_rate.max(initial=0.0)), 6))
-
-
-def turn_angles(x: np.ndarray) -> np.ndarray:
-    """(S-1, N): how much each robot turns at the start of each segment (0 for the first)."""
-    step = np.diff(x, axis=0)
-    moving = np.linalg.norm(step, axis=-1) > 1e-6
-    heading = np.arctan2(step[..., 1], step[..., 0])
-    turn = np.zeros(step.shape[:2])
-    if len(step) > 1:
-        change = np.abs(np.angle(np.exp(1j * np.diff(heading, axis=0))))
-        turn[1:] = np.where(moving[1:] & moving[:-1], change, 0.0)
-    return turn
 
 
 def station_times(x: np.ndarray, v: float, omega: float, a: float) -> np.ndarray:
@@ -70,3 +63,25 @@ def station_times(x: np.ndarray, v: float, omega: float, a: float) -> np.ndarray
     mean = 0.5 * (speed[:-1] + speed[1:])
     dt = np.maximum(np.where(mean > 1e-9, lead / np.maximum(mean, 1e-9), least), least)
     return np.concatenate([[0.0], np.cumsum(dt)])
+
+
+def within_acceleration(x: np.ndarray, times: np.ndarray, a: float) -> np.ndarray:
+    """`times` with the two segments around every station where some robot accelerates
+    faster than `a` stretched (a stretch by f divides that acceleration by f²), until no
+    robot does; slower everywhere at once as a last resort."""
+    if len(x) < 2:
+        return times
+    for _ in range(STRETCH_ROUNDS):
+        peak = station_accelerations(x, times).max(axis=1)            # (S,)
+        over = np.flatnonzero(peak > a)
+        if not len(over):
+            return times
+        dt = np.diff(times)
+        stretch = np.ones(len(dt))
+        factor = np.sqrt(peak[over] / a) * 1.0001
+        before, after = over - 1, over
+        np.maximum.at(stretch, before[before >= 0], factor[before >= 0])
+        np.maximum.at(stretch, after[after < len(dt)], factor[after < len(dt)])
+        times = np.concatenate([[0.0], np.cumsum(dt * stretch)])
+    peak = float(station_accelerations(x, times).max())
+    return times * max(np.sqrt(peak / a) * 1.0001, 1.0)

@@ -156,6 +156,49 @@ def test_a_clean_plan_in_an_open_room_is_admissible(open_room):
     assert verdict.admissible and verdict.shape_error == pytest.approx(0.0)
 
 
+def timed(problem, x, times) -> WaypointPlan:
+    ids = problem.team.robot_ids
+    return WaypointPlan.from_array(ids, x, [[list(ids)]] * len(x), times=times)
+
+
+def test_station_times_are_checked_against_the_limits(open_room):
+    problem, validator = open_room
+    x = straight_stations(problem)           # 16 m in 16 segments of 1 m
+    limits = problem.params.limits
+    ramp = np.concatenate([[0.0], np.cumsum(np.full(16, 2.0))])
+    assert validator.validate(timed(problem, x, ramp)).admissible  # 0.5 m/s, 0.5 m/s² at the ends
+    fast = timed(problem, x, 0.001 * np.arange(17))  # 1000 m/s
+    verdict = validator.validate(fast)
+    speeding = [v for v in verdict.blocking_violations if "speed reaches" in v.message]
+    assert {v.robots for v in speeding} == {(r,) for r in problem.team.robot_ids}
+    assert all(v.segments == (0, 15) and v.actual > limits.v_max for v in speeding)
+    assert "above Θ.limits.v_max = 2.2 m/s" in speeding[0].message
+    jolt = ramp.copy()
+    jolt[9:] -= 1.5  # 1 m in 0.5 s after 1 m in 2 s: 1.5 m/s in 1.25 s
+    verdict = validator.validate(timed(problem, x, jolt))
+    accel = [v for v in verdict.blocking_violations if "acceleration" in v.message]
+    assert accel and all(v.stations == (8, 9) for v in accel)
+
+
+@pytest.mark.parametrize(("edit", "says"), [
+    (lambda t: t - 1.0, "the first station's time is -1 s; times start at 0"),
+    (lambda t: np.where(np.arange(len(t)) == 5, t[4], t), "do not increase over segments 4"),
+    (lambda t: np.where(np.arange(len(t)) == 5, np.nan, t), "stations 5 is not a finite number"),
+])
+def test_station_times_must_be_finite_from_zero_and_increasing(open_room, edit, says):
+    problem, validator = open_room
+    x = straight_stations(problem)
+    verdict = validator.validate(timed(problem, x, edit(2.0 * np.arange(17))))
+    assert not verdict.admissible
+    assert any(says in v.message and v.kind == "timing" for v in verdict.violations)
+
+
+def test_the_timing_stage_keeps_every_robot_within_a_max(planned):
+    problem, result, validator = planned
+    verdict = validator.validate(result.timed.plan)
+    assert verdict.admissible, [v.message for v in verdict.blocking_violations]
+
+
 def test_robots_that_swap_sides_between_two_stations_collide_while_moving(open_room):
     problem, validator = open_room
     x = straight_stations(problem)

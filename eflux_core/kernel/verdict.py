@@ -11,14 +11,14 @@ from eflux_core.kernel.fields import to_tuple
 #: violation kinds that reject a plan
 BLOCKING_KINDS: tuple[str, ...] = (
     "schema", "endpoints", "separation", "swept_separation", "obstacle_clearance", "boundary",
-    "segment_clearance", "progress", "direction", "connectivity",
+    "segment_clearance", "progress", "direction", "connectivity", "timing", "dynamics",
 )
 #: diagnostics kept for feedback, never rejecting a plan
 DIAGNOSTIC_KINDS: tuple[str, ...] = ("temporal_order", "formation_shape", "smoothness")
 
 ViolationKind = Literal[
     "schema", "endpoints", "separation", "swept_separation", "obstacle_clearance", "boundary",
-    "segment_clearance", "progress", "direction", "connectivity",
+    "segment_clearance", "progress", "direction", "connectivity", "timing", "dynamics",
     "temporal_order", "formation_shape", "smoothness",
 ]
 RepairMode = Literal["local-fix", "full-replan"]
