@@ -42,6 +42,8 @@ class Recording:
     stored_payload_hashes: dict[int, str] = field(factory=dict)
     #: the seq of every event message in the order the file holds them
     file_order: tuple[int, ...] = field(default=(), converter=tuple)
+    #: schema name -> its data as stored, for the audit's check of the schemas
+    schema_data: dict[str, bytes] = field(factory=dict)
 
     @property
     def eflux(self) -> dict[str, str]:
@@ -72,6 +74,7 @@ def read(path: str | Path, kinds: EventKinds = KINDS) -> Recording:
     except OSError as exc:
         raise RecordingError(f"cannot open the recording {path}: {exc.strerror or exc}") from exc
     schemas: dict[int, str] = {}
+    schema_data: dict[str, bytes] = {}
     channels: dict[int, tuple[str, str, str]] = {}
     metadata: dict[str, dict[str, str]] = {}
     events: list[Event] = []
@@ -85,6 +88,7 @@ def read(path: str | Path, kinds: EventKinds = KINDS) -> Recording:
                 records += 1
                 if isinstance(record, Schema):
                     schemas[record.id] = record.name
+                    schema_data[record.name] = bytes(record.data)
                 elif isinstance(record, Channel):
                     channels[record.id] = (record.topic, schemas.get(record.schema_id, ""),
                                            record.message_encoding)
@@ -128,8 +132,8 @@ def read(path: str | Path, kinds: EventKinds = KINDS) -> Recording:
         damage = "its summary section is torn, but every event was read"
     elif not complete and not damage:
         damage = "the file ends before the writer finished"
-    if metadata.get("eflux") is None and not events:
+    if metadata.get("eflux") is None and not events and complete:  # (a torn one is truncated)
         raise RecordingError(f"{path} is an MCAP file but holds no EFLUX events or metadata.")
     events.sort(key=lambda e: e.seq)
     return Recording(str(path), metadata, tuple(events), tuple(other), complete, damage,
-                     undecodable, stored_hashes, tuple(file_order))
+                     undecodable, stored_hashes, tuple(file_order), schema_data)

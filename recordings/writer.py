@@ -15,6 +15,8 @@ summary section is laid out for ROS 2 readers (`eflux_recordings.summary`).
 
 from __future__ import annotations
 
+import contextlib
+import hashlib
 import json
 import threading
 import time
@@ -29,6 +31,7 @@ from eflux_core.kernel.hookspec import hookimpl
 from eflux_recordings.channels import ChannelSchema
 from eflux_recordings.summary import put_ros_schemas_first
 
+INTEGRITY_NAME = "eflux.integrity"  # digests of the schemas, tied to the chain's head
 PROFILE = "ros2"  # rosbags opens only this profile; the ROS 2 channels follow it
 METADATA_NAME = "eflux"
 
@@ -60,6 +63,9 @@ class McapRecorder:
         self._pending_since: float | None = None
         self._interval = flush_interval
         self._closed = False
+        self._failure: RecordingError | None = None
+        self._head = ""  # digest of the last event written
+        self._schema_digests: dict[str, str] = {}
         self.count = 0
         self._timer = threading.Thread(target=self._flush_loop, name="mcap-flush", daemon=True)
         self._timer.start()
@@ -73,6 +79,7 @@ class McapRecorder:
     def write_event(self, event: Event) -> None:
         self.write_raw(event.channel, event_kind(event.kind), encode_event(event),
                        int(event.time * 1e9), event.seq)
+        self._head = event.digest
 
     def write_raw(self, topic: str, kind, data: bytes, log_time_ns: int, sequence: int = 0) -> None:
         """A message on `topic`: a JSON event of kind `kind` (an EventKind), or a message
@@ -80,9 +87,13 @@ class McapRecorder:
         with self._lock:
             if self._closed:
                 return
-            channel = self._channel(topic, kind)
-            self._writer.add_message(channel, log_time=log_time_ns, data=data,
-                                     publish_time=log_time_ns, sequence=sequence)
+            self._raise_failure()
+            try:
+                channel = self._channel(topic, kind)
+                self._writer.add_message(channel, log_time=log_time_ns, data=data,
+                                         publish_time=log_time_ns, sequence=sequence)
+            except OSError as exc:  # a full disk, a removed drive
+                raise self._failed(exc) from exc
             self.count += 1
             if self._pending_since is None:
                 self._pending_since = time.monotonic()
@@ -94,6 +105,7 @@ class McapRecorder:
         if schema.name not in self._schemas:
             self._schemas[schema.name] = self._writer.register_schema(
                 schema.name, schema.encoding, schema.data)
+            self._schema_digests[schema.name] = hashlib.sha256(schema.data).hexdigest()
         self._channels[topic] = self._writer.register_channel(
             topic, schema.message_encoding, self._schemas[schema.name], schema.metadata)
         return self._channels[topic]
@@ -107,9 +119,25 @@ class McapRecorder:
     def _flush_locked(self) -> None:
         if self._closed or self._pending_since is None:
             return
-        self._writer.flush()  # closes the open chunk
-        self._file.flush()
+        self._raise_failure()
+        try:
+            self._writer.flush()  # closes the open chunk
+            self._file.flush()
+        except OSError as exc:
+            raise self._failed(exc) from exc
         self._pending_since = None
+
+    def _failed(self, exc: OSError) -> RecordingError:
+        """The error every later write raises too (the file is lost past this point)."""
+        self._failure = RecordingError(
+            f"cannot write the recording {self.path}: {exc.strerror or exc}; what was "
+            f"recorded before that is kept. Free some space or choose another path with -o.")
+        self._failure.exit_code = 1  # the input was fine; the disk was not
+        return self._failure
+
+    def _raise_failure(self) -> None:
+        if self._failure is not None:
+            raise self._failure
 
     def _flush_loop(self) -> None:
         tick = min(0.2, self._interval / 4)
@@ -118,15 +146,28 @@ class McapRecorder:
             with self._lock:
                 if self._pending_since is not None and \
                         time.monotonic() - self._pending_since >= self._interval:
-                    self._flush_locked()
+                    try:
+                        self._flush_locked()
+                    except RecordingError:
+                        return  # kept in self._failure: the next write says so
 
     def close(self) -> None:
         with self._lock:
             if self._closed:
                 return
-            self._writer.finish()
-            self._file.close()
             self._closed = True
+            try:
+                # what a reader trusts outside the events, tied to the last event's digest
+                self._writer.add_metadata(INTEGRITY_NAME, {
+                    "head": self._head, **{f"schema:{name}": digest
+                                           for name, digest in self._schema_digests.items()}})
+                self._writer.finish()
+                self._file.close()
+            except OSError as exc:
+                with contextlib.suppress(OSError):
+                    self._file.close()
+                raise self._failed(exc) from exc
+            self._raise_failure()
             try:
                 with open(self.path, "r+b") as handle:
                     put_ros_schemas_first(handle)

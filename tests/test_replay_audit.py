@@ -40,9 +40,11 @@ def executed(tmp_path_factory):
     return path
 
 
-def rewrite(source, target, change):
+def rewrite(source, target, change, *, schema_data=lambda name, data: data,
+            metadata=lambda name, values: values):
     """Copy an MCAP recording message by message; `change(data)` gets each EFLUX event's
-    JSON data and returns it (edited or not), or None to drop the message."""
+    JSON data and returns it (edited or not), or None to drop the message; `schema` and
+    `schema_data` and `metadata` may edit the schemas and the metadata records."""
     from mcap.reader import make_reader
     from mcap.writer import Writer
 
@@ -51,11 +53,12 @@ def rewrite(source, target, change):
         writer = Writer(f_out)
         writer.start(profile="eflux", library="test")
         for meta in reader.iter_metadata():
-            writer.add_metadata(meta.name, dict(meta.metadata))
+            writer.add_metadata(meta.name, metadata(meta.name, dict(meta.metadata)))
         schemas, channels = {}, {}
         for schema, channel, message in reader.iter_messages(log_time_order=False):
             if schema.id not in schemas:
-                schemas[schema.id] = writer.register_schema(schema.name, schema.encoding, schema.data)
+                schemas[schema.id] = writer.register_schema(schema.name, schema.encoding,
+                                                            schema_data(schema.name, schema.data))
             if channel.id not in channels:
                 channels[channel.id] = writer.register_channel(channel.topic, channel.message_encoding,
                                                                schemas[schema.id])
@@ -282,6 +285,45 @@ def test_a_truncated_recording_is_reported_as_truncated_not_corrupt(executed, tm
     assert [f["kind"] for f in report["findings"]] == ["truncated"]
     assert f"{len(readable.events)} events up to here were read" in report["findings"][0]["message"]
     assert report["plans_checked"] == 2  # candidate and final plan: planning was recorded
+
+
+@pytest.mark.parametrize("where", ["in the metadata record", "in the first chunk"])
+def test_a_recording_cut_before_its_first_event_is_truncated_not_tampered(planned, tmp_path,
+                                                                         where):
+    data = planned.read_bytes()
+    cut = tmp_path / "cut.mcap"
+    if where == "in the metadata record":
+        cut.write_bytes(data[:data.index(b"scenario_text") + 100])
+    else:  # the longest cut that still holds the metadata but no whole event
+        for end in range(len(data) // 2, 0, -200):
+            cut.write_bytes(data[:end])
+            if "eflux" in read(cut).metadata and not read(cut).events:
+                break
+    result, (report,) = audit(cut)
+    assert report["status"] == "truncated", report
+    assert [f["kind"] for f in report["findings"]] == ["truncated"]
+    assert "no event survived" in report["findings"][0]["message"]
+
+
+def test_an_edited_schema_or_metadata_record_is_found_and_named(planned, tmp_path):
+    flipped = tmp_path / "schema.mcap"
+    rewrite(planned, flipped, lambda event: event,
+            schema_data=lambda name, data: data.replace(b'"type"', b'"typo"', 1)
+            if name == "eflux.plan.v1" else data)
+    result, (report,) = audit(flipped)
+    assert report["status"] == "tampered"
+    assert any("the schema eflux.plan.v1 is not the one" in f["message"]
+               for f in report["findings"])
+    edited = tmp_path / "metadata.mcap"
+    rewrite(planned, edited, lambda event: event,
+            metadata=lambda name, values: {**values, "scenario_text": values["scenario_text"]
+                                           .replace("[task]", "[task]\n# edited")}
+            if name == "eflux" else values)
+    result, (report,) = audit(edited)
+    assert report["status"] == "tampered"
+    assert [f["message"] for f in report["findings"]] == [
+        "the metadata record's scenario_text is not what the run_started event (covered by "
+        "the hash chain) says"]
 
 
 def test_an_unreadable_file_exits_2_and_the_others_are_still_audited(planned, tmp_path):

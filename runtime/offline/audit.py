@@ -85,6 +85,10 @@ def check_chain(events: Sequence[Event], stored_hashes: Mapping[int, str],
     """Every event verifies against its payload, its envelope, its predecessor and its
     parents; seqs run 0..n without gaps; the file holds them in order."""
     findings: list[Finding] = []
+    if not events and not complete:
+        return [Finding("truncated", None, "", f"the writer did not finish "
+                        f"({damage or 'no footer'}) before a first chunk of events was stored "
+                        f"whole: no event survived to be checked")]
     if not events:
         return [Finding("missing", None, "", "the recording holds no events")]
     if not any(e.digest for e in events):
@@ -250,9 +254,11 @@ def _check_refinement(attempt: Attempt) -> list[Finding]:
 # ---- the current validator ----------------------------------------------------------------------
 
 
-def revalidate(round_: Round, validator) -> tuple[list[Finding], int]:
+def revalidate(round_: Round, validator, cut_short: bool = False) -> tuple[list[Finding], int]:
     """Validate every recorded plan of a round again; a finding wherever the verdict differs
-    from the recorded one. Returns (findings, plans checked)."""
+    from the recorded one (a plan without one is a finding only if the run was not
+    `cut_short`, by a signal or a crash, before validating it). Returns (findings, plans
+    checked)."""
     checks: list[tuple[Event, Any, Event | None, str]] = []
     for k, attempt in enumerate(round_.attempts, start=1):
         checks.append((attempt.candidate, attempt.candidate.payload, attempt.verdict,
@@ -269,6 +275,8 @@ def revalidate(round_: Round, validator) -> tuple[list[Finding], int]:
         if recorded_event is not None:
             payload = recorded_event.payload
             recorded = payload.verdict if recorded_event.kind == "plan" else payload
+        if recorded is None and cut_short:
+            continue
         if recorded is None or (fresh.admissible, fresh.blocking) != (recorded.admissible,
                                                                       recorded.blocking):
             out.append(Finding("revalidation", event.seq, event.kind,
@@ -331,15 +339,21 @@ def audit(recording, validator_for, read_parent=None) -> AuditReport:
     parent_findings, notes = _against_parent(events, read_parent)
     findings += parent_findings
     started = next((e for e in events if e.kind == "run_started"), None)
+    findings += check_metadata(recording.eflux, started)
+    more, note = check_schemas(recording, events)
+    findings += more
+    notes = (*notes, *([note] if note else []))
     rounds = planning_rounds(events)
     checked = 0
+    finished = next((e for e in reversed(events) if e.kind == "run_finished"), None)
+    cut_short = finished is None or finished.payload.outcome == "interrupted"
     problem = recorded_problem(started.payload) if started is not None else None
     for index, round_ in enumerate(rounds):
         attempts_allowed = problem.params.planning.attempts if problem else len(round_.attempts)
         findings += check_algorithm(round_, attempts_allowed)
         if problem is None or index > 0:
             continue  # a replan's problem is derived from a snapshot, not the scenario
-        more, n = revalidate(round_, validator_for(problem, round_.path.payload))
+        more, n = revalidate(round_, validator_for(problem, round_.path.payload), cut_short)
         findings += more
         checked += n
     meta = recording.eflux
@@ -350,6 +364,61 @@ def audit(recording, validator_for, read_parent=None) -> AuditReport:
         events=len(events), complete=recording.complete,
         head=events[-1].digest if events else "", plans_checked=checked, rounds=len(rounds),
         findings=sorted(findings, key=lambda f: (-1 if f.seq is None else f.seq)), notes=notes)
+
+
+#: metadata fields and how run_started (which the chain covers) says them
+METADATA_FIELDS = {
+    "run_id": lambda e: e.run_id, "command": lambda e: e.payload.command,
+    "scenario": lambda e: e.payload.scenario, "scenario_text": lambda e: e.payload.scenario_text,
+    "params": lambda e: to_data(e.payload.params),
+    "settings": lambda e: to_data(e.payload.settings),
+}
+
+
+def check_metadata(meta: Mapping[str, str], started: Event | None) -> list[Finding]:
+    """The metadata record (what tools show without reading events) says what the chained
+    run_started says."""
+    import json
+
+    out = []
+    for key, chained in METADATA_FIELDS.items():
+        if started is None or key not in meta:
+            continue
+        value = meta[key]
+        if key in ("params", "settings"):
+            try:
+                value = json.loads(value)
+            except ValueError:
+                value = None
+        if value != chained(started):
+            out.append(Finding("edited", None, "metadata",
+                               f"the metadata record's {key} is not what the run_started event "
+                               f"(covered by the hash chain) says"))
+    return out
+
+
+def check_schemas(recording, events: Sequence[Event]) -> tuple[list[Finding], str]:
+    """The channels' schemas are those whose digests the writer stored, tied to the chain's
+    last event, when it finished (a torn file has none: its schemas go unchecked)."""
+    import hashlib
+
+    from eflux_recordings.writer import INTEGRITY_NAME
+
+    record = recording.metadata.get(INTEGRITY_NAME)
+    if record is None:
+        return [], ("" if not recording.complete else
+                    "no schema digests (written by an older eflux): the schemas were not checked")
+    out = []
+    if recording.complete and events and record.get("head") != events[-1].digest:
+        out.append(Finding("edited", None, "metadata", "the integrity record does not end the "
+                           "hash chain: it or the events were changed"))
+    stored = {k.removeprefix("schema:"): v for k, v in record.items() if k.startswith("schema:")}
+    for name, data in sorted(recording.schema_data.items()):
+        if stored.get(name) != hashlib.sha256(data).hexdigest():
+            out.append(Finding("edited", None, "schema",
+                               f"the schema {name} is not the one the recording was written "
+                               f"with"))
+    return out, ""
 
 
 def _against_parent(events: Sequence[Event], read_parent) -> tuple[list[Finding], list[str]]:
