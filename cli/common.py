@@ -66,6 +66,9 @@ def add_recording_arguments(parser: argparse.ArgumentParser) -> None:
     group.add_argument("-o", "--output", metavar="RUN.mcap", type=Path,
                        help=f"where to record the run (default: {RUNS_DIR}/<scenario>-<time>.mcap)")
     group.add_argument("--no-record", action="store_true", help="do not write a recording")
+    group.add_argument("--force", action="store_true",
+                       help="overwrite the -o file if it exists (without it eflux refuses, as "
+                            "rosbag2 does)")
 
 
 def name_recording(exc, record_to) -> None:
@@ -222,10 +225,20 @@ def recording_path(args: argparse.Namespace, name: str) -> Path | None:
     if getattr(args, "no_record", False):
         return None
     if getattr(args, "output", None):
-        return args.output
+        return writable_output(args.output, force=getattr(args, "force", False))
     stamp = time.strftime("%Y%m%d-%H%M%S")
     safe = re.sub(r"[^A-Za-z0-9_.\-]+", "_", name)
     return RUNS_DIR / f"{safe}-{stamp}.mcap"
+
+
+def writable_output(path: Path, *, force: bool) -> Path:
+    """`path` for a new output file: an existing one is kept unless `force`."""
+    if path.is_dir():
+        raise InputError(f"-o {path} is a directory; give a file name, e.g. {path / 'run.mcap'}")
+    if path.exists() and not force:
+        raise InputError(f"-o {path} exists already; eflux does not overwrite it. Choose "
+                         f"another name, or add --force to replace it.")
+    return path
 
 
 def write_json(path: Path, data) -> None:

@@ -232,6 +232,8 @@ def _recording_flags(args) -> list[str]:
     out = []
     if args.output:
         out += ["-o", str(args.output)]
+    if args.force:
+        out.append("--force")
     if args.no_record:
         out.append("--no-record")
     if args.trajectory_json:

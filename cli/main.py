@@ -9,6 +9,7 @@ closed first). An unexpected error writes its traceback to a file and says where
 from __future__ import annotations
 
 import argparse
+import errno
 import logging
 import os
 import sys
@@ -179,6 +180,13 @@ def _main(argv: list[str]) -> int:
         return _report_interrupt(exc)
     except BrokenPipeError:
         return 0
+    except OSError as exc:
+        if exc.errno not in OUTPUT_ERRNOS:
+            return _report_internal_error()
+        where = f" {exc.filename}" if exc.filename else ""
+        print(f"eflux: error: cannot write{where}: {exc.strerror}. Free some space, or "
+              f"choose a path you may write to.", file=sys.stderr)
+        return 1
     except Exception:
         return _report_internal_error()
 
@@ -210,6 +218,12 @@ def _plugin_commands_needed(argv: list[str], builtin: argparse.ArgumentParser) -
         return True
     commands = builtin._subparsers._group_actions[0].choices
     return words[0] not in commands
+
+
+#: errors of the machine's files rather than of eflux: a full disk, a read-only or
+#: forbidden path
+OUTPUT_ERRNOS = {errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EACCES, errno.EPERM,
+                 errno.EFBIG, errno.EIO}
 
 
 def _report_interrupt(exc: KeyboardInterrupt) -> int:

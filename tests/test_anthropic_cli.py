@@ -74,6 +74,27 @@ def test_an_llm_run_end_to_end(corridor, tmp_path):
     assert check.returncode == 0, check.stdout + check.stderr
 
 
+def test_a_gateway_that_echoes_the_key_does_not_get_it_recorded(corridor, tmp_path):
+    from eflux_core.kernel.codec import to_data
+
+    run = tmp_path / "run.mcap"
+
+    def echo(request):  # a gateway that shows the request's headers in its reply
+        return reply_tool_use("submit_region_context", corridor["scene"],
+                              text=f"you sent {json.dumps(request.headers)}")
+
+    with FakeMessagesApi() as api:
+        api.script(echo, http_error(400, message=f"bad request with key {api.api_key}"))
+        result = run_eflux("plan", corridor["file"], "--llm", "anthropic", "-o", run,
+                           env=api.env())
+        key = api.api_key
+    assert result.returncode == 1, result.stderr
+    assert key not in result.stdout + result.stderr
+    recorded = json.dumps([to_data(e.payload) for e in read(run).events])
+    assert recorded.count("[API key]") >= 2  # in the echoed reply and in the error
+    assert key not in recorded
+
+
 def test_a_persistent_server_error_exits_1_with_a_clean_message(corridor, tmp_path):
     run = tmp_path / "run.mcap"
     with FakeMessagesApi() as api:

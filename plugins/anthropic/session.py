@@ -23,6 +23,7 @@ from collections.abc import Sequence
 from functools import partial
 from typing import Any, Literal
 
+import attrs
 from attrs import frozen
 
 from eflux_core.kernel.contracts import StageContext
@@ -295,7 +296,7 @@ class LlmSession:
                tool_results: Sequence[dict] = (), final: bool = False,
                error: str | None = None) -> None:
         u = reply.usage
-        self.ctx.emit("llm_exchange", LlmExchange(
+        self.ctx.emit("llm_exchange", self.redacted(LlmExchange(
             stage=self.ctx.stage, attempt=self.attempt, round=reply.round, model=self.model,
             temperature=reply.temperature, max_tokens=reply.max_tokens, system=reply.system,
             messages=reply.messages, tools=reply.tools, response=reply.content,
@@ -304,10 +305,18 @@ class LlmSession:
             parsed=parsed, parse_error=parse_error, tool_results=tuple(tool_results),
             final=final, prompt=self.prompt.ident, timeout=self.llm.idle_timeout,
             retries=self.llm.retries, cache_creation_tokens=u.cache_creation_tokens,
-            cache_read_tokens=u.cache_read_tokens, cost=u.cost, tool_choice=reply.tool_choice))
+            cache_read_tokens=u.cache_read_tokens, cost=u.cost, tool_choice=reply.tool_choice)))
 
     def redact(self, text: str) -> str:
         return text.replace(self.key, "[API key]") if self.key else text
+
+    def redacted(self, exchange: LlmExchange) -> LlmExchange:
+        """The exchange with the API key out of every text in it (a gateway may echo the
+        request's headers into a reply or an error)."""
+        if not self.key:
+            return exchange
+        return attrs.evolve(exchange, **{f.name: redacted(getattr(exchange, f.name), self.key)
+                                         for f in attrs.fields(LlmExchange) if f.init})
 
     def failure_message(self, reason: str, kind: str) -> str:
         where = self.base_url or DEFAULT_BASE_URL
@@ -318,6 +327,17 @@ class LlmSession:
 
 
 PROGRESS_EVERY = 5.0  # s between progress messages while a reply streams
+
+
+def redacted(value: Any, key: str) -> Any:
+    """`value` (text, or lists, tuples and mappings of them) with `key` replaced."""
+    if isinstance(value, str):
+        return value.replace(key, "[API key]")
+    if isinstance(value, tuple | list):
+        return type(value)(redacted(v, key) for v in value)
+    if isinstance(value, dict):
+        return {redacted(k, key): redacted(v, key) for k, v in value.items()}
+    return value
 
 ADVICE = {
     "model": "Change anthropic.model (known models: {known}).",
