@@ -55,7 +55,6 @@ def one_line(problem) -> str:
 
 def run_check(args: argparse.Namespace) -> int:
     from eflux_core.inputs import scenario
-
     from eflux_core.kernel.pipeline import preflight
 
     problem = scenario.load(args.scenario)

@@ -38,6 +38,7 @@ from eflux_core.numerics.metrics import algebraic_connectivity, normalized_lapla
 REACH_MARGIN = 0.5  # m: clearances are exact up to required + this, lower bounds beyond
 SCHEMA_LIMIT = 20   # schema records kept per plan
 COORDINATE_LIMIT = 1e6  # m; beyond this a coordinate is garbage, not geometry
+TIME_LIMIT = 1e7  # s; beyond this a station time is garbage (and differences overflow)
 LIMIT_SLACK = 1.001  # station times are written to the microsecond: limits hold to 0.1 %
 
 
@@ -372,8 +373,9 @@ class GeometricValidator:
                             f"while the others have one; time every station or none",
                             error=1.0)]
         out = [_record("timing", (), None, (first, last), None, 0.0, 0.0,
-                       f"the time of stations {_span(first, last)} is not a finite number",
-                       error=1.0) for _, first, last in _runs(~np.isfinite(times))]
+                       f"the time of stations {_span(first, last)} is not a finite number "
+                       f"of seconds up to {TIME_LIMIT:g}", error=1.0)
+               for _, first, last in _runs(~(np.abs(times) <= TIME_LIMIT))]
         if out:
             return out
         if abs(times[0]) > 1e-6:
@@ -388,11 +390,13 @@ class GeometricValidator:
 
     def _dynamics(self, x: np.ndarray, times: np.ndarray) -> list[Violation]:
         limits, out = self.problem.params.limits, []
+        with np.errstate(over="ignore"):  # a speed of inf is above v_max, and says so
+            rates = (segment_speeds(x, times), turn_rates(x, times),
+                     station_accelerations(x, times))
         for values, limit, what, unit, key, per_segment in (
-                (segment_speeds(x, times), limits.v_max, "speed", "m/s", "v_max", True),
-                (turn_rates(x, times), limits.omega_max, "turn rate", "rad/s", "omega_max", True),
-                (station_accelerations(x, times), limits.a_max, "acceleration", "m/s^2", "a_max",
-                 False)):
+                (rates[0], limits.v_max, "speed", "m/s", "v_max", True),
+                (rates[1], limits.omega_max, "turn rate", "rad/s", "omega_max", True),
+                (rates[2], limits.a_max, "acceleration", "m/s^2", "a_max", False)):
             for col, first, last in _runs(values > limit * LIMIT_SLACK):
                 worst, rid = float(values[first:last + 1, col].max()), self.robots[col]
                 where = (f"over segments {_span(first, last)}" if per_segment

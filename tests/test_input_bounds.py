@@ -6,7 +6,6 @@ the [plugins] table."""
 
 from __future__ import annotations
 
-
 import pytest
 from conftest import CORRIDOR, run_eflux
 

@@ -85,7 +85,7 @@ def test_a_signal_stops_a_run_with_a_closed_recording(tmp_path, signum, after):
     assert f"interrupted by {signal.Signals(signum).name}" in text.splitlines()[-1]
     assert "Traceback" not in text
     report, finished = audited(recording)
-    assert report["status"] == "clean" and report["complete"], report
+    assert report["status"] == "clean" and report["complete"], report["findings"]
     assert finished["outcome"] == "interrupted"
     assert finished["exit_code"] == 128 + signum
 

@@ -183,7 +183,7 @@ def test_station_times_are_checked_against_the_limits(open_room):
 @pytest.mark.parametrize(("edit", "says"), [
     (lambda t: t - 1.0, "the first station's time is -1 s; times start at 0"),
     (lambda t: np.where(np.arange(len(t)) == 5, t[4], t), "do not increase over segments 4"),
-    (lambda t: np.where(np.arange(len(t)) == 5, np.nan, t), "stations 5 is not a finite number"),
+    (lambda t: np.where(np.arange(len(t)) == 5, np.nan, t), "stations 5 is not a finite number of seconds"),
 ])
 def test_station_times_must_be_finite_from_zero_and_increasing(open_room, edit, says):
     problem, validator = open_room
