@@ -7,11 +7,14 @@ is what `eflux run` does, packaged so that `eflux bench` can set it beside the b
 
 from __future__ import annotations
 
+import numpy as np
+
 from eflux_core.kernel.contracts import NavigationContext, NavigationRequest, Registration
 from eflux_core.kernel.errors import PlanningFailed
 from eflux_core.kernel.hookspec import hookimpl
 from eflux_core.kernel.pipeline import Planner
 from eflux_core.model.execution import NavigationOutcome
+from eflux_core.model.plan import TimedPlan
 
 PLUGIN_ID = "eflux"
 
@@ -37,4 +40,13 @@ def navigate_with_eflux(request: NavigationRequest, ctx: NavigationContext) -> N
     trajectory = ctx.bus.last("trajectory")
     parents = (trajectory.seq,) if trajectory is not None else ()
     episode = ctx.simulate(result.timed, parents=parents)
-    return NavigationOutcome.from_episode(PLUGIN_ID, episode.result, result.metrics())
+    return NavigationOutcome.from_episode(PLUGIN_ID, episode.result,
+                                          {**result.metrics(), **reference_metrics(result.timed)})
+
+
+def reference_metrics(timed: TimedPlan) -> dict[str, float]:
+    """T_ref, the duration of the reference trajectories, and L_lead, the length of the
+    team's longest move summed over the segments (how far a synchronized team's pace
+    setter goes): what `benchmarks/bench_timing.py` sets beside the single-disc bound."""
+    steps = np.linalg.norm(np.diff(timed.plan.array, axis=0), axis=-1)
+    return {"T_ref": float(timed.duration), "L_lead": float(steps.max(axis=1, initial=0.0).sum())}

@@ -181,9 +181,9 @@ class LimitParams:
     omega_max: float = param(2.0, "largest turn rate", unit="rad/s", minimum=0.01, maximum=100)
     a_max: float = param(1.0, "largest linear acceleration", unit="m/s^2", minimum=0.01,
                          maximum=100)
-    cruise_fraction: float = param(0.5, "fraction of v_max the reference trajectories use, so "
-                                   "trackers keep headroom to correct errors", minimum=0.01,
-                                   maximum=1)
+    cruise_fraction: float = param(0.5, "fraction of v_max and ω_max the `synchronized` timing "
+                                   "(and the SF baseline) cruise at, so trackers keep headroom "
+                                   "to correct errors", minimum=0.01, maximum=1)
 
 
 @frozen
