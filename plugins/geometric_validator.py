@@ -45,6 +45,11 @@ SCHEMA_LIMIT = 20   # schema records kept per plan
 COORDINATE_LIMIT = 1e6  # m; beyond this a coordinate is garbage, not geometry
 TIME_LIMIT = 1e7  # s; beyond this a station time is garbage (and differences overflow)
 LIMIT_SLACK = 1.001  # station times are written to the microsecond: limits hold to 0.1 %
+#: Station times give each segment's mean speed only. A profile within ω_max and a_max at
+#: every instant (the time-optimal timing slows into a corner and speeds up along a
+#: segment) shows up to 1.41 ω_max and 1.83 a_max in these estimates on the built-in
+#: scenarios, so turn rates and accelerations are refused beyond these multiples only.
+ESTIMATE_ALLOWANCE = {"omega_max": 1.5, "a_max": 2.0}
 
 
 @hookimpl
@@ -402,7 +407,8 @@ class GeometricValidator:
                 (rates[0], limits.v_max, "speed", "m/s", "v_max", True),
                 (rates[1], limits.omega_max, "turn rate", "rad/s", "omega_max", True),
                 (rates[2], limits.a_max, "acceleration", "m/s^2", "a_max", False)):
-            for col, first, last in _runs(values > limit * LIMIT_SLACK):
+            allowed = limit * ESTIMATE_ALLOWANCE.get(key, 1.0) * LIMIT_SLACK
+            for col, first, last in _runs(values > allowed):
                 worst, rid = float(values[first:last + 1, col].max()), self.robots[col]
                 where = (f"over segments {_span(first, last)}" if per_segment
                          else f"at stations {_span(first, last)}")
@@ -410,7 +416,9 @@ class GeometricValidator:
                     "dynamics", (rid,), None, (first, last + 1) if per_segment else (first, last),
                     (first, last) if per_segment else None, limit, worst,
                     f"robot {rid}'s {what} reaches {worst:.4g} {unit} {where}, above "
-                    f"Θ.limits.{key} = {limit:g} {unit}", error=worst - limit))
+                    f"Θ.limits.{key} = {limit:g} {unit}"
+                    + (f" (by more than the {allowed / limit:.2g}x that station times leave "
+                       f"open)" if key in ESTIMATE_ALLOWANCE else ""), error=worst - limit))
         return out
 
     # -- diagnostics

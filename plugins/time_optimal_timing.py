@@ -50,7 +50,7 @@ class TimeOptimalSettings:
         1.0, "fraction of v_max, a_max and ω_max the reference trajectories use (the tracking "
         "margin: what trackers keep to correct errors); the largest at which the MPC ran every "
         "built-in scenario under the benchmark's noise without contact or fallback, body "
-        "clearance above δ/2 (benchmarks/bench_timing.py)", exclusive_minimum=0, maximum=1)
+        "clearance above δ/2 (benchmarks/bench_timing.py)", minimum=0.01, maximum=1)
 
 
 @hookimpl

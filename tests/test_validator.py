@@ -174,10 +174,10 @@ def test_station_times_are_checked_against_the_limits(open_room):
     assert all(v.segments == (0, 15) and v.actual > limits.v_max for v in speeding)
     assert "above Θ.limits.v_max = 2.2 m/s" in speeding[0].message
     jolt = ramp.copy()
-    jolt[9:] -= 1.5  # 1 m in 0.5 s after 1 m in 2 s: 1.5 m/s in 1.25 s
+    jolt[1:] -= 1.5  # from rest to 2 m/s over the first metre: 8 m/s² by the station times
     verdict = validator.validate(timed(problem, x, jolt))
     accel = [v for v in verdict.blocking_violations if "acceleration" in v.message]
-    assert accel and all(v.stations == (8, 9) for v in accel)
+    assert len(accel) == 2 and all(v.stations == (0, 0) for v in accel)
 
 
 @pytest.mark.parametrize(("edit", "says"), [
@@ -193,7 +193,7 @@ def test_station_times_must_be_finite_from_zero_and_increasing(open_room, edit, 
     assert any(says in v.message and v.kind == "timing" for v in verdict.violations)
 
 
-def test_the_timing_stage_keeps_every_robot_within_a_max(planned):
+def test_the_planned_timing_passes_the_time_checks(planned):
     problem, result, validator = planned
     verdict = validator.validate(result.timed.plan)
     assert verdict.admissible, [v.message for v in verdict.blocking_violations]

@@ -25,17 +25,23 @@ def segment_speeds(x: np.ndarray, times: np.ndarray) -> np.ndarray:
 
 
 def turn_rates(x: np.ndarray, times: np.ndarray) -> np.ndarray:
-    """(S-1, N): each robot's turn at the start of a segment over the segment's time."""
-    return turn_angles(x) / np.diff(times)[:, None]
+    """(S-1, N): each robot's turn at the start of a segment (at a station) over the time
+    from the middle of the segment before to the middle of this one."""
+    return turn_angles(x) / _spans(np.diff(times))[:-1, None]
+
+
+def _spans(dt: np.ndarray) -> np.ndarray:
+    """(S,): time from the middle of the segment before each station to the middle of the
+    one after it (half a segment at the ends)."""
+    half = np.concatenate([[0.0], dt, [0.0]]) / 2
+    return half[:-1] + half[1:]
 
 
 def station_accelerations(x: np.ndarray, times: np.ndarray) -> np.ndarray:
     """(S, N): each robot's change of speed at each station, from rest at the first and to
     rest at the last, over the time between the segments' middles (exact for a constant
     acceleration)."""
-    dt = np.diff(times)
     speeds = segment_speeds(x, times)
     rest = np.zeros((1, speeds.shape[1]))
     change = np.abs(np.diff(np.concatenate([rest, speeds, rest]), axis=0))
-    half = np.concatenate([[0.0], dt, [0.0]]) / 2
-    return change / (half[:-1] + half[1:])[:, None]
+    return change / _spans(np.diff(times))[:, None]
