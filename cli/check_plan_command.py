@@ -66,9 +66,10 @@ def run(args) -> int:
     from eflux_core.kernel.codec import to_data
     from eflux_core.kernel.contracts import PathQuery, ValidationRequest
     from eflux_core.kernel.events import EventBus
-    from eflux_core.kernel.pipeline import Planner
+    from eflux_core.kernel.pipeline import Planner, refuse_degenerate
 
     problem = common.load_problem(args)
+    refuse_degenerate(problem)  # no γ to measure a plan along
     data = read_plan(args.plan)
     if data.get("scenario") not in (None, problem.name):
         common.err(f"eflux: note: the plan was made for scenario {data['scenario']!r}, "

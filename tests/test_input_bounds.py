@@ -124,6 +124,10 @@ def test_a_goal_at_the_start_is_refused_clearly(tmp_path):
     assert done.returncode == 1, done.stderr  # ... with nothing to plan
     assert "the team is already there" in done.stderr
     assert "internal error" not in done.stderr
+    plan = tmp_path / "plan.json"
+    plan.write_text('{"robots": ["r1", "r2", "r3", "r4"], "stations": []}')
+    check = run_eflux("check-plan", path, plan)  # no γ to measure it along either
+    assert check.returncode == 1 and "the team is already there" in check.stderr
 
 
 def test_check_resolves_the_plugins_as_plan_does(tmp_path):
