@@ -44,8 +44,8 @@ def last_outcome(path: Path) -> str:
         return ""
 
 
-def one_run(args, where: Path, delay: float, signum: int) -> dict:
-    path = where / f"run-{delay:.2f}.mcap"
+def one_run(args, where: Path, delay: float, signum: int, index: int) -> dict:
+    path = where / f"run-{index}.mcap"
     command = EFLUX + [args.command, args.scenario, "-o", str(path), "-q"]
     proc = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     time.sleep(delay)
@@ -93,9 +93,9 @@ def main() -> int:
         print(f"# {args.command} {args.scenario} takes {duration:.1f} s here; "
               f"{args.runs} x SIG{args.signal} at random moments (seed {args.seed})")
         failures, latencies = 0, []
-        for _ in range(args.runs):
+        for index in range(args.runs):
             delay = rng.uniform(0.3, duration)
-            r = one_run(args, where, delay, signum)
+            r = one_run(args, where, delay, signum, index)
             if r.get("finished"):
                 print(f"skip at {delay:6.2f} s: it had finished (exit {r['rc']})")
                 continue

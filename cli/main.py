@@ -18,7 +18,8 @@ import traceback
 
 from eflux_core.kernel import interrupts
 
-if __name__ == "__main__" or os.path.basename(sys.argv[0]) == "eflux":
+AS_PROGRAM = __name__ == "__main__" or os.path.basename(sys.argv[0]) == "eflux"
+if AS_PROGRAM:
     # a signal during the imports below waits for main() instead of ending in a traceback
     interrupts.handle_signals()
     interrupts.hold()
@@ -41,7 +42,7 @@ from eflux_cli import (  # noqa: E402
     sim_command,
     tracker_command,
 )
-from eflux_core import __version__
+from eflux_core import __version__  # noqa: E402
 
 DESCRIPTION = """\
 EFLUX plans and executes elastic multi-robot formation navigation: a team of disk
@@ -152,7 +153,10 @@ def main(argv: list[str] | None = None) -> int:
         interrupts.hold()
         if held is not None:
             interrupts.request(held)
-        return _main(argv)
+        code = _main(argv)
+    if AS_PROGRAM:  # the work is done and recorded: a late signal only ends the process
+        interrupts.exit_at_once()
+    return code
 
 
 def _main(argv: list[str]) -> int:
@@ -180,15 +184,15 @@ def _main(argv: list[str]) -> int:
         return _report_interrupt(exc)
     except BrokenPipeError:
         return 0
-    except OSError as exc:
-        if exc.errno not in OUTPUT_ERRNOS:
+    except Exception as exc:
+        if interrupts.requested() is not None:  # a signal raised inside a C extension
+            return _report_interrupt(KeyboardInterrupt())
+        if not isinstance(exc, OSError) or exc.errno not in OUTPUT_ERRNOS:
             return _report_internal_error()
         where = f" {exc.filename}" if exc.filename else ""
         print(f"eflux: error: cannot write{where}: {exc.strerror}. Free some space, or "
               f"choose a path you may write to.", file=sys.stderr)
         return 1
-    except Exception:
-        return _report_internal_error()
 
 
 class OnDemandRegistry:

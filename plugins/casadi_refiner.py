@@ -166,12 +166,12 @@ def solve(original: np.ndarray, current: np.ndarray, rows: Constraints, params
                                 "eps_abs": 1e-6, "eps_rel": 1e-6, "polish": True},
                        "error_on_fail": False})
     x0 = np.concatenate([current.reshape(-1), np.zeros(n_t + n_e)])
-    with interrupts.native():
+    with interrupts.native():  # the solve and the reading of its result
         sol = solver(h=h, g=g, a=a, lba=np.array(lba), uba=np.full(n_rows, np.inf), lbx=lbx,
                      ubx=ubx, x0=x0)
-    stats = solver.stats()
+        stats = solver.stats()
+        x = np.asarray(sol["x"]).reshape(-1)[:n_x].reshape(original.shape)
     ok = bool(stats.get("success", False))
-    x = np.asarray(sol["x"]).reshape(-1)[:n_x].reshape(original.shape)
     if not np.isfinite(x).all():
         return current, "failed: non-finite solution"
     return x, "solved" if ok else f"failed: {stats.get('return_status', 'unknown')}"

@@ -296,10 +296,13 @@ class MpcTracker:
         start = time.perf_counter()
         try:
             solver = self.solver
-            with interrupts.native():  # a signal waits for the solve, then stops the run
+            # a signal waits for the solve and the reading of its result (CasADi's C++ must
+            # not see an exception raised under it), then stops the run
+            with interrupts.native():
                 sol = solver(x0=self._initial_guess(t, state), p=p, lbx=self._lbx,
                              ubx=self._ubx, lbg=self._lbg, ubg=self._ubg)
-            stats = solver.stats()
+                stats = solver.stats()
+                w = np.asarray(sol["x"]).reshape(-1)
         except RuntimeError as exc:  # CasADi raises when an evaluation fails
             self._warm = None
             return self._brake("failed", time.perf_counter() - start, 0,
@@ -308,7 +311,6 @@ class MpcTracker:
         self.solves += 1
         iterations = int(stats.get("iter_count", 0))
         status = str(stats.get("return_status", ""))
-        w = np.asarray(sol["x"]).reshape(-1)
         inexact = not stats.get("success", False)
         usable = np.isfinite(w).all() and (
             not inexact or (self.tracking.accept_inexact and status in INEXACT))

@@ -212,6 +212,22 @@ def handle_signals() -> None:
         signal.signal(s, _handler)
 
 
+def exit_at_once() -> None:
+    """From now on SIGINT and SIGTERM end the process at once with 128 + the signal (the
+    command has finished: nothing is left to close)."""
+    def leave(signum: int, frame: FrameType | None) -> None:
+        for stream in (sys.stdout, sys.stderr):
+            try:
+                stream.flush()
+            except (OSError, ValueError):
+                pass
+        os._exit(128 + signum)
+
+    if threading.current_thread() is threading.main_thread():
+        for s in SIGNALS:
+            signal.signal(s, leave)
+
+
 @contextmanager
 def signals_handled() -> Iterator[None]:
     """handle_signals() for the duration of a block, restoring the previous handlers."""

@@ -4,6 +4,7 @@ last events every recording has (run_started, run_finished)."""
 from __future__ import annotations
 
 import json
+import signal
 from collections.abc import Callable, Iterable, Mapping
 from types import TracebackType
 from typing import TYPE_CHECKING, Any
@@ -54,6 +55,9 @@ def outcome_of(exc: BaseException | None) -> tuple[RunOutcome, int]:
         return "interrupted", exc.exit_code
     if isinstance(exc, KeyboardInterrupt):
         return "interrupted", 130
+    if interrupts.requested() is not None and not isinstance(exc, EfluxError):
+        # a signal raised inside a C extension surfaces as its SystemError (say): the stop
+        return "interrupted", interrupts.exit_code()
     if isinstance(exc, InputError):
         return "input_error", exc.exit_code
     if isinstance(exc, NoPathFound):
@@ -74,6 +78,8 @@ def outcome_message(exc: BaseException | None) -> str:
         return f"interrupted by {exc.name}"
     if isinstance(exc, KeyboardInterrupt):
         return "interrupted by SIGINT"
+    if interrupts.requested() is not None and not isinstance(exc, EfluxError):
+        return f"interrupted by {signal.Signals(interrupts.requested() or 2).name}"
     return getattr(exc, "message", None) or f"{type(exc).__name__}: {exc}"
 
 

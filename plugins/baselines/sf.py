@@ -309,11 +309,11 @@ class SfPlanner:
             lbx, ubx = np.full(nz, 0.0), np.full(nz, np.inf)
             flat = x.reshape(-1)
             lbx[:flat.size], ubx[:flat.size] = flat - bound, flat + bound
-            with interrupts.native():
+            with interrupts.native():  # the solve and the reading of its result
                 sol = solver(x0=z0 if z0 is not None else np.concatenate([flat, np.zeros(nz - flat.size)]),
                              p=p, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
+                z = np.asarray(sol["x"]).reshape(-1)
             self.solves += 1
-            z = np.asarray(sol["x"]).reshape(-1)
             if not np.isfinite(z).all():
                 break
             z0 = z
