@@ -1,0 +1,134 @@
+"""Robot failures injected into executed runs, in one process: the team stops where the
+failure finds it (split around the block, at a corridor's mouth, in single file inside
+it, at the goal), the survivors replan from there and reach the goal, or the run ends
+saying why no admissible motion exists."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from eflux_core.inputs import scenario
+from eflux_core.kernel.contracts import StageContext
+from eflux_core.kernel.events import EventBus
+from eflux_core.kernel.pipeline import Planner
+from eflux_core.numerics.geometry import World
+from eflux_runtime.inprocess.failures import (
+    Failure,
+    execute_with_failures,
+    parse_failure,
+    trackers_of,
+)
+
+pytestmark = pytest.mark.slow
+
+
+@pytest.fixture(scope="module")
+def planned(registry):
+    done = {}
+
+    def plan(name):
+        if name not in done:
+            problem = scenario.load(name)
+            stages = registry.select({})
+            bus = EventBus(lambda e: None)
+            result = Planner(problem, stages, bus).run()
+            assert result.admissible
+            done[name] = problem, stages, bus, result
+        return done[name]
+
+    return plan
+
+
+def fail(planned, name, fraction, robot="r2"):
+    problem, stages, bus, result = planned(name)
+    trackers = trackers_of(stages, lambda p: StageContext.for_stage(p, stages, bus, "tracking"))
+    failure = Failure(robot, round(fraction * result.timed.duration, 3))
+    return problem, execute_with_failures(problem, stages, bus, result, [failure], trackers)
+
+
+def assert_survivors_at_the_goal(problem, run, robot):
+    assert run.success, run.message
+    (replan,) = run.replans
+    assert robot not in replan.robots and len(replan.robots) == len(problem.team.robot_ids) - 1
+    final = run.episodes[-1]
+    assert not final.result.contacts
+    # an independent look at the end: the survivors stand around the goal, clear of the
+    # failed robot (now an obstacle) and of each other by their bodies
+    ends = final.poses[-1, :, :2]
+    assert np.linalg.norm(ends.mean(axis=0) - np.asarray(run.problem.task.goal)) < 0.3
+    world = World(run.problem.workspace, run.problem.obstacles)
+    clearance, _ = world.clearance(ends, 1.0)
+    assert clearance.min() > problem.team.robot_radius
+    gaps = np.linalg.norm(ends[:, None] - ends[None], axis=-1)[np.triu_indices(len(ends), 1)]
+    assert gaps.min() > 2 * problem.team.robot_radius
+
+
+@pytest.mark.parametrize("fraction", [0.1, 0.75, 0.92])
+def test_a_failure_before_at_the_exit_of_and_near_the_goal_of_the_0_7_m_corridor(planned, fraction):
+    problem, run = fail(planned, "corridor-0.7-square", fraction)
+    assert_survivors_at_the_goal(problem, run, "r2")
+
+
+def test_a_failure_in_single_file_inside_the_0_7_m_corridor_ends_saying_why(planned):
+    """r2 stops in the 0.7 m corridor with r3 behind it in the file: no motion can bring
+    r3 past, and the run says so instead of trying."""
+    _, run = fail(planned, "corridor-0.7-square", 0.5)
+    assert run.outcome == "no_admissible_plan"
+    assert "no admissible motion exists" in run.message and "r3" in run.message
+    assert "closes the way" in run.message
+
+
+def test_a_failure_while_split_around_the_block(planned):
+    """r2 stops while the team is split around the block (the planned centroid is inside
+    it): each survivor keeps its side of the block, and they merge behind it."""
+    from shapely import Point, Polygon
+
+    problem, _, _, result = planned("challenge-square")
+    block = Polygon(problem.obstacle("block").vertices)
+    plan = result.timed.plan
+    inside = [k for k, x in enumerate(plan.array) if block.contains(Point(x.mean(axis=0)))]
+    assert inside
+    fraction = plan.times[inside[len(inside) // 2]] / result.timed.duration
+    problem, run = fail(planned, "challenge-square", fraction)
+    assert_survivors_at_the_goal(problem, run, "r2")
+
+
+@pytest.mark.parametrize("fraction", [0.45, 0.65])
+def test_a_failure_before_and_after_the_1_2_m_corridor(planned, fraction):
+    problem, run = fail(planned, "challenge-square", fraction)
+    assert_survivors_at_the_goal(problem, run, "r2")
+
+
+def test_failure_specs_are_parsed_or_refused_with_an_example():
+    assert parse_failure("r3@12.5") == Failure("r3", 12.5)
+    with pytest.raises(Exception, match="ROBOT@SECONDS"):
+        parse_failure("r3 at 12")
+
+
+def test_eflux_run_fail_replans_records_and_draws_the_survivors(tmp_path):
+    from conftest import run_eflux
+
+    run = tmp_path / "fail.mcap"
+    result = run_eflux("run", "challenge-square", "--fail", "r2@6.6", "-o", run, cwd=tmp_path)
+    assert result.returncode == 0, result.stderr
+    assert "r2 fails at t=6.6 s" in result.stderr and "3 robots in a triangle" in result.stderr
+    assert "episode: success" in result.stdout
+    audit = run_eflux("audit", run, cwd=tmp_path)
+    assert audit.returncode == 0 and "clean" in audit.stdout, audit.stdout + audit.stderr
+    picture = run_eflux("render", run, "-o", tmp_path / "fail.png", cwd=tmp_path)
+    assert picture.returncode == 0, picture.stderr
+    assert (tmp_path / "fail.png").stat().st_size > 10_000
+
+
+def test_eflux_run_fail_says_why_when_nothing_can_pass_and_refuses_unknown_robots(tmp_path):
+    from conftest import run_eflux
+
+    blocked = run_eflux("run", "corridor-0.7-square", "--fail", "r2@4.7", "--no-record",
+                        cwd=tmp_path)
+    assert blocked.returncode == 1
+    assert "no admissible motion exists" in blocked.stderr and "closes the way" in blocked.stderr
+    for spec, words in (("r9@3", "has no robot 'r9'"), ("r2 at 3", "ROBOT@SECONDS")):
+        bad = run_eflux("run", "corridor-0.7-square", "--fail", spec, "--no-record", cwd=tmp_path)
+        assert bad.returncode == 2 and words in bad.stderr, bad.stderr
+        assert bad.stderr.startswith("eflux: error: ") and bad.stderr.count("\n") == 1
