@@ -46,7 +46,7 @@ from eflux_core.model.plan import WaypointPlan
 from eflux_core.model.problem import Obstacle, Problem
 from eflux_core.model.strategy import Adaptation, Deformation, Subgroup
 from eflux_core.numerics.shapes import LINE_SLACK, deformed, line_offsets
-from eflux_core.numerics.streams import SmoothCurve, smoothstep
+from eflux_core.numerics.streams import MAX_WINDOW, SmoothCurve, smoothstep
 from eflux_plugins.geometric_lanes import stream_stations
 
 HEADING_WINDOW = 1.0   # m of γ averaged for the formation's heading
@@ -204,7 +204,7 @@ def fitted_bias(frame: Frame, s: np.ndarray, shape: np.ndarray, preferred: float
     lo = (clearance - right - shape[None, :, 1]).max(axis=1)
     hi = (left - clearance - shape[None, :, 1]).min(axis=1)
     bias = np.where(lo <= hi, np.clip(preferred, lo, hi), 0.5 * (lo + hi))
-    width = min(max(int(round(FIT_SMOOTHING / max(s[1] - s[0], 1e-9))), 1), len(s)) | 1
+    width = min(max(int(round(FIT_SMOOTHING / max(s[1] - s[0], 1e-9))), 1), MAX_WINDOW) | 1
     padded = np.pad(bias, width // 2, mode="edge")
     return np.convolve(padded, np.ones(width) / width, mode="valid")
 

@@ -31,6 +31,9 @@ CANDIDATES = 7         # advances tried per robot and station, the longest first
 MIN_MOVE = 1e-3        # m: a station where no robot moves farther than this is dropped
 
 
+MAX_WINDOW = 10_000     # samples of a smoothing window, whatever the path's length
+
+
 class SmoothCurve:
     """A path with a heading smoothed over `window` metres (so normals turn gradually
     at its corners), continued straight beyond its ends. With `start_heading` the heading
@@ -47,9 +50,8 @@ class SmoothCurve:
         self.turn_in = turn_in
         fine = np.linspace(0.0, self.length, max(int(self.length / 0.05), 2) + 1)
         tangent = path.tangent(fine)
-        # no wider than the path: a very short one (a goal millimetres away) would ask for
-        # billions
-        width = min(max(int(window / max(fine[1] - fine[0], 1e-9)), 1), len(fine))
+        # bounded: a very short path (a goal millimetres away) would ask for billions
+        width = min(max(int(window / max(fine[1] - fine[0], 1e-9)), 1), MAX_WINDOW)
         kernel = np.ones(width) / width
         smooth = np.column_stack([np.convolve(np.pad(tangent[:, i], width, mode="edge"), kernel,
                                               mode="same")[width:-width] for i in range(2)])
