@@ -76,7 +76,7 @@ def run(args) -> int:
 
     def make_tracker(robot_id: str, problem):
         ctx = StageContext.for_stage(problem, stages, bus, "tracking")
-        return impl.function(TrackerRequest(robot_id, problem), ctx)
+        return impl.function(TrackerRequest(robot_id, problem, real_time=True), ctx)
 
     line = network.say(args.quiet)
     network.set_priority(args, 20, line)

@@ -22,6 +22,7 @@ import time
 
 import numpy as np
 
+from eflux_core.kernel import interrupts
 from eflux_core.kernel.contracts import RefineRequest, RefineResult, Registration, StageContext
 from eflux_core.kernel.hookspec import hookimpl
 from eflux_core.numerics.geometry import World
@@ -212,11 +213,12 @@ def solve(original: np.ndarray, current: np.ndarray, rows: Constraints, params,
                                 "eps_abs": 1e-6, "eps_rel": 1e-6, "polish": True},
                        "error_on_fail": False})
     x0 = np.concatenate([current.reshape(-1)[free], np.zeros(n_t + n_e)])
-    sol = solver(h=h, g=g, a=a, lba=np.array(lba), uba=np.full(n_rows, np.inf), lbx=lbx,
-                 ubx=ubx, x0=x0)
-    stats = solver.stats()
+    with interrupts.native():  # the solve and the reading of its result
+        sol = solver(h=h, g=g, a=a, lba=np.array(lba), uba=np.full(n_rows, np.inf), lbx=lbx,
+                     ubx=ubx, x0=x0)
+        stats = solver.stats()
+        moved = np.asarray(sol["x"]).reshape(-1)[:n_x]
     ok = bool(stats.get("success", False))
-    moved = np.asarray(sol["x"]).reshape(-1)[:n_x]
     if not np.isfinite(moved).all():
         return current, "failed: non-finite solution"
     out = current.reshape(-1).copy()

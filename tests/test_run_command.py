@@ -100,9 +100,7 @@ def check_against_recomputation(name: str, data: dict) -> None:
 def quick_run(tmp_path_factory):
     folder = tmp_path_factory.mktemp("run")
     mcap, traj = folder / "run.mcap", folder / "traj.json"
-    # a solve is never late in simulated time: a loaded machine must not add fallbacks
-    out = run_eflux("run", QUICK, "-o", mcap, "--trajectory-json", traj,
-                    "--param", "tracking.late_after=10", cwd=folder)
+    out = run_eflux("run", QUICK, "-o", mcap, "--trajectory-json", traj, cwd=folder)
     return out, mcap, traj
 
 

@@ -274,9 +274,8 @@ def test_the_mpc_follows_it_under_noise(challenge):
     from eflux_plugins.mpc_tracker import make_tracker
 
     problem, timed, old = challenge
-    params = problem.params.override("sim", actuation_noise=0.02, seed=3)
-    # a solve is never late in simulated time: a loaded machine must not change the result
-    noisy = problem.with_params(params.override("tracking", late_after=10.0))
+    # lock-step: the MPC's wall-clock late_after does not apply, a loaded machine changes nothing
+    noisy = problem.with_params(problem.params.override("sim", actuation_noise=0.02, seed=3))
     episode = simulate(noisy, timed, make_tracker)
     metrics = episode.result.metrics
     assert episode.result.success, episode.result.message

@@ -4,11 +4,13 @@ last events every recording has (run_started, run_finished)."""
 from __future__ import annotations
 
 import json
+import signal
 from collections.abc import Callable, Iterable, Mapping
 from types import TracebackType
 from typing import TYPE_CHECKING, Any
 
 from eflux_core import __version__
+from eflux_core.kernel import interrupts
 from eflux_core.kernel.codec import to_data
 from eflux_core.kernel.contracts import Selection
 from eflux_core.kernel.errors import (
@@ -49,8 +51,13 @@ def run_metadata(problem: Problem, stages: Selection, command: str,
 def outcome_of(exc: BaseException | None) -> tuple[RunOutcome, int]:
     if exc is None:
         return "admissible", 0
+    if isinstance(exc, interrupts.Interrupted):
+        return "interrupted", exc.exit_code
     if isinstance(exc, KeyboardInterrupt):
         return "interrupted", 130
+    if interrupts.requested() is not None and not isinstance(exc, EfluxError):
+        # a signal raised inside a C extension surfaces as its SystemError (say): the stop
+        return "interrupted", interrupts.exit_code()
     if isinstance(exc, InputError):
         return "input_error", exc.exit_code
     if isinstance(exc, NoPathFound):
@@ -62,6 +69,18 @@ def outcome_of(exc: BaseException | None) -> tuple[RunOutcome, int]:
     if isinstance(exc, EfluxError):
         return "internal_error", exc.exit_code
     return "internal_error", 1
+
+
+def outcome_message(exc: BaseException | None) -> str:
+    if exc is None:
+        return ""
+    if isinstance(exc, interrupts.Interrupted):
+        return f"interrupted by {exc.name}"
+    if isinstance(exc, KeyboardInterrupt):
+        return "interrupted by SIGINT"
+    if interrupts.requested() is not None and not isinstance(exc, EfluxError):
+        return f"interrupted by {signal.Signals(interrupts.requested() or 2).name}"
+    return getattr(exc, "message", None) or f"{type(exc).__name__}: {exc}"
 
 
 class Run:
@@ -97,6 +116,13 @@ class Run:
         except BaseException:
             self._close_observers()
             raise
+        # the recording is open and says the run started: a signal held while the command
+        # started is raised now, and the exit records the run as interrupted
+        try:
+            interrupts.release()
+        except BaseException as exc:
+            self.__exit__(type(exc), exc, exc.__traceback__)
+            raise
         return self
 
     def finish(self, outcome: RunOutcome, exit_code: int, message: str = "", *,
@@ -112,13 +138,13 @@ class Run:
 
     def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
                  tb: TracebackType | None) -> None:
-        try:
-            if not self.finished:
-                outcome, code = outcome_of(exc)
-                message = getattr(exc, "message", None) or (f"{type(exc).__name__}: {exc}" if exc else "")
-                self.finish(outcome, code, message)
-        finally:
-            self._close_observers()
+        with interrupts.deferred():  # a second signal must not leave the recording open
+            try:
+                if not self.finished:
+                    outcome, code = outcome_of(exc)
+                    self.finish(outcome, code, outcome_message(exc))
+            finally:
+                self._close_observers()
 
     def _close_observers(self) -> None:
         for observer in self.observers:

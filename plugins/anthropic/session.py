@@ -23,6 +23,7 @@ from collections.abc import Sequence
 from functools import partial
 from typing import Any, Literal
 
+import attrs
 from attrs import frozen
 
 from eflux_core.kernel.contracts import StageContext
@@ -57,23 +58,26 @@ class AnthropicSettings:
     api_version: str = param("", "anthropic-version header; empty: the SDK's own. 2023-06-01 "
                              "lets models before Claude Opus 4.7 take anthropic.temperature")
     max_tokens: int = param(0, "cap on the output tokens of any reply; 0: the model's own limit",
-                            minimum=0)
+                            minimum=0, maximum=1_000_000)
     reply_tokens: int = param(16384, "output tokens allowed for a reply's reasoning and text "
                               "(all of a Stage I or II reply); Stage III adds the plan's share",
-                              minimum=1)
+                              minimum=1, maximum=1_000_000)
     position_tokens: int = param(16, "output tokens Stage III reserves per robot position of "
-                                 "the plan it asks for", minimum=1)
+                                 "the plan it asks for", minimum=1, maximum=10_000)
     idle_timeout: float = param(90.0, "longest silence while a reply streams before the request "
-                                "counts as timed out", unit="s", exclusive_minimum=0)
+                                "counts as timed out", unit="s", exclusive_minimum=0, maximum=3600)
     deadline: float = param(1800.0, "most time the LLM requests of one plan may take together, "
-                            "retries and back-off included", unit="s", exclusive_minimum=0)
-    retries: int = param(2, "retries of rate-limited, failed or timed-out requests", minimum=0)
+                            "retries and back-off included", unit="s", exclusive_minimum=0,
+                            maximum=86400)
+    retries: int = param(2, "retries of rate-limited, failed or timed-out requests", minimum=0,
+                        maximum=20)
     cache_ttl: Literal["5m", "1h"] = param("5m", "lifetime of the prompt-cache entries of the "
                                            "stable prefix (tools, system prompt, grounding)")
     tool_rounds: int = param(8, "largest number of tool-calling rounds in one Stage III attempt",
-                             minimum=0)
+                             minimum=0, maximum=100)
     corrections: int = param(2, "times Stage I (per region) or Stage II asks again after an "
-                             "answer that is unusable or inconsistent with B", minimum=0)
+                             "answer that is unusable or inconsistent with B", minimum=0,
+                             maximum=20)
     scene_radius: float = param(3.0, "Stage I shows the model the obstacles and the stretch of γ "
                                 "within this distance of the narrow region it asks about",
                                 unit="m", exclusive_minimum=0)
@@ -292,7 +296,7 @@ class LlmSession:
                tool_results: Sequence[dict] = (), final: bool = False,
                error: str | None = None) -> None:
         u = reply.usage
-        self.ctx.emit("llm_exchange", LlmExchange(
+        self.ctx.emit("llm_exchange", self.redacted(LlmExchange(
             stage=self.ctx.stage, attempt=self.attempt, round=reply.round, model=self.model,
             temperature=reply.temperature, max_tokens=reply.max_tokens, system=reply.system,
             messages=reply.messages, tools=reply.tools, response=reply.content,
@@ -301,10 +305,18 @@ class LlmSession:
             parsed=parsed, parse_error=parse_error, tool_results=tuple(tool_results),
             final=final, prompt=self.prompt.ident, timeout=self.llm.idle_timeout,
             retries=self.llm.retries, cache_creation_tokens=u.cache_creation_tokens,
-            cache_read_tokens=u.cache_read_tokens, cost=u.cost, tool_choice=reply.tool_choice))
+            cache_read_tokens=u.cache_read_tokens, cost=u.cost, tool_choice=reply.tool_choice)))
 
     def redact(self, text: str) -> str:
         return text.replace(self.key, "[API key]") if self.key else text
+
+    def redacted(self, exchange: LlmExchange) -> LlmExchange:
+        """The exchange with the API key out of every text in it (a gateway may echo the
+        request's headers into a reply or an error)."""
+        if not self.key:
+            return exchange
+        return attrs.evolve(exchange, **{f.name: redacted(getattr(exchange, f.name), self.key)
+                                         for f in attrs.fields(LlmExchange) if f.init})
 
     def failure_message(self, reason: str, kind: str) -> str:
         where = self.base_url or DEFAULT_BASE_URL
@@ -315,6 +327,17 @@ class LlmSession:
 
 
 PROGRESS_EVERY = 5.0  # s between progress messages while a reply streams
+
+
+def redacted(value: Any, key: str) -> Any:
+    """`value` (text, or lists, tuples and mappings of them) with `key` replaced."""
+    if isinstance(value, str):
+        return value.replace(key, "[API key]")
+    if isinstance(value, tuple | list):
+        return type(value)(redacted(v, key) for v in value)
+    if isinstance(value, dict):
+        return {redacted(k, key): redacted(v, key) for k, v in value.items()}
+    return value
 
 ADVICE = {
     "model": "Change anthropic.model (known models: {known}).",
