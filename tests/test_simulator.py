@@ -30,8 +30,7 @@ NO_AVOIDANCE = {"avoidance_weight": 0.0}
 
 
 def test_a_square_team_reaches_its_goal_in_formation():
-    # a solve is late only after 10 s: a busy machine must not turn this into a fallback
-    problem = problem_from(SQUARE_OPEN, tracking={"late_after": 10.0})
+    problem = problem_from(SQUARE_OPEN)  # lock-step: no solve is ever late
     timed = timed_plan_along(problem, [(3.0, 5.0), (21.0, 5.0)])
     episode = simulate(problem, timed, make_tracker)
     result = episode.result
