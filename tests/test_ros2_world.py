@@ -1,8 +1,9 @@
 """ROS 2 robots as the world, end to end on loopback: a fake robot team written from the
 zenoh-bridge-ros2dds convention on eclipse-zenoh and rosbags (tests/fake_ros2_robots.py,
 none of eflux's code) is driven to the goal by `eflux launch --world ros2` without contact;
-a tracker without a coordinator sends its robot zero velocity, and a robot whose odometry
-stops is treated as failed (its tracker's token disappears)."""
+a tracker without a coordinator keeps its robot standing, one whose coordinator goes brakes
+its robot along the plan (not a zero velocity at once), and a robot whose odometry stops is
+treated as failed (its tracker's token disappears)."""
 
 from __future__ import annotations
 
@@ -140,4 +141,58 @@ def test_without_a_coordinator_zero_velocity_and_without_odometry_a_failed_robot
             session.close()
         tracker.stop()
         team.stop()
+    assert "Traceback" not in "".join(tracker.err)
+
+
+@pytest.mark.slow
+def test_a_ros2_robot_whose_coordinator_goes_brakes_along_its_plan(tmp_path):
+    """The coordinator killed while the team is under way: the link passes on the tracker's
+    braking along the plan (within a_max), not a zero velocity at once, and r1 stands."""
+    from rosbags.typesys import Stores, get_typestore
+
+    ros_port, team_port = free_port(), free_port()
+    keys, ros2 = tmp_path / "keys", f"tcp/127.0.0.1:{ros_port}"
+    assert run_eflux("team", "init", "t", "--keys", keys).returncode == 0
+    team = fake_team(ros_port, tmp_path / "report.json", tmp_path)
+    coordinator = Process([sys.executable, "-m", "eflux_cli.main", "coordinator", str(SCENARIO),
+                           "--team", "t", "--listen", f"tcp/127.0.0.1:{team_port}", "--keys",
+                           str(keys), "--no-record", "--start-timeout", "120"], tmp_path)
+    wait_until(lambda: listening(team_port) or coordinator.proc.poll() is not None, 120,
+               what="the coordinator to listen")
+    tracker = Process([sys.executable, "-m", "eflux_cli.main", "tracker", "--team", "t",
+                       "--robot", "r1", "--robot", "r2", "--robot", "r3", "--keys", str(keys),
+                       "--connect", f"tcp/127.0.0.1:{team_port}", "--ros2", "--ros2-connect",
+                       ros2, "--ros2-offset", R3_OFFSET], tmp_path)
+    store = get_typestore(Stores.ROS2_HUMBLE)
+    twists: list[float] = []
+    import zenoh
+
+    config = zenoh.Config()
+    config.insert_json5("mode", '"peer"')
+    config.insert_json5("scouting/multicast/enabled", "false")
+    config.insert_json5("connect/endpoints", json.dumps([ros2]))
+    session = zenoh.open(config)
+    try:
+        watcher = session.declare_subscriber("r1/cmd_vel", lambda s: twists.append(
+            store.deserialize_cdr(s.payload.to_bytes(), "geometry_msgs/msg/Twist").linear.x))
+        wait_until(lambda: any(v > 0.5 for v in twists) or coordinator.proc.poll() is not None,
+                   180, what="r1 under way")
+        assert coordinator.proc.poll() is None, "".join(coordinator.err)
+        killed_at = len(twists)
+        coordinator.proc.kill()
+        coordinator.proc.wait()
+        wait_until(lambda: tracker.said("went away"), 30, what="the tracker to see it go")
+        wait_until(lambda: len(twists) > killed_at + 5 and all(v == 0.0 for v in twists[-5:]),
+                   60, what="r1 to stand")
+        del watcher
+    finally:
+        session.close()
+        tracker.stop()
+        coordinator.stop()
+        team.stop()
+    after = twists[killed_at:]
+    first_zero = after.index(0.0)
+    # braked from under way to a stand over several commands, never cut to zero at once
+    assert first_zero >= 3 and max(after[:first_zero]) > 0.3, after[:40]
+    assert after[first_zero - 1] < 0.25, after[:first_zero + 1]
     assert "Traceback" not in "".join(tracker.err)

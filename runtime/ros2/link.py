@@ -21,9 +21,13 @@ Safety, as with the simulator:
   robot's poses arrive, and withdrawn when none has come for `lease` seconds: the
   coordinator then treats the robot as failed (and sees it join again if its poses come
   back);
-- without a coordinator (its token gone, or not there yet), without fresh poses, or when
-  the tracker's commands stop for three control periods, the robot is sent zero
-  velocity, every control period.
+- when the coordinator goes, the robot brakes along the plan it followed, then stands,
+  as every tracker's robot does (`robot_control.RobotControl.forget`): the link passes on
+  the tracker's commands, which brake within a_max, rather than a zero velocity that would
+  ask a robot at 2.2 m/s to stop at once;
+- without fresh poses, or when the tracker's commands stop for three control periods,
+  the robot is sent zero velocity, every control period (its tracker can no longer brake
+  it along anything).
 """
 
 from __future__ import annotations
@@ -87,7 +91,6 @@ class Ros2Link:
         self._token = None
         self._last_pose: tuple[float, float, tuple] | None = None  # wall, stamp, pose
         self._last_command = -math.inf
-        self._coordinator = False
         self._stop = threading.Event()
         self._bad_payloads = 0
         self.poses = 0
@@ -101,7 +104,6 @@ class Ros2Link:
         self._publish_state = self.eflux.publisher(k.state(rid), qos="control")
         self._put_command = self.ros.raw_publisher(self.topics.cmd_key(rid))
         self.ros.subscribe_raw(self.topics.pose_key(rid, subscribing=True), self.on_pose)
-        self.eflux.watch(k.node("coordinator"), lambda key, alive: self.on_coordinator(alive))
         threading.Thread(target=self._watch, name=f"ros2-link-{rid}", daemon=True).start()
         self.say(f"ros2 {rid}: poses from {self.topics.pose_name(rid)} "
                  f"({self.topics.pose_typename}, key {self.topics.pose_key(rid)}), commands to "
@@ -152,16 +154,11 @@ class Ros2Link:
             return
         with self._lock:
             self._last_command = time.monotonic()
-            allowed = self._coordinator and self._fresh()
+            allowed = self._fresh()  # without a coordinator too: the tracker brakes along its plan
         if allowed:
             self.send(command.v, command.omega)
             self.commands += 1
 
-    def on_coordinator(self, alive: bool) -> None:
-        with self._lock:
-            self._coordinator = alive
-        if not alive:
-            self.send(0.0, 0.0)
 
     def send(self, v: float, omega: float) -> None:
         frame = f"{self.robot}/base_link"
@@ -172,7 +169,7 @@ class Ros2Link:
 
     def _watch(self) -> None:
         """Every control period: withdraw the token of a robot whose poses stopped, and
-        stop a robot that has no coordinator, no fresh pose or no commands."""
+        stop a robot that has no fresh pose or no commands."""
         while not self._stop.wait(self.period):
             with self._lock:
                 fresh = self._fresh()
@@ -181,7 +178,7 @@ class Ros2Link:
                     self.eflux.withdraw(self._token)
                     self._token = None
                 silent = time.monotonic() - self._last_command > SILENT_PERIODS * self.period
-                stop = not self._coordinator or not fresh or silent
+                stop = not fresh or silent
             if lost:
                 self.say(f"ros2 {self.robot}: no pose for {self.lease:g} s: the robot is treated "
                          f"as failed (its tracker token is withdrawn) and sent zero velocity")
