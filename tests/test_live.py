@@ -109,7 +109,9 @@ def scene_class(channel: dict):
 @pytest.mark.slow
 def test_a_websocket_client_sees_the_run_live_and_what_it_sees_is_the_recording(tmp_path):
     mcap = tmp_path / "run.mcap"
-    run = Running(QUICK, "--live", "127.0.0.1:0", "-o", str(mcap), "--pace", "2", cwd=tmp_path)
+    # at half real time: the time-optimal run lasts ~10 s, so ~20 s to watch it, which a
+    # loaded machine's slow connect and subscribe cannot outlast
+    run = Running(QUICK, "--live", "127.0.0.1:0", "-o", str(mcap), "--pace", "0.5", cwd=tmp_path)
     try:
         url = run.url()
         topics = {"/foxglove/robots", "/foxglove/map", "/r1/odom",
