@@ -28,7 +28,8 @@ def add_to(subparsers) -> None:
                     "is signed with the team key and everything it receives checked; a second "
                     "coordinator for the same team is refused. Prints the summary of "
                     "`eflux run`; exit 0 when the team reaches the goal, 1 when the episode "
-                    "fails or no admissible plan is found, 2 on bad input, 130 on Ctrl-C.",
+                    "fails or no admissible plan is found, 2 on bad input, 130 on Ctrl-C, 143 on "
+                    "SIGTERM.",
         epilog=network.NETWORK_HELP, formatter_class=argparse.RawDescriptionHelpFormatter)
     common.add_scenario_argument(parser)
     network.add_team_argument(parser)
@@ -156,7 +157,7 @@ def finish(session, problem, outcome, coordinator, args) -> int:
     if ended == "success":
         code = 0
     elif ended == "interrupted":
-        code = 130
+        code = network.exit_code(coordinator.stop) or 130
     else:
         code = 1
     run_outcome = ended if ended in EPISODE_OUTCOMES + ("interrupted", "no_admissible_plan") \

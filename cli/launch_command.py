@@ -31,7 +31,7 @@ def add_to(subparsers) -> None:
                     "with a team key made for the run (or the team's own keys, when `eflux "
                     "team init` made some). Prints the same summary as `eflux run` and exits "
                     "with the coordinator's code (0 success, 1 failed episode or no plan, 2 bad "
-                    "input, 130 interrupted). While it runs, `eflux goal`, `eflux formation`, "
+                    "input, 130 on Ctrl-C, 143 on SIGTERM). While it runs, `eflux goal`, `eflux formation`, "
                     "extra `eflux tracker`s and a restarted `eflux sim` can join with the "
                     "--connect endpoint and the --keys folder it prints. A simulator killed by "
                     "a signal does not stop the launch: the team holds until a world comes "
@@ -220,11 +220,11 @@ def run(args) -> int:
     sys.stdout.write("".join(coordinator.stdout))
     sys.stdout.flush()
     if stop.is_set():
-        return 130 if code is None else code
+        return network.exit_code(stop)
     if code is None:
         raise ExecutionFailed(f"the launch ended before the coordinator finished; logs in {logs}")
-    if code not in (0, 1, 2, 130):
-        failed = [c for c in children if c.proc.returncode not in (0, None, -signal.SIGTERM)]
+    if code not in (0, 1, 2, 130, 143):
+        failed = [c for c in children if c.proc.returncode not in (0, None, -signal.SIGTERM, 128 + signal.SIGTERM)]
         details = "\n".join(f"  {c.name} (exit {c.proc.returncode}):\n{c.tail()}" for c in failed)
         common.err(f"eflux: the coordinator exited with {code}; logs in {logs}\n{details}")
     return code

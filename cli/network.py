@@ -131,8 +131,10 @@ def stop_on_signals():
 
 
 def exit_code(stop) -> int:
-    """0 after SIGTERM (asked to stop), 130 after Ctrl-C."""
-    return 130 if getattr(stop, "signal", None) == signal.SIGINT else 0
+    """128 + the signal that stopped the process (130 for Ctrl-C, 143 for SIGTERM), as
+    every eflux command exits; 0 when none came."""
+    received = getattr(stop, "signal", None)
+    return 128 + int(received) if received else 0
 
 
 def say(quiet: bool):

@@ -518,7 +518,7 @@ def test_a_tracker_without_a_coordinator_keeps_waiting_and_says_so(tmp_path):
         text = log.read_text()
         assert "the coordinator has not appeared" in text and endpoint in text
         tracker.send_signal(signal.SIGTERM)
-        assert tracker.wait(timeout=20) == 0
+        assert tracker.wait(timeout=20) == 128 + signal.SIGTERM
     finally:
         if tracker.poll() is None:
             tracker.kill()
