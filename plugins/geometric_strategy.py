@@ -229,7 +229,9 @@ def deformation_adaptation(k: int, cluster: Cluster, chosen, offsets: np.ndarray
     front_nom, back_nom = _extent(offsets)
     front, back = _extent(shape)
     s_hold = cluster.start + front_nom - front
-    if pattern == "funnel":
+    if pattern == "funnel" and cluster.binding is cluster.regions[0]:
+        # a funnel may be entered nominal and reshaped where it is narrowest; not when
+        # earlier regions of the cluster need the shape first
         s_hold = max(s_hold, cluster.binding.min_width_s - front)
     s_release = cluster.end - back_nom + back
     s_hold, s_release = min(s_hold, s_release), max(s_hold, s_release)

@@ -134,3 +134,21 @@ def test_the_largest_stress_team_fits_at_start_and_goal():
         problem = b.episode_problem(spec, b.Settings(jitter=0.0))
         at_goal = attrs.evolve(problem, task=attrs.evolve(problem.task, start=problem.task.goal))
         assert b.start_is_clear(problem) and b.start_is_clear(at_goal)
+
+
+def test_a_funnel_after_an_earlier_region_is_held_from_the_first(registry):
+    """Stress field gap-0.8, seed 2, 8 robots: NR1 and the funnel NR2 adapt once; the hold
+    used to start at the funnel's narrowest point, which left NR1 to the nominal square
+    (the strategy's own consistency check refused it)."""
+    from eflux_core.kernel.events import EventBus
+    from eflux_core.kernel.pipeline import Planner
+
+    spec = b.EpisodeSpec("stress", "gap-0.8", "square", "eflux", 1, 2,
+                         b.stress_field("gap-0.8", 2).name, robots=8)
+    problem = b.episode_problem(spec, b.Settings())
+    stages = b.episode_stages(registry, spec, b.Settings(), problem)
+    result = Planner(problem, stages, EventBus(lambda e: None)).run()
+    first = {r.id: r.arc_range for r in result.records.regions}["NR1"]
+    held = [a for a in result.strategy.adaptations if "NR1" in a.regions]
+    assert held and held[0].s_hold <= first[0]
+    assert result.admissible
