@@ -139,17 +139,25 @@ def native() -> Iterator[None]:
 
 
 @contextmanager
-def deferred() -> Iterator[None]:
-    """A section a signal must not interrupt: a signal is recorded, and raised as
-    Interrupted when the outermost section ends."""
+def _held() -> Iterator[bool]:
+    """The main thread's signals wait while inside (sections nest); yields whether this
+    is the main thread (signals are delivered there only)."""
     main = threading.current_thread() is threading.main_thread()
     if main:
         _state.depth += 1
     try:
-        yield
+        yield main
     finally:
         if main:
             _state.depth -= 1
+
+
+@contextmanager
+def deferred() -> Iterator[None]:
+    """A section a signal must not interrupt: a signal is recorded, and raised as
+    Interrupted when the outermost section ends."""
+    with _held() as main:
+        yield
     if main and _state.depth == 0:
         check()
 
@@ -159,15 +167,12 @@ def polled() -> Iterator[None]:
     """A section whose loops watch `stop_event()` and shut down themselves (the
     long-running distributed processes): a signal only sets the event, and nothing is
     raised when the section ends."""
-    main = threading.current_thread() is threading.main_thread()
-    if main:
-        _state.depth += 1
-    try:
-        yield
-    finally:
-        if main:
-            _state.depth -= 1
-            _state.raised = _state.raised or _state.signum is not None
+    with _held() as main:
+        try:
+            yield
+        finally:
+            if main:
+                _state.raised = _state.raised or _state.signum is not None
 
 
 def hold() -> None:
