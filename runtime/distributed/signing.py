@@ -205,3 +205,16 @@ class SecurityLog:
         for (reason, _), count in due:
             self.report(SecurityNote(node=self.node, key="(several)", reason=reason,
                                      sender="", count=count, t=time.time()))
+
+
+def said_and_published(say: Callable[[str], None], who: str, publish: Callable) -> Callable:
+    """A SecurityLog's `report` for a node that logs each note and publishes it on its
+    security key (best effort: the session may be closing)."""
+    def report(note) -> None:
+        say(f"{who}: security: {note.summary()}")
+        try:
+            publish(note)
+        except Exception:  # noqa: BLE001 - the session may be closing
+            pass
+
+    return report

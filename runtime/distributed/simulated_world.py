@@ -43,7 +43,7 @@ from eflux_core.numerics.geometry import World
 from eflux_core.numerics.simulator import NEAR, new_contacts, pair_gaps, unicycle_arcs
 from eflux_runtime.distributed.messages import Keys, RobotCommand, RobotState
 from eflux_runtime.distributed.robot_control import within_limits
-from eflux_runtime.distributed.signing import SecurityLog
+from eflux_runtime.distributed.signing import SecurityLog, said_and_published
 from eflux_runtime.distributed.transport import Transport
 
 #: While the clock is stopped, the states are repeated this often (wall time).
@@ -109,21 +109,14 @@ class SimulatedWorld:
 
     def start(self) -> None:
         k = self.keys
-        self.security = SecurityLog("world", self._report_refusal)
+        notes = self.transport.publisher(k.security("world"))
+        self.security = SecurityLog("world", said_and_published(self.say, "world", notes))
         self.transport.on_refused = self.security.refused
-        self._notes = self.transport.publisher(k.security("world"))
         self._publishers = {rid: self.transport.publisher(k.state(rid), qos="control")
                             for rid in self.robots}
         self._contact = self.transport.publisher(k.contact)
         self.transport.subscribe(k.cmd("*"), RobotCommand, self._on_command)
         self.transport.watch(k.alive(), self._on_alive)
-
-    def _report_refusal(self, note) -> None:
-        self.say(f"world: security: {note.summary()}")
-        try:
-            self._notes(note)
-        except Exception:  # noqa: BLE001 - the session may be closing
-            pass
 
     def _on_command(self, cmd: RobotCommand, key: str, envelope) -> None:
         if cmd.robot not in self.index or self.keys.robot_of(key) != cmd.robot:

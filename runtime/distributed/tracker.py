@@ -39,7 +39,7 @@ from eflux_runtime.distributed.messages import (
     RobotState,
 )
 from eflux_runtime.distributed.robot_control import SILENT, RobotControl
-from eflux_runtime.distributed.signing import Refused, SecurityLog
+from eflux_runtime.distributed.signing import Refused, SecurityLog, said_and_published
 from eflux_runtime.distributed.transport import Transport, probe
 from eflux_runtime.distributed.world_link import EfluxWorldLink, WorldLink
 
@@ -72,9 +72,10 @@ class TrackerProcess:
         self.waiting: dict[str, tuple[float, dict[str, tuple]]] = {}  # session -> (since, key -> item)
         self.members: set[tuple[str, str]] = set()  # live tracker tokens (robot, session)
         self.skipped = 0
-        self.security = SecurityLog(f"tracker {', '.join(self.robots)}", self._report_refusal)
+        notes = transport.publisher(keys.security("tracker"))
+        self.security = SecurityLog(f"tracker {', '.join(self.robots)}",
+                                    said_and_published(self.say, "tracker", notes))
         transport.on_refused = self.security.refused
-        self._notes = transport.publisher(keys.security("tracker"))
 
     # ---- wiring -------------------------------------------------------------------------
 
@@ -249,13 +250,6 @@ class TrackerProcess:
             for control in self.controls.values():
                 if control.plan is not None and not control.following(self.mission):
                     control.halt(f"{SILENT} for {quiet:.1f} s")
-
-    def _report_refusal(self, note) -> None:
-        self.say(f"tracker: security: {note.summary()}")
-        try:
-            self._notes(note)
-        except Exception:  # noqa: BLE001 - the session may be closing
-            pass
 
     def report_waiting(self) -> None:
         for robot, control in self.controls.items():
