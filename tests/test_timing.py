@@ -77,6 +77,15 @@ def test_a_gap_narrower_than_the_disc_has_no_path_and_a_blocked_start_is_flagged
     assert not inside.exact and inside.length == pytest.approx(5.0)
 
 
+def test_too_many_corners_give_the_straight_line_not_a_memory_blow_up():
+    """2500 small squares, 10 000 corners: 5e7 circle pairs would not fit in memory."""
+    room = Workspace.from_size(120.0, 120.0)
+    squares = [Obstacle.from_rectangle(f"o{i}", (10.0 + 2 * (i % 50), 10.0 + 2 * (i // 50)),
+                                       (0.5, 0.5)) for i in range(2500)]
+    path = shortest_disc_path(room, squares, (2.0, 2.0), (118.0, 118.0), 0.25)
+    assert not path.exact and path.length == pytest.approx(116.0 * math.sqrt(2))
+
+
 def _polygonal_visibility_graph(problem, quad_segs: int = 16) -> float:
     """Shortest path over the vertices of shapely's buffered obstacles: an independent
     method (its chords lie inside the true rounded obstacles, so it is slightly shorter)."""

@@ -37,6 +37,7 @@ from eflux_core.numerics.geometry import (
 
 TOLERANCE = 1e-7   # m a tangent may come closer than ρ by rounding alone
 ARC_STEP = 0.02    # rad between the samples an arc is checked at
+MAX_CIRCLES = 600  # beyond, the pairwise tangents (4 per pair) would not fit in memory
 
 
 @frozen(eq=False)
@@ -116,10 +117,13 @@ class FreeSpace:
 def shortest_disc_path(workspace: Workspace, obstacles: Sequence[Obstacle], start, goal,
                        rho: float) -> DiscPath | None:
     """The shortest path of a disc of radius `rho` from `start` to `goal` (centres), or
-    None when no path exists."""
+    None when no path exists. Where the start or the goal is not free, or the obstacles
+    have more than MAX_CIRCLES corners a path can wind round (a large occupancy grid),
+    the straight line: still a lower bound, not exact."""
     space = FreeSpace(workspace, obstacles, rho)
     s, g = np.asarray(start, dtype=float), np.asarray(goal, dtype=float)
-    if not space.points_free(np.stack([s, g])).all():
+    if (len(space.circles()[0]) > MAX_CIRCLES
+            or not space.points_free(np.stack([s, g])).all()):
         return DiscPath(float(np.linalg.norm(g - s)), np.stack([s, g]), exact=False)
     graph = TangentGraph(space, s, g)
     return graph.shortest()
