@@ -65,7 +65,14 @@ async def watch(url: str, topics: set[str], proc, want: int, timeout: float = 12
         # until enough live robot updates came, and a message of every watched topic (a late
         # subscriber's copy of the static map may come after the first updates)
         while seen["live_updates"] < want or not topics <= set(seen["messages"]):
-            frame = await asyncio.wait_for(ws.recv(), max(deadline - time.monotonic(), 0.1))
+            try:
+                frame = await asyncio.wait_for(ws.recv(), max(deadline - time.monotonic(), 0.1))
+            except websockets.ConnectionClosed as closed:
+                raise AssertionError(
+                    f"the server closed ({closed}) before the client had what it waits for: "
+                    f"{seen['live_updates']} live robot updates, topics "
+                    f"{sorted(set(seen['messages']))} of {sorted(topics)}; subscribed to "
+                    f"{sorted(c['topic'] for c in subscriptions.values())}") from closed
             if isinstance(frame, str):
                 message = json.loads(frame)
                 if message["op"] == "serverInfo":
