@@ -198,7 +198,7 @@ def _solve(query: PathQuery, free, params: OmplSettings, planner_name: str,
 
     ou.setLogLevel(ou.LOG_DEBUG if log.isEnabledFor(logging.DEBUG) else
                    ou.LOG_INFO if log.isEnabledFor(logging.INFO) else ou.LOG_NONE)
-    _seed_once(ou, params.seed)
+    _reseed(ou, params.seed)
     x0, y0, x1, y1 = query.workspace.bounds
     space = ob.RealVectorStateSpace(2)
     bounds = ob.RealVectorBounds(2)
@@ -251,17 +251,18 @@ def _solve(query: PathQuery, free, params: OmplSettings, planner_name: str,
     return points
 
 
-_SEEDED: list[int] = []
-
-
-def _seed_once(ou, seed: int) -> None:
-    """OMPL accepts one seed per process, before its first random draw (and not 0)."""
-    if not _SEEDED:
+def _reseed(ou, seed: int) -> None:
+    """Every query starts OMPL's seed generator afresh from the plan's seed (not 0), so a
+    path depends on its query and seed alone, not on what was planned before in the
+    process (a replan, another test). OMPL complains that sampling already started; the
+    reseed takes effect all the same (for every RNG made after it), so the complaint is
+    silenced."""
+    level = ou.getLogLevel()
+    ou.setLogLevel(ou.LOG_NONE)
+    try:
         ou.RNG.setSeed(int(seed) + 1)
-        _SEEDED.append(seed)
-    elif _SEEDED[0] != seed:
-        log.info("OMPL was already seeded with %d in this process; seed %d takes effect in a "
-                 "new process", _SEEDED[0], seed)
+    finally:
+        ou.setLogLevel(level)
 
 
 def resample(vertices: np.ndarray, turn_spacing: float, straight_spacing: float) -> np.ndarray:

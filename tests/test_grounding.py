@@ -154,11 +154,14 @@ def test_segment_clearance_agrees_with_shapely_while_clear(a, b):
 
 @pytest.mark.parametrize("name", ["dense-field-1-square", "dense-field-2-square", "sparse-field-square"])
 def test_the_ompl_path_keeps_its_clearance_everywhere(name):
+    import eflux
+
     problem = scenario.load(name)
-    planner = Planner(problem, REGISTRY.select({}), EventBus(lambda e: None))
     world = World(problem.workspace, problem.obstacles)
-    for _ in range(6):  # the generator moves on between calls: six different paths
-        path = planner.call("path", PathQuery.for_centroid(problem))
+    for seed in range(6):  # six seeds: six different paths
+        stages = eflux.select(problem, options={"ompl": {"seed": seed}})
+        path = Planner(problem, stages, EventBus(lambda e: None)).call(
+            "path", PathQuery.for_centroid(problem))
         clearance, _ = world.segment_clearance(path.array[:-1], path.array[1:])
         assert clearance.min() >= problem.team.clearance - 1e-9
         assert tuple(path.points[0]) == problem.task.start
@@ -202,6 +205,28 @@ def test_the_path_is_reproducible_with_a_seed_and_ompl_stays_quiet():
     for err in (err1, err2):
         assert "nanobind" not in err and "leaked" not in err
         assert "Info:" not in err and "Warning:" not in err
+
+
+def test_a_path_depends_on_its_query_and_seed_alone_not_on_what_was_planned_before():
+    """A replan, or the next test, plans in a process where OMPL has already sampled: its
+    γ is still the one a fresh process plans with the same seed."""
+    import json
+
+    import eflux
+
+    fresh, _ = _path_in_new_process(3)
+    problem = eflux.load_scenario("dense-field-3-square")
+
+    def path(seed: int, which=problem) -> list:
+        stages = eflux.select(which, options={"ompl": {"seed": seed}})
+        return json.loads(json.dumps(Planner(which, stages, EventBus(lambda e: None)).call(
+            "path", PathQuery.for_centroid(which)).raw))
+
+    first = path(3)
+    path(4)
+    path(3, eflux.load_scenario("dense-field-1-square"))
+    assert path(3) == first == json.loads(fresh)
+    assert path(4) != first
 
 
 def test_ompl_logs_only_when_asked(eflux, corridor_file):

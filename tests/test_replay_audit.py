@@ -148,8 +148,8 @@ def test_rerunning_validation_onward_reuses_the_recording_and_names_its_parent(p
 
 
 def test_a_replay_with_nothing_changed_reproduces_the_run(planned, tmp_path):
-    """Stage III plans subgroup routes with OMPL, whose random stream the recorded run had
-    advanced by planning γ first; the replay plans γ again to stand where it stood."""
+    """Stage III plans subgroup routes with OMPL; each query starts from the run's seed,
+    so the replay's routes are the recorded ones."""
     again = tmp_path / "again.mcap"
     result = run_eflux("replay", planned, "--from", "waypoints", "-o", again, "-q")
     assert result.returncode == 0 and "N_att 2" in result.stdout, result.stderr

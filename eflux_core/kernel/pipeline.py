@@ -282,10 +282,9 @@ class Planner:
         return recorded.payload, event
 
     def _replan_reused_path(self, recorded: CentroidPath) -> None:
-        """Plan γ once more, as the recorded run did first, and compare. Besides telling
-        whether the planner still gives the recorded γ, this puts OMPL's random stream (one
-        seed per process) where the recorded run had it, so the subgroup routes Stage III
-        plans come out as they did."""
+        """Plan γ once more and compare: a planner that no longer gives the recorded γ
+        (another seed, planner or version) would not give the recorded subgroup routes in
+        Stage III either, so the replay warns."""
         impl = self.stages.get("path")
         if impl is None:
             return

@@ -17,8 +17,8 @@ Five suites, each a list of episodes (`EpisodeSpec`):
 An episode is one `navigate` call on a problem built from a built-in scenario, a trial
 seed and the settings: the seed drives OMPL's sampling (ompl.seed), the simulator's
 actuation noise (Θ.sim.seed) and a start jitter, so the same seed gives the same
-numbers. OMPL takes one seed per process, so every episode runs in a process of its own
-(`runner`); `cells` aggregates them the paper's way and `tables` prints them.
+numbers. Every episode runs in a process of its own (`runner`), so nothing else that
+ran (or was cached) touches it; `cells` aggregates them the paper's way and `tables` prints them.
 """
 
 from __future__ import annotations

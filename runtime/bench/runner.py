@@ -1,6 +1,6 @@
 """Running the benchmark's episodes: each in a process of its own, forked from a server
 that has already imported the heavy dependencies (an episode's result then depends on
-nothing else that ran before it; OMPL takes one seed per process), `jobs` at a time, and
+nothing else that ran before it, nor a crash of another), `jobs` at a time, and
 cached per episode under a hash of everything that determines its result, so an
 interrupted run continues where it stopped."""
 
