@@ -58,6 +58,7 @@ GATE_THICKNESS = 0.1   # m, the bar that closes a channel to a subgroup's path p
 FIT_SLACK = 0.03       # m beyond r + δ kept when shifting a shape sideways
 FIT_RANGE = 4.0        # m looked across γ for room to shift into
 FIT_SMOOTHING = 1.2    # m of γ over which the sideways shift is averaged
+ROUTE_SLACK = (0.06, 0.03)  # m beyond r + δ a survivor's way into the plan keeps, tried in turn
 SUBGROUP_RAMP = 0.5    # fraction of the lead-in a subgroup uses to deform in its channel
 
 
@@ -350,17 +351,73 @@ def _pinned_ends(x: np.ndarray, s: np.ndarray, problem: Problem, frame: Frame,
     """Ease from where the robots stand into the plan over the first TURN_IN metres when
     they stand elsewhere (replanning) or an adaptation already holds at the start, and
     into the nominal formation at the goal over the last TURN_IN metres when one still
-    holds there (a start or goal inside a narrow region, common on real maps)."""
-    ramp = min(TURN_IN, 0.5 * s[-1])
+    holds there (a start or goal inside a narrow region, common on real maps). A team
+    whose centroid already stands at the goal (γ of length 0) eases over the stations."""
     start = problem.start_positions()
+    into, out_of = _ease_fractions(s)
     if problem.task.positions is not None or np.linalg.norm(x[0] - start, axis=1).max() > tolerance:
-        ease = smoothstep(s / ramp)[:, None, None]
-        x = (1 - ease) * start[None] + ease * x
+        ease = smoothstep(into)
+        x = (1 - ease)[:, None, None] * start[None] + ease[:, None, None] * x
+        if problem.task.positions is not None:
+            x = _around_obstacles(x, ease, problem)
     goal = frame.rigid(s[-1:], problem.team.formation.array)[0]
     if np.linalg.norm(x[-1] - goal, axis=1).max() > tolerance:
-        ease = smoothstep((s[-1] - s) / ramp)[:, None, None]
+        ease = smoothstep(out_of)[:, None, None]
         x = (1 - ease) * goal[None] + ease * x
     return x
+
+
+def _ease_fractions(s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """How far into the first and out of the last TURN_IN metres each station is."""
+    ramp = min(TURN_IN, 0.5 * float(s[-1]))
+    if ramp <= 1e-9:
+        u = np.linspace(0.0, 1.0, len(s))
+        return u, u[::-1]
+    return s / ramp, (s[-1] - s) / ramp
+
+
+def _around_obstacles(x: np.ndarray, ease: np.ndarray, problem: Problem) -> np.ndarray:
+    """A robot stopped where the plan does not pass (beside an obstacle, on its side of a
+    split) eases in along a straight blend that can cut an obstacle's corner. Such a robot
+    instead follows the shortest path that keeps r + δ (and FIT_SLACK) from every obstacle,
+    from where it stopped to its place where the ease ends, at the ease's pace."""
+    from eflux_core.numerics.shortest_path import FreeSpace, shortest_disc_path
+
+    end = min(int(np.searchsorted(ease, 1.0)), len(ease) - 1)
+    if end < 1:
+        return x
+    for robot in range(x.shape[1]):
+        blend = x[:end + 1, robot]
+        nearby = _obstacles_near(problem.obstacles, blend, 2.0)
+        space = FreeSpace(problem.workspace, nearby, problem.team.clearance)
+        if space.segments_free(blend[:-1], blend[1:]).all():
+            continue
+        for slack in ROUTE_SLACK:  # the chords between stations cut the route's arcs
+            route = shortest_disc_path(problem.workspace, nearby, blend[0], blend[-1],
+                                       problem.team.clearance + slack)
+            straight = float(np.linalg.norm(blend[-1] - blend[0]))
+            if route is not None and route.exact and \
+                    route.length <= DETOUR_FACTOR * straight + TURN_IN:  # not round the block
+                x = x.copy()
+                x[:end + 1, robot] = _along(route.points, ease[:end + 1])
+                break
+        # else stopped too close to pass at that margin: the blend, as before
+    return x
+
+
+def _obstacles_near(obstacles, points: np.ndarray, reach: float) -> list[Obstacle]:
+    lo, hi = points.min(axis=0) - reach, points.max(axis=0) + reach
+    return [o for o in obstacles
+            if (o.array.min(axis=0) <= hi).all() and (o.array.max(axis=0) >= lo).all()]
+
+
+def _along(polyline: np.ndarray, fraction: np.ndarray) -> np.ndarray:
+    """Points at the given fractions of a polyline's length."""
+    cumulative = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(polyline, axis=0),
+                                                                 axis=1))])
+    at = np.clip(fraction, 0.0, 1.0) * cumulative[-1]
+    return np.stack([np.interp(at, cumulative, polyline[:, 0]),
+                     np.interp(at, cumulative, polyline[:, 1])], axis=-1)
 
 
 # ---- feedback-driven escalation -------------------------------------------------------------

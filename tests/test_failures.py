@@ -79,11 +79,10 @@ def test_a_failure_in_single_file_inside_the_0_7_m_corridor_ends_saying_why(plan
     assert "closes the way" in run.message
 
 
-@pytest.mark.xfail(strict=False, reason="known limit (docs/DEVELOPING.md): a survivor stopped "
-                   "beside the block can get a first station inside it; issue 15 stays open")
 def test_a_failure_while_split_around_the_block(planned):
     """r2 stops while the team is split around the block (the planned centroid is inside
-    it): each survivor keeps its side of the block, and they merge behind it."""
+    it): each survivor keeps its side of the block, eases in round its corners, and they
+    merge behind it."""
     from shapely import Point, Polygon
 
     problem, _, _, result = planned("challenge-square")
@@ -100,6 +99,14 @@ def test_a_failure_while_split_around_the_block(planned):
 def test_a_failure_before_and_after_the_1_2_m_corridor(planned, fraction):
     problem, run = fail(planned, "challenge-square", fraction)
     assert_survivors_at_the_goal(problem, run, "r2")
+
+
+def test_a_failure_as_the_team_arrives_moves_the_survivors_into_the_goal_formation(planned):
+    """r3 stops when the team's centroid is already at the goal: the replan's γ has no
+    length, and the survivors ease from where they stand into the goal formation."""
+    problem, run = fail(planned, "challenge-square", 0.95, robot="r3")
+    assert run.replans[0].planning.path.length < 1e-6
+    assert_survivors_at_the_goal(problem, run, "r3")
 
 
 def test_failure_specs_are_parsed_or_refused_with_an_example():
