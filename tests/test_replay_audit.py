@@ -16,9 +16,9 @@ from eflux_recordings.reader import read
 
 pytestmark = pytest.mark.slow
 
-# challenge-triangle: attempt 1 stays 2 mm too close to the block after refinement, the
+# challenge-square-6: attempt 1 keeps 3 blocking violations after refinement, the
 # feedback asks for a local fix, attempt 2 is admissible (the README's debugging session)
-SCENARIO = "challenge-triangle"
+SCENARIO = "challenge-square-6"
 
 
 @pytest.fixture(scope="module")
@@ -225,7 +225,7 @@ def test_a_clean_recording_audits_clean(planned, executed):
 
 def test_a_plan_moved_into_an_obstacle_is_found_and_named(planned, tmp_path):
     tampered = tmp_path / "moved.mcap"
-    problem_block = (13.0, 2.0)  # inside obstacle `block` of challenge-triangle
+    problem_block = (9.0, 4.0)  # inside obstacle `block` of the challenge map
 
     def move(event):
         if event["kind"] == "plan":

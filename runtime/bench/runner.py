@@ -302,7 +302,7 @@ def episode_process(spec: EpisodeSpec, problem, choices: Mapping[str, str],
 def run_episode(problem, choices: Mapping[str, str], settings: Mapping[str, Any]) -> TrialOutcome:
     """One episode of `problem` (built by `episode_problem`) with the stage `choices` and
     their resolved `settings` (`episode_stages`) in this process; reproducible when it is
-    the process's first (OMPL's seed)."""
+    the process's first or not (every OMPL query starts from the seed)."""
     from eflux_core.inputs.settings import SettingsLayer
     from eflux_core.kernel.errors import PlanningFailed
     from eflux_core.kernel.events import EventBus
