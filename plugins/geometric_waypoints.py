@@ -185,9 +185,9 @@ def _deformation_positions(d: Deformation, frame: Frame, s: np.ndarray, problem:
     offsets = team.formation.array
     shape = deformed(offsets, attrs.evolve(d, lateral_bias=0.0), team.robot_radius, team.separation)
     if shape is None or d.mode == "line":  # a line follows γ, whose clearance is r + δ
-        if shape is None:  # A asked for more than the separation allows: the nearest safe shape
-            shape = line_offsets(offsets, team.separation + LINE_SLACK)
-        return frame.along(s, shape)
+        # (where A asked for more than the separation allows: the nearest safe shape)
+        ordered = _in_standing_order(offsets, problem, frame, range(len(offsets)))
+        return frame.along(s, line_offsets(ordered, team.separation + LINE_SLACK))
     bias = fitted_bias(frame, s, shape, d.lateral_bias, team.clearance + FIT_SLACK)
     return frame.rigid(s, shape) + bias[:, None, None] * frame.normal(s)[:, None, :]
 
@@ -220,7 +220,8 @@ def _sequential_positions(a: Adaptation, frame: Frame, s: np.ndarray, problem: P
     for group in sorted(a.reconfiguration.subgroups, key=lambda g: g.order):
         members = [team.robot_ids.index(r) for r in group.robots]
         local = offsets[members] - offsets[members].mean(axis=0)
-        shape = _subgroup_shape(local, group, team)
+        shape = _subgroup_shape(local, group, team,
+                                _in_standing_order(local, problem, frame, members))
         centre = offsets[members].mean(axis=0)
         reference = s - weight * lag
         placed = frame.along(reference, shape + [0.0, 0.0]) if _is_line(group) else \
@@ -249,7 +250,8 @@ def _parallel_positions(a: Adaptation, frame: Frame, s: np.ndarray, problem: Pro
         except NoPathFound:
             return None
         local = offsets[members] - centre
-        shape = _subgroup_shape(local, group, team)
+        shape = _subgroup_shape(local, group, team,
+                                _in_standing_order(local, problem, frame, members))
         u = fraction * route.length
         heading = _blend_heading(frame.heading(a.s_begin), frame.heading(a.s_end),
                                  route.heading(u), fraction)
@@ -299,11 +301,28 @@ def _normal(frame: Frame, s: float) -> np.ndarray:
     return np.array([-math.sin(h), math.cos(h)])
 
 
-def _subgroup_shape(local: np.ndarray, group: Subgroup, team) -> np.ndarray:
+def _subgroup_shape(local: np.ndarray, group: Subgroup, team, ordered: np.ndarray) -> np.ndarray:
+    """The subgroup's shape in its channel; a line takes its robots in `ordered`'s order."""
     if group.deformation is None:
         return local
-    shape = deformed(local, group.deformation, team.robot_radius, team.separation)
-    return shape if shape is not None else line_offsets(local, team.separation + LINE_SLACK)
+    basis = ordered if _is_line(group) else local
+    shape = deformed(basis, group.deformation, team.robot_radius, team.separation)
+    return shape if shape is not None else line_offsets(ordered, team.separation + LINE_SLACK)
+
+
+def _in_standing_order(offsets: np.ndarray, problem: Problem, frame: Frame,
+                       members) -> np.ndarray:
+    """Offsets whose front-to-back order (what a line takes its robots in) is the order
+    the robots stand in along γ when the plan starts from where they stopped: a file
+    re-formed from robots already in single file (or one behind the other in a channel)
+    must not ask one to overtake the other. Otherwise the offsets themselves."""
+    if problem.task.positions is None:
+        return offsets
+    ids = [problem.team.robot_ids[k] for k in members]
+    u = frame.path.along_track(np.array([problem.task.positions[r] for r in ids], dtype=float))
+    ordered = np.array(offsets, dtype=float, copy=True)
+    ordered[:, 0] = u - u.mean()
+    return ordered
 
 
 def _is_line(group: Subgroup) -> bool:

@@ -393,6 +393,29 @@ def test_a_killed_tracker_leaves_a_three_robot_team_that_replans_and_arrives(tea
     assert run.last("run_finished").payload.outcome == "success"
 
 
+@pytest.mark.slow
+@pytest.mark.parametrize("name, t", [("challenge-square", 5.2), ("challenge-square", 16.8),
+                                     ("corridor-0.7-square", 1.6), ("corridor-0.7-square", 8.4)])
+def test_a_tracker_killed_along_a_built_in_scenario_leaves_survivors_that_arrive(team_of, name, t):
+    """Over Zenoh, as in process (tests/test_failures.py, benchmarks/bench_failures.py): r2
+    dies split round the block, past the 1.2 m corridor, before and past the 0.7 m one;
+    the three others stop, replan from where they stand, and reach the goal untouched."""
+    team = team_of(name)
+    team.pause_world_at(t)
+    team.trackers["r2"].send_signal(signal.SIGKILL)
+    team.wait_event("trigger")
+    team.resume_world()
+    code, out = team.finish()
+    assert code == 0, out + team.log()
+    assert "robot r2 failed -> plan 2 (3 robots" in out
+    run = read(team.recording)
+    snapshot = run.of_kind("snapshot")[0]
+    data = json.loads(team.trajectory.read_text())
+    check_trajectories(data, scenario.load(name), final_team=("r1", "r3", "r4"),
+                       stopped={"r2": (snapshot.payload.t, snapshot.payload.poses["r2"][:2])})
+    assert run.last("run_finished").payload.outcome == "success"
+
+
 def test_robots_away_from_the_start_get_a_first_plan_from_where_they_stand(team_of, open_room,
                                                                           write_scenario):
     elsewhere = write_scenario(OPEN_ROOM.replace("start = [2.5, 4.0]", "start = [4.0, 3.0]"),

@@ -109,6 +109,45 @@ def test_a_failure_as_the_team_arrives_moves_the_survivors_into_the_goal_formati
     assert_survivors_at_the_goal(problem, run, "r3")
 
 
+def closed_off(problem, run, robot) -> set[str]:
+    """An independent look (shapely) at who cannot reach the goal: the survivors whose
+    stopped centre lies in another piece of the free space than the goal, once the failed
+    robot's disc is taken out of it."""
+    from shapely import Point, Polygon, unary_union
+
+    snapshot_at = run.episodes[1].poses[-1]
+    robots = list(run.episodes[1].robots)
+    clearance = problem.team.clearance
+    where = dict(zip(robots, map(tuple, snapshot_at[:, :2])))
+    free = Polygon(problem.workspace.boundary).buffer(-clearance).difference(unary_union(
+        [Polygon(o.vertices).buffer(clearance) for o in problem.obstacles]
+        + [Point(where[robot]).buffer(problem.team.robot_radius + clearance)]))
+    pieces = list(getattr(free, "geoms", [free]))
+    goal_piece = next(k for k, g in enumerate(pieces) if g.distance(Point(problem.task.goal)) < 1e-6)
+    return {r for r, p in where.items() if r != robot and
+            min(range(len(pieces)), key=lambda k: pieces[k].distance(Point(p))) != goal_piece}
+
+
+@pytest.mark.parametrize("name", ["challenge-square", "corridor-0.7-square"])
+def test_a_failure_at_ten_moments_ends_with_the_survivors_at_the_goal_or_no_way_through(planned,
+                                                                                       name):
+    """r2 fails at 5 %, 15 %, ... 95 % of the plan: the survivors reach the goal, except
+    where the failed robot cuts a survivor off from it (checked apart from the planner);
+    then the run says so."""
+    for k in range(10):
+        problem, run = fail(planned, name, (k + 0.5) / 10)
+        if len(run.episodes) == 1:  # the team was within the goal tolerance already
+            assert run.success and run.episodes[0].result.outcome == "success"
+            continue
+        stuck = closed_off(problem, run, "r2")
+        if stuck:
+            assert run.outcome == "no_admissible_plan", (k, run.message)
+            assert "no admissible motion exists" in run.message
+            assert all(r in run.message for r in stuck)
+        else:
+            assert_survivors_at_the_goal(problem, run, "r2")
+
+
 def test_failure_specs_are_parsed_or_refused_with_an_example():
     assert parse_failure("r3@12.5") == Failure("r3", 12.5)
     with pytest.raises(Exception, match="ROBOT@SECONDS"):

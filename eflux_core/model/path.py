@@ -81,6 +81,20 @@ class CentroidPath:
         arc: np.ndarray = self.s[k] + np.take_along_axis(f, k[..., None], -1)[..., 0] * seg_len[k]
         return arc
 
+    def along_track(self, points: np.ndarray) -> np.ndarray:
+        """`project`, extended straight beyond γ's ends: a point behind the start gets a
+        negative arc length, one beyond the goal more than the length. Ranks robots front
+        to back even where γ begins among them (a remaining γ starts at their centroid)."""
+        p = np.asarray(points, dtype=float)
+        arc = self.project(p)
+        if self.length <= 1e-9:
+            return arc
+        for end, sign in ((0.0, -1.0), (self.length, 1.0)):
+            beyond = np.abs(arc - end) <= 1e-9
+            extra = np.einsum("...j,j->...", p - self.at(end), self.tangent(end))
+            arc = np.where(beyond & (sign * extra > 0), end + extra, arc)
+        return arc
+
     def summary(self) -> str:
         return (f"γ {self.length:.2f} m, {len(self.points)} samples "
                 f"({len(self.raw)} planner vertices), {self.planner} in {self.solve_time:.3f} s")

@@ -189,7 +189,7 @@ def matched_slots(formation: Formation, positions: Mapping[str, Point],
     that lost a neighbour, do not cross each other's way to the new shape."""
     ids = list(formation.robot_ids)
     xy = np.array([positions[r] for r in ids], dtype=float)
-    u = path.project(xy)
+    u = path.along_track(xy)
     tangent = path.tangent(u)
     across = np.einsum("ij,ij->i", xy - path.at(u), np.column_stack([-tangent[:, 1], tangent[:, 0]]))
     offsets = formation.array
