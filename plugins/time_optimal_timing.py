@@ -16,6 +16,10 @@ time-optimal one under, for every robot i with step L_ik on segment k:
 - its speed change at a station, from L_i,k-1 σ̇ to L_ik σ̇, spread over the same time:
   |L_ik - L_i,k-1| σ̇² <= f a_max;
 
+- a reversal: where a robot's next motion turns from its last one by more than CUSP (a
+  cusp of its path, which a unicycle can only take standing), the team comes to rest at
+  that station and waits there φ_ik / (f ω_max) while the robot turns in place;
+
 from rest at the first station to rest at the last; f = the setting `reference_fraction`
 (the tracking margin). One forward pass (accelerate as hard as allowed) and one backward pass
 (brake as late as allowed) over the whole plan, on sub-steps of at most SUB_STEP metres
@@ -40,6 +44,7 @@ SUB_STEP = 0.05       # m: longest sub-step of a segment's longest move in the p
 PROGRESS_STEP = 0.05  # s: spacing of the recorded progress samples σ(t)
 WAIT = 0.05           # s: a segment in which no robot moves is a wait, at rest
 STILL = 1e-9          # m: steps shorter than this are no motion
+CUSP = 2.0 * np.pi / 3  # rad: a turn beyond this between two motions is taken standing
 
 
 @frozen
@@ -95,6 +100,8 @@ class TimingLaw:
         self.sigma = np.concatenate([[0.0], self.segment + _within(self.parts)])
         self.rate = self._passes()
         self.node_times = self._node_times()
+        self.dwell = self.reversals() / max(self.omega, 1e-12)                 # (S,) s
+        self._timeline = self._with_dwells()
 
     # ---- caps and passes -----------------------------------------------------------------
 
@@ -110,8 +117,26 @@ class TimingLaw:
         cap[1:] = np.minimum(cap[1:], speed)
         if s > 2:
             cap[1:-1] = np.minimum(cap[1:-1], self._corner_caps())
+        cap[self.reversals() > 0] = 0.0
         cap[0] = cap[-1] = 0.0
         return cap
+
+    def reversals(self) -> np.ndarray:
+        """(S,): the largest turn beyond CUSP some robot makes at each station, from its
+        last motion before the station to its next one (waits between them skipped); 0
+        where none does."""
+        out = np.zeros(len(self.x))
+        if len(self.x) < 3:
+            return out
+        step = np.diff(self.x, axis=0)
+        moving = np.linalg.norm(step, axis=-1) > STILL
+        heading = np.arctan2(step[..., 1], step[..., 0])
+        for robot in range(self.x.shape[1]):
+            segments = np.flatnonzero(moving[:, robot])
+            turn = np.abs(np.angle(np.exp(1j * np.diff(heading[segments, robot]))))
+            sharp = turn > CUSP
+            np.maximum.at(out, segments[1:][sharp], turn[sharp])
+        return out
 
     def _corner_caps(self) -> np.ndarray:
         """(S-2,): σ̇ at which every robot's turn rate and speed change at each inner
@@ -155,35 +180,60 @@ class TimingLaw:
                       WAIT / self.parts[self.segment])
         return np.concatenate([[0.0], np.cumsum(dt)])
 
+    def _with_dwells(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """The nodes in time with every station's dwell as a wait: (times, σ, σ̇, whether
+        each interval moves, the index of each station's arrival node)."""
+        stations = self.station_nodes()
+        moving = self.moving[self.segment] if len(self.segment) else np.zeros(0, dtype=bool)
+        dwelling = np.flatnonzero(self.dwell > 0)
+        at = stations[dwelling]
+        delay = np.zeros(len(self.sigma))
+        np.add.at(delay, at + 1, self.dwell[dwelling])
+        times = self.node_times + np.cumsum(delay)
+        arrivals = stations + np.searchsorted(at, stations)  # once the departure copies are in
+        return (np.insert(times, at + 1, times[at] + self.dwell[dwelling]),
+                np.insert(self.sigma, at + 1, self.sigma[at]),
+                np.insert(self.rate, at + 1, 0.0),
+                np.insert(moving, at, False),
+                arrivals)
+
     # ---- results -------------------------------------------------------------------------
 
     def station_times(self) -> np.ndarray:
-        """(S,), unrounded: a sample rounded next to a station would break a limit there."""
-        return self.node_times[self.station_nodes()]
+        """(S,), unrounded, each station's arrival: a sample rounded next to a station would
+        break a limit there."""
+        times, _, _, _, arrivals = self._timeline
+        return times[arrivals]
+
+    def departure_times(self) -> np.ndarray:
+        """(S,): when the team leaves each station (its arrival plus its dwell)."""
+        return self.station_times() + self.dwell
 
     def progress_at(self, t) -> np.ndarray:
-        """σ(t): constant σ̈ on every sub-step, uniform in a wait."""
-        t = np.clip(np.asarray(t, dtype=float), 0.0, self.node_times[-1])
-        j = np.clip(np.searchsorted(self.node_times, t, side="right") - 1, 0,
-                    max(len(self.sigma) - 2, 0))
-        tau = t - self.node_times[j]
-        length = np.maximum(self.node_times[j + 1] - self.node_times[j], 1e-300)
-        u0, u1 = self.rate[j], self.rate[j + 1]
-        moving = self.moving[self.segment[j]]
-        ds = np.where(moving, u0 * tau + 0.5 * (u1 - u0) / length * tau ** 2,
-                      (self.sigma[j + 1] - self.sigma[j]) * tau / length)
-        return np.minimum(self.sigma[j] + ds, self.sigma[j + 1])
+        """σ(t): constant σ̈ on every sub-step, uniform in a wait, constant in a dwell."""
+        times, sigma, rate, moving, _ = self._timeline
+        t = np.clip(np.asarray(t, dtype=float), 0.0, times[-1])
+        j = np.clip(np.searchsorted(times, t, side="right") - 1, 0, max(len(sigma) - 2, 0))
+        tau = t - times[j]
+        length = np.maximum(times[j + 1] - times[j], 1e-300)
+        u0, u1 = rate[j], rate[j + 1]
+        ds = np.where(moving[j], u0 * tau + 0.5 * (u1 - u0) / length * tau ** 2,
+                      (sigma[j + 1] - sigma[j]) * tau / length)
+        return np.minimum(sigma[j] + ds, sigma[j + 1])
 
     def progress_samples(self) -> np.ndarray:
         """Rows (T, 2) of (t, σ): every PROGRESS_STEP and at every station time."""
         stations = self.station_times()
         if len(stations) < 2:
             return np.zeros((len(stations), 2))
+        dwelling = self.dwell > 0
+        marks = np.concatenate([stations, self.departure_times()[dwelling]])
+        index = np.concatenate([np.arange(len(stations)), np.flatnonzero(dwelling)])
         uniform = np.arange(0.0, stations[-1], PROGRESS_STEP)
-        far = np.min(np.abs(uniform[:, None] - stations[None]), axis=1) > 1e-3
-        t = np.union1d(uniform[far], stations)
+        far = np.min(np.abs(uniform[:, None] - marks[None]), axis=1) > 1e-3
+        t = np.union1d(uniform[far], marks)
         sigma = self.progress_at(t)
-        sigma[np.searchsorted(t, stations)] = np.arange(len(stations))
+        sigma[np.searchsorted(t, marks)] = index   # stations (and departures) stay exact
         return np.column_stack([t, sigma])
 
     def peak_speed(self) -> float:

@@ -180,6 +180,34 @@ def test_a_sharp_corner_slows_the_team_to_the_turn_rate():
     assert law.peak_turn_rate() == pytest.approx(2.0, rel=1e-9)
 
 
+def test_a_reversal_rests_the_team_while_the_robot_turns_in_place():
+    """A robot that goes 2 m east and comes back (a cusp, as a re-forming survivor's or a
+    waiting lane robot's path can have): the team arrives at the cusp at rest, waits π/ω
+    there, and the robot's reference faces west during the wait."""
+    from eflux_core.model.plan import TimedPlan, WaypointPlan
+
+    out = np.linspace(0.0, 2.0, 6)
+    x = np.concatenate([out, out[::-1][1:]])[:, None]
+    x = np.concatenate([x, 0 * x], axis=1)[:, None, :]                  # (11, 1, 2)
+    omega = 2.0
+    law = TimingLaw(x, v=2.2, omega=omega, a=1.0)
+    assert law.reversals()[5] == pytest.approx(math.pi)
+    assert law.dwell[5] == pytest.approx(math.pi / omega) and law.dwell.sum() == law.dwell[5]
+    assert law.rate[law.station_nodes()][5] == 0.0
+    arrive, leave = law.station_times()[5], law.departure_times()[5]
+    assert leave - arrive == pytest.approx(math.pi / omega)
+    # each leg rest to rest (2 √(2 m / a)), plus the turn
+    assert law.station_times()[-1] == pytest.approx(4 * math.sqrt(2.0) + math.pi / omega, abs=0.01)
+    plan = WaypointPlan.from_array(("r1",), x, [[("r1",)]] * len(x), times=law.station_times())
+    timed = TimedPlan(plan=plan, duration=float(law.station_times()[-1]), peak_speed=2.2,
+                      peak_turn_rate=omega, progress=tuple(map(tuple, law.progress_samples())))
+    reference = robot_references(timed)["r1"]
+    middle = 0.5 * (arrive + leave)
+    assert reference.position(middle) == pytest.approx([2.0, 0.0], abs=1e-9)
+    assert reference.speed(middle) == 0.0
+    assert abs(reference.heading(middle)) == pytest.approx(math.pi)     # facing back already
+
+
 # ---- the parameterization on real plans -------------------------------------------------------
 
 

@@ -163,10 +163,12 @@ def test_importing_the_plugin_does_not_import_casadi():
     assert out.stdout.strip() == "False"
 
 
-def test_reference_headings_follow_the_motion_and_hold_through_waits():
-    ref = Reference.from_stations([0, 1, 2, 3, 3, 4], [(0, 0), (0, 0), (1, 0), (1, 0), (1, 0), (1, 1)])
+def test_reference_headings_follow_the_motion_and_turn_during_waits():
+    ref = Reference.from_stations([0, 1, 2, 3, 3, 4, 5], [(0, 0), (0, 0), (1, 0), (1, 0), (1, 0),
+                                                          (1, 1), (1, 1)])
     assert ref.heading(0.5) == pytest.approx(0.0)   # before the first motion: its heading
-    assert ref.heading(2.5) == pytest.approx(0.0)   # a wait keeps the last heading
+    assert ref.heading(2.5) == pytest.approx(np.pi / 2)  # a wait faces the next motion
+    assert ref.heading(4.5) == pytest.approx(np.pi / 2)  # after the last: kept
     assert ref.heading(3.5) == pytest.approx(np.pi / 2)
-    assert ref.speed(np.array([0.5, 1.5, 2.5, 3.5, 9.0])) == pytest.approx([0, 1, 0, 1, 0])
+    assert ref.speed(np.array([0.5, 1.5, 2.5, 3.5, 4.5, 9.0])) == pytest.approx([0, 1, 0, 1, 0, 0])
     assert ref.position(10.0) == pytest.approx([1.0, 1.0])

@@ -62,8 +62,10 @@ class Reference:
 
     @cached_property
     def _segments(self) -> tuple[np.ndarray, np.ndarray]:
-        """Heading (S-1,) and speed (S-1,) of every segment; waits take the heading of the
-        last motion before them (or of the first motion, at the start)."""
+        """Heading (S-1,) and speed (S-1,) of every segment; a wait takes the heading of
+        the next motion after it, so a robot at rest turns in place towards where it goes
+        next (at a cusp the timing rests the team for that turn), and one after the last
+        motion keeps its heading."""
         if len(self.times) < 2:
             return np.zeros(1), np.zeros(1)
         d = np.diff(self.positions, axis=0)
@@ -73,9 +75,10 @@ class Reference:
         heading = np.arctan2(d[:, 1], d[:, 0])
         if not moving.any():
             return np.zeros(len(d)), speed
-        index = np.where(moving, np.arange(len(d)), -1)
-        index = np.maximum.accumulate(index)  # last moving segment at or before each one
-        index = np.where(index < 0, np.argmax(moving), index)
+        last = np.maximum.accumulate(np.where(moving, np.arange(len(d)), -1))
+        following = np.where(moving, np.arange(len(d)), len(d))
+        following = np.minimum.accumulate(following[::-1])[::-1]  # next moving one at or after
+        index = np.where(following < len(d), following, last)
         return np.unwrap(heading[moving])[np.searchsorted(np.flatnonzero(moving), index)], speed
 
     def segment_of(self, t: np.ndarray) -> np.ndarray:
