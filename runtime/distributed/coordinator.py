@@ -61,7 +61,7 @@ from eflux_runtime.distributed.mission import (
     TeamPlan,
     measured_episode,
 )
-from eflux_runtime.distributed.priority import normal_while
+from eflux_runtime.distributed.priority import normal_while, release_heap, settle_heap
 from eflux_runtime.distributed.replanner import Replanner
 from eflux_runtime.distributed.signing import SecurityLog
 from eflux_runtime.distributed.transport import Transport
@@ -159,6 +159,12 @@ class Coordinator(Intake, Replanner):
     # ---- the mission --------------------------------------------------------------------
 
     def run(self) -> MissionOutcome:
+        try:
+            return self._mission()
+        finally:
+            release_heap()  # frozen by `publish`
+
+    def _mission(self) -> MissionOutcome:
         began = time.monotonic()
         self.start()
         self.set_mode("waiting")
@@ -169,6 +175,7 @@ class Coordinator(Intake, Replanner):
         if not first.admissible or first.timed is None:
             return self.outcome
         self.publish("team", problem, first.timed, problem.team.robot_ids, None, first.path)
+        settle_heap()  # the team stands for the plan's lead: now, not while it moves
         for robot in sorted(self.trackers() - set(self.problem.team.robot_ids)):
             self.triggers.append((Trigger("robot_joined", robot=robot), None))
         while self.ended is None:
@@ -177,6 +184,7 @@ class Coordinator(Intake, Replanner):
                 break
             if self.triggers and self.mode in ("executing", "hold"):
                 self.handle_trigger(*self.triggers.popleft())
+                settle_heap()  # held, or a new plan's lead ahead
                 continue
             if self.pause is not None and self.ended is None:
                 self.recover()

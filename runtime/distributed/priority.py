@@ -75,6 +75,29 @@ def normal_while() -> Iterator[None]:
             pass
 
 
+def settle_heap() -> None:
+    """Collect once, then take every object alive now out of the collector's view
+    (`gc.freeze`). What a process holds when it starts controlling (imports, a map, a
+    plan, the CasADi solvers) stays alive, and a full collection that walks it stalls the
+    control loop: gen-2 pauses of 40-49 ms were measured in the coordinator of
+    challenge-square-8 while the team executed, more on a loaded machine. Later
+    collections see only what was allocated since. Called where the team stands (a plan
+    about to be published, a tracker that starts or takes a new plan); `release_heap`
+    undoes it."""
+    import gc
+
+    gc.collect()
+    gc.freeze()
+
+
+def release_heap() -> None:
+    """Give the frozen objects back to the collector (before the process ends, so native
+    objects such as OMPL's are freed as usual and nanobind reports no leak)."""
+    import gc
+
+    gc.unfreeze()
+
+
 def cap_memory(ceiling: int = 8 << 30, fraction: float = 0.5) -> int | None:
     """Limit this process's data segment (RLIMIT_DATA) to `fraction` of the machine's
     memory, at most `ceiling`: a computation that runs away (a planning stage given a

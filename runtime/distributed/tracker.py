@@ -38,6 +38,7 @@ from eflux_runtime.distributed.messages import (
     RobotReference,
     RobotState,
 )
+from eflux_runtime.distributed.priority import release_heap, settle_heap
 from eflux_runtime.distributed.robot_control import SILENT, RobotControl
 from eflux_runtime.distributed.signing import Refused, SecurityLog, said_and_published
 from eflux_runtime.distributed.transport import Transport, probe
@@ -72,6 +73,7 @@ class TrackerProcess:
         self.waiting: dict[str, tuple[float, dict[str, tuple]]] = {}  # session -> (since, key -> item)
         self.members: set[tuple[str, str]] = set()  # live tracker tokens (robot, session)
         self.skipped = 0
+        self.new_plan = False  # a plan came: settle the heap once its batch is answered
         notes = transport.publisher(keys.security("tracker"))
         self.security = SecurityLog(f"tracker {', '.join(self.robots)}",
                                     said_and_published(self.say, "tracker", notes))
@@ -94,6 +96,13 @@ class TrackerProcess:
                 t.token(k.alive(robot, t.session_id))
 
     def run(self, stop: threading.Event) -> None:
+        settle_heap()
+        try:
+            self._serve(stop)
+        finally:
+            release_heap()
+
+    def _serve(self, stop: threading.Event) -> None:
         self.start()
         self.say(f"tracker of {', '.join(self.robots)} (team {self.keys.team}) is up "
                  f"({self.transport.options.describe()}; {self.world.describe()}); waiting "
@@ -118,6 +127,9 @@ class TrackerProcess:
             for robot, (state, world) in sorted(due.items(), key=lambda kv: kv[1][0].t):
                 control = self.controls[robot]
                 self.world.send(control.command(state, world, self.states, self.mission))
+            if self.new_plan:  # the team stands until the plan's lead has passed
+                self.new_plan = False
+                settle_heap()
             self.check_lease()
             if time.monotonic() >= next_report:
                 next_report = time.monotonic() + self.report_every
@@ -184,6 +196,7 @@ class TrackerProcess:
             members = frozenset(self.members)
             for control in self.controls.values():
                 control.accept_plan(message, members)
+            self.new_plan = True
         else:
             control = self.controls.get(message.robot)
             if control is None:
