@@ -144,7 +144,20 @@ def test_unknown_formation_lists_the_known_ones():
 
 def test_template_count_that_the_template_does_not_take():
     message = error_of(replace("size = 1.5", "size = 1.5\ncount = 5"))
-    assert "team.count" in message and "4 or 6 or 8" in message
+    assert "team.count" in message and "4, 6 or 8, or more than 8" in message
+    assert "grid, circle, line and wedge take any number" in message
+
+
+def test_a_large_team_on_a_square_perimeter_loads_and_a_crowded_one_is_refused():
+    """12 robots on a 1.5 m square sit 0.5 m apart on its perimeter, as in the scalability
+    suite; 16 would not (0.375 m < 2(r+δ)): the message says how to fix it."""
+    problem = load_text(replace("size = 1.5", "size = 1.5\ncount = 12"))
+    xy = problem.team.formation.array
+    assert len(xy) == 12 and np.allclose(np.abs(xy).max(axis=1), 0.75)   # all on the perimeter
+    gaps = np.linalg.norm(xy[:, None] - xy[None], axis=-1)[np.triu_indices(12, 1)]
+    assert gaps.min() == pytest.approx(0.5)
+    crowded = error_of(replace("size = 1.5", "size = 1.5\ncount = 16"))
+    assert "need 2(r+δ) = 0.500 m" in crowded and "Increase the formation size" in crowded
 
 
 EXPLICIT = """\

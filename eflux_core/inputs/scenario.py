@@ -25,9 +25,10 @@ import attrs
 from eflux_core.inputs import sizes
 from eflux_core.kernel.errors import ScenarioError
 from eflux_core.model.formations import (
-    allowed_counts,
+    count_rule,
     default_count,
     from_template,
+    takes_count,
 )
 from eflux_core.model.problem import Formation, Obstacle, Problem, Task, Team, Workspace
 
@@ -401,11 +402,11 @@ class _Loader:
 
     def template(self, spec: dict) -> Formation:
         name = spec["formation"]
-        counts = allowed_counts(name)
         count = spec.get("count", default_count(name))
-        if counts is not None and count not in counts:
-            raise self.fail(["team", "count"], f"the {name} template takes "
-                            f"{' or '.join(map(str, counts))} robots, not {count}.")
+        if not takes_count(name, count):
+            raise self.fail(["team", "count"], f"the {name} template takes {count_rule(name)} "
+                            f"robots, not {count}; grid, circle, line and wedge take any "
+                            f"number.")
         ids = spec.get("ids")
         if ids is not None:
             self._check_unique(ids, ["team", "ids"])

@@ -95,7 +95,7 @@ def _grid(size: float, count: int) -> np.ndarray:
 TEMPLATES: dict[str, tuple[Template, int, tuple[int, ...] | None]] = {
     "line": (_line, 3, None),
     "triangle": (_triangle, 3, (3,)),
-    "square": (_square, 4, (4, 6, 8)),
+    "square": (_square, 4, (4, 6, 8)),   # and more than 8 (OPEN_ABOVE)
     "diamond": (_diamond, 4, (4,)),
     "wedge": (_wedge, 5, None),
     "hexagon": (_hexagon, 6, (6,)),
@@ -110,6 +110,27 @@ def template_names() -> list[str]:
 
 def allowed_counts(name: str) -> tuple[int, ...] | None:
     return TEMPLATES[name][2]
+
+
+#: templates that also take any count above their largest listed one (the square: evenly
+#: on its perimeter, as the scalability suite places 12 robots)
+OPEN_ABOVE = frozenset({"square"})
+
+
+def takes_count(name: str, count: int) -> bool:
+    """Whether the template `name` places `count` robots."""
+    counts = allowed_counts(name)
+    return counts is None or count in counts or (name in OPEN_ABOVE and count > max(counts))
+
+
+def count_rule(name: str) -> str:
+    """The counts a template takes, in words: '4, 6 or 8, or more than 8'."""
+    counts = allowed_counts(name)
+    if counts is None:
+        return "any number of"
+    listed = ", ".join(map(str, counts[:-1])) + (" or " if len(counts) > 1 else "") + \
+        str(counts[-1])
+    return listed + (f", or more than {counts[-1]}," if name in OPEN_ABOVE else "")
 
 
 def default_count(name: str) -> int:

@@ -22,7 +22,12 @@ import attrs
 import numpy as np
 from attrs import field, frozen
 
-from eflux_core.model.formations import TEMPLATES, allowed_counts, from_template
+from eflux_core.model.formations import (
+    TEMPLATES,
+    count_rule,
+    from_template,
+    takes_count,
+)
 from eflux_core.model.path import CentroidPath
 from eflux_core.model.plan import TimedPlan, WaypointPlan
 from eflux_core.model.problem import Formation, Obstacle, Point, Problem, Task, Team, to_point
@@ -244,8 +249,7 @@ def resized_team(team: Team, robot_ids: list[str], *, keep_slots: bool = False) 
     the remaining robots keep their slots and a newcomer trails the formation."""
     old = team.formation
     if old.name in TEMPLATES and old.size is not None and not keep_slots:
-        counts = allowed_counts(old.name)
-        name = old.name if counts is None or len(robot_ids) in counts else \
+        name = old.name if takes_count(old.name, len(robot_ids)) else \
             TEMPLATE_FOR_COUNT.get(len(robot_ids), "circle")
         formation = from_template(name, old.size, len(robot_ids), robot_ids=robot_ids)
     else:
@@ -258,10 +262,8 @@ def resized_team(team: Team, robot_ids: list[str], *, keep_slots: bool = False) 
 
 
 def switched_formation(old: Formation, name: str) -> Formation:
-    counts = allowed_counts(name)
-    if counts is not None and old.count not in counts:
-        raise ValueError(f"the {name} template takes {' or '.join(map(str, counts))} robots, "
-                         f"not {old.count}")
+    if not takes_count(name, old.count):
+        raise ValueError(f"the {name} template takes {count_rule(name)} robots, not {old.count}")
     return from_template(name, old.size or 1.5, old.count, robot_ids=list(old.robot_ids))
 
 

@@ -27,7 +27,7 @@ import numpy as np
 
 from eflux_core.kernel.errors import ExecutionFailed
 from eflux_core.model.execution import TeamState
-from eflux_core.model.formations import TEMPLATES, allowed_counts
+from eflux_core.model.formations import TEMPLATES, count_rule, takes_count
 from eflux_core.model.problem import Problem, Task
 from eflux_core.numerics.geometry import World
 from eflux_core.numerics.replanning import Trigger
@@ -401,11 +401,9 @@ class Intake:
         name = request.formation or ""
         if name not in TEMPLATES:
             return f"unknown formation {name!r}; the templates are {', '.join(TEMPLATES)}"
-        counts = allowed_counts(name)
         n = len(self.team_plan.robots)
-        if counts is not None and n not in counts:
-            return (f"the {name} template takes {' or '.join(map(str, counts))} robots; the "
-                    f"team has {n}")
+        if not takes_count(name, n):
+            return f"the {name} template takes {count_rule(name)} robots; the team has {n}"
         return ""
 
     def reply(self, asker, reply: ControlReply) -> None:
