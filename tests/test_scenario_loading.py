@@ -271,3 +271,15 @@ goal = [15.0, 18.0]
     assert problem.task.heading == pytest.approx(math.atan2(15, 10) + math.pi / 12)
     with pytest.raises(ScenarioError, match="does not fit at the start"):
         scenario.loads(text + "heading = 0.0\n")
+
+
+def test_a_goal_where_the_formation_fits_at_no_heading_is_refused_with_a_place_that_fits():
+    """The goal inside the 0.7 m corridor: a 1.5 m square can never arrive there; the
+    loader says so at once (exit 2 from the CLI), with the nearest place where it fits,
+    instead of five failed planning attempts."""
+    message = error_of(replace("goal = [17.5, 4.0]", "goal = [10.0, 4.0]"))
+    assert "task.goal" in message and "fits at the goal at no heading" in message
+    x, y = map(float, message.split("nearest place where it fits is (")[1].split(")")[0].split(", "))
+    assert abs(x - 10.0) >= 3.0 - 1e-6  # out of the corridor (its walls span x 7..13)
+    fitted = load_text(replace("goal = [17.5, 4.0]", f"goal = [{x}, {y}]"))
+    assert fitted.task.goal == (x, y)

@@ -151,6 +151,7 @@ class _Loader:
             raise self.fail(path, message)
         problem = self.fitting_heading(problem)
         self.check_start_clear(problem)
+        self.check_goal_fits(problem)
         return problem
 
     def check_moved(self) -> None:
@@ -507,6 +508,11 @@ class _Loader:
                     return turned
         return problem
 
+    def check_goal_fits(self, problem: Problem) -> None:
+        why = goal_shortfall(problem)
+        if why is not None:
+            raise self.fail(["task", "goal"], why)
+
     def check_start_clear(self, problem: Problem) -> None:
         shortfall = start_shortfall(problem)
         if shortfall is not None:
@@ -522,6 +528,27 @@ class _Loader:
             raise self.fail(["task", "start"], f"the nominal formation does not fit at the start: "
                             f"{placed}, but needs a clearance of r+δ = {need:.3f} m. Move the "
                             f"start or the obstacle, or shrink the formation.")
+
+
+def goal_shortfall(problem: Problem) -> str | None:
+    """Why the nominal formation can never arrive (it fits at the goal at no heading),
+    naming the nearest place where it does; None when it fits there."""
+    from eflux_core.numerics.geometry import GEOMETRIC_TOLERANCE, World
+    from eflux_core.numerics.placement import goal_placement
+
+    world = World(problem.workspace, problem.obstacles)
+    team, goal = problem.team, problem.task.goal
+    heading = problem.task.initial_heading()
+    if goal_placement(world, team, goal, heading, reach=0.0,
+                      margin=-GEOMETRIC_TOLERANCE) is not None:
+        return None
+    nearby = goal_placement(world, team, goal, heading, margin=0.05)  # rounding-proof
+    hint = ("nothing within twice the formation's size of it fits either" if nearby is None
+            else f"the nearest place where it fits is ({nearby[0][0]:.2f}, {nearby[0][1]:.2f}), "
+                 f"{math.dist(nearby[0], goal):.2f} m away")
+    return (f"the nominal formation fits at the goal at no heading (every robot must keep "
+            f"r+δ = {team.clearance:.3f} m from the obstacles and the boundary); {hint}. "
+            f"Move the goal, or shrink the formation.")
 
 
 def start_shortfall(problem: Problem) -> tuple[str, float, str] | None:

@@ -30,14 +30,15 @@ MARGIN = 0.02        # m beyond r + δ a placed slot keeps, so rounding does not
 
 
 def goal_placement(world: World, team: Team, goal: Point, heading: float, *,
-                   reach: float | None = None) -> tuple[Point, float] | None:
-    """(centre, heading) of the formation nearest `goal` that fits, trying `heading`
-    first; None when nothing within `reach` (default: twice the formation's size and
-    1 m) fits."""
+                   reach: float | None = None, margin: float = MARGIN
+                   ) -> tuple[Point, float] | None:
+    """(centre, heading) of the formation nearest `goal` that fits (every robot r + δ +
+    `margin` from everything), trying `heading` first; None when nothing within `reach`
+    (default: twice the formation's size and 1 m) fits."""
     offsets = team.formation.array
     size = float(np.ptp(offsets, axis=0).max(initial=0.0)) if len(offsets) else 0.0
     reach = 2.0 * size + 1.0 if reach is None else reach
-    need = team.clearance + MARGIN
+    need = team.clearance + margin
     turns = [0.0] + [sign * k * TURN_STEP for k in range(1, int(math.pi / TURN_STEP) + 1)
                      for sign in (1, -1)]
     rings = [(0.0, np.asarray(goal, dtype=float)[None])]
