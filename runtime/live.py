@@ -9,10 +9,11 @@ file. A client that subscribes late gets the latest message of the channel again
 static layers: map, path, regions, plan), and the server tells clients the run's time
 (`Capability.Time`) as the scene advances.
 
-The SDK calls `on_subscribe` before it routes the channel to the new client, so a copy
-sent at once can miss it; the latest message is therefore sent again a few times over the
-next seconds (`RESEND_AFTER`), as long as no newer message has superseded it. Copies repeat
-a message already sent (same bytes, same log time), which a viewer takes as the same one.
+A subscriber can still miss that copy (seen on a loaded machine: the map logged three
+times after a client's subscription was registered, none of them received), so the static
+layers are also logged again every STATIC_REFRESH seconds while a client subscribes to
+them. A copy repeats a message already sent (same bytes, same log time), which a viewer
+takes as the same one.
 
 When the queue is full (a thread starved of CPU) the oldest robot states are what is
 dropped; planning events never are.
@@ -20,7 +21,6 @@ dropped; planning events never are.
 
 from __future__ import annotations
 
-import heapq
 import queue
 import sys
 import threading
@@ -34,11 +34,12 @@ from eflux_core.kernel.errors import InputError
 from eflux_core.kernel.events import Event, event_kind
 from eflux_core.kernel.hookspec import hookimpl
 from eflux_recordings.channels import ChannelSchema
+from eflux_recordings.foxglove import STATIC_TOPICS
 
 DEFAULT_HOST, DEFAULT_PORT = "127.0.0.1", 8765
 QUEUE_SIZE = 20_000
 DROPPABLE = frozenset({"team_state", "team_command", "robot_state", "robot_command"})
-RESEND_AFTER = (0.0, 0.25, 1.0, 3.0)  # seconds after a subscription (wall clock)
+STATIC_REFRESH = 1.0  # s (wall clock) between copies of the static layers
 _RESEND, _STOP = object(), object()
 
 
@@ -84,8 +85,7 @@ class LiveView:
         self._latest: dict[int, tuple[bytes, int]] = {}   # channel id -> latest message
         self._time = 0
         self._broadcast = -1
-        self._resends: list[tuple[float, int, int, Any]] = []  # (when, order, id, message)
-        self._order = 0
+        self._refresh = time.monotonic() + STATIC_REFRESH
         self.dropped = 0
         self._closed = False
         try:
@@ -132,18 +132,19 @@ class LiveView:
 
         while True:
             try:
-                item = self._queue.get(timeout=self._until_resend())
+                item = self._queue.get(timeout=max(self._refresh - time.monotonic(), 0.0))
             except queue.Empty:
                 item = None
             if item is _STOP:
                 return
             try:
-                self._resend_due()
+                if time.monotonic() >= self._refresh:
+                    self._refresh = time.monotonic() + STATIC_REFRESH
+                    self._refresh_static()
                 if item is None:
                     continue
                 if isinstance(item, tuple) and item[0] is _RESEND:
-                    self._schedule_resends(item[1])
-                    self._resend_due()
+                    self._resend(item[1])
                     continue
                 self.write_raw(item.channel, event_kind(item.kind), encode_event(item),
                                int(item.time * 1e9))
@@ -155,26 +156,11 @@ class LiveView:
             except Exception as exc:  # a viewer's trouble must never end the run
                 print(f"eflux: live view: {type(exc).__name__}: {exc}", file=sys.stderr)
 
-    def _schedule_resends(self, channel_id: int) -> None:
-        latest = self._latest.get(channel_id)
-        if latest is None:
-            return  # nothing sent yet: the next message reaches the client anyway
-        now = time.monotonic()
-        for after in RESEND_AFTER:
-            self._order += 1
-            heapq.heappush(self._resends, (now + after, self._order, channel_id, latest))
-
-    def _until_resend(self) -> float | None:
-        if not self._resends:
-            return None
-        return max(self._resends[0][0] - time.monotonic(), 0.0)
-
-    def _resend_due(self) -> None:
-        now = time.monotonic()
-        while self._resends and self._resends[0][0] <= now:
-            _, _, channel_id, message = heapq.heappop(self._resends)
-            if self._latest.get(channel_id) is message:  # not superseded since
-                self._resend(channel_id)
+    def _refresh_static(self) -> None:
+        for topic in STATIC_TOPICS:
+            channel = self._channels.get(topic)
+            if channel is not None and channel.has_sinks():
+                self._resend(channel.id())
 
     def write_raw(self, topic: str, schema: Any, data: bytes, log_time_ns: int,
                   sequence: int = 0) -> None:
