@@ -130,6 +130,15 @@ class Team:
             *self._config(f"tracker-{rid}"), log=self.tmp / f"tracker-{rid}.log")
         return self.trackers[rid]
 
+    def fail_tracker_at(self, t: float, robot: str) -> tuple[int, str]:
+        """Kill `robot`'s tracker (SIGKILL) at world time t, the world paused meanwhile so
+        the moment is exact; let the coordinator notice and the mission run to its end."""
+        self.pause_world_at(t)
+        self.trackers[robot].send_signal(signal.SIGKILL)
+        self.wait_event("trigger")
+        self.resume_world()
+        return self.finish()
+
     def wait_world_time(self, t: float) -> None:
         self._wait(lambda: self.world_t >= t, f"world time {t} s")
 
@@ -361,11 +370,7 @@ def test_ctrl_c_stops_a_launch_with_every_process_and_a_finished_recording(tmp_p
 
 def test_a_killed_tracker_leaves_a_three_robot_team_that_replans_and_arrives(team_of, open_room):
     team = team_of(open_room)
-    team.pause_world_at(3.0)
-    team.trackers["r2"].send_signal(signal.SIGKILL)
-    team.wait_event("trigger")
-    team.resume_world()
-    code, out = team.finish()
+    code, out = team.fail_tracker_at(3.0, "r2")
     assert code == 0, out + team.log()
     assert "replanned at" in out and "robot r2 failed -> plan 2 (3 robots, triangle)" in out
     run = read(team.recording)
@@ -401,11 +406,7 @@ def test_a_tracker_killed_along_a_built_in_scenario_leaves_survivors_that_arrive
     dies split round the block, past the 1.2 m corridor, before and past the 0.7 m one;
     the three others stop, replan from where they stand, and reach the goal untouched."""
     team = team_of(name)
-    team.pause_world_at(t)
-    team.trackers["r2"].send_signal(signal.SIGKILL)
-    team.wait_event("trigger")
-    team.resume_world()
-    code, out = team.finish()
+    code, out = team.fail_tracker_at(t, "r2")
     assert code == 0, out + team.log()
     assert "robot r2 failed -> plan 2 (3 robots" in out
     run = read(team.recording)
