@@ -46,6 +46,7 @@ from eflux_core.model.plan import WaypointPlan
 from eflux_core.model.problem import Obstacle, Problem
 from eflux_core.model.strategy import Adaptation, Deformation, Subgroup
 from eflux_core.numerics.shapes import LINE_SLACK, deformed, line_offsets
+from eflux_core.numerics.shortest_path import FreeSpace, shortest_disc_path
 from eflux_core.numerics.streams import MAX_WINDOW, SmoothCurve, smoothstep
 from eflux_plugins.geometric_lanes import stream_stations
 
@@ -378,7 +379,7 @@ def _pinned_ends(x: np.ndarray, s: np.ndarray, problem: Problem, frame: Frame,
         ease = smoothstep(into)
         x = (1 - ease)[:, None, None] * start[None] + ease[:, None, None] * x
         if problem.task.positions is not None:
-            x = _around_obstacles(x, ease, problem)
+            x = _around_obstacles(x, s, ease, problem)
     goal = frame.rigid(s[-1:], problem.team.formation.array)[0]
     if np.linalg.norm(x[-1] - goal, axis=1).max() > tolerance:
         ease = smoothstep(out_of)[:, None, None]
@@ -395,33 +396,59 @@ def _ease_fractions(s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return s / ramp, (s[-1] - s) / ramp
 
 
-def _around_obstacles(x: np.ndarray, ease: np.ndarray, problem: Problem) -> np.ndarray:
+def _around_obstacles(x: np.ndarray, s: np.ndarray, ease: np.ndarray,
+                      problem: Problem) -> np.ndarray:
     """A robot stopped where the plan does not pass (beside an obstacle, on its side of a
     split) eases in along a straight blend that can cut an obstacle's corner. Such a robot
-    instead follows the shortest path that keeps r + δ (and FIT_SLACK) from every obstacle,
-    from where it stopped to its place where the ease ends, at the ease's pace."""
-    from eflux_core.numerics.shortest_path import FreeSpace, shortest_disc_path
-
+    instead follows the shortest path that keeps r + δ (and ROUTE_SLACK) from every
+    obstacle, from where it stopped to its place in the plan; a way longer than the ease
+    takes as many metres of γ as it is long, so no chord between two stations cuts its
+    arcs."""
     end = min(int(np.searchsorted(ease, 1.0)), len(ease) - 1)
     if end < 1:
         return x
     for robot in range(x.shape[1]):
         blend = x[:end + 1, robot]
         nearby = _obstacles_near(problem.obstacles, blend, 2.0)
-        space = FreeSpace(problem.workspace, nearby, problem.team.clearance)
-        if space.segments_free(blend[:-1], blend[1:]).all():
+        if FreeSpace(problem.workspace, nearby, problem.team.clearance).segments_free(
+                blend[:-1], blend[1:]).all():
             continue
-        for slack in ROUTE_SLACK:  # the chords between stations cut the route's arcs
-            route = shortest_disc_path(problem.workspace, nearby, blend[0], blend[-1],
-                                       problem.team.clearance + slack)
-            straight = float(np.linalg.norm(blend[-1] - blend[0]))
-            if route is not None and route.exact and \
-                    route.length <= DETOUR_FACTOR * straight + TURN_IN:  # not round the block
-                x = x.copy()
-                x[:end + 1, robot] = _along(route.points, ease[:end + 1])
-                break
-        # else stopped too close to pass at that margin: the blend, as before
+        placed = _routed(x[:, robot], s, ease, end, problem)
+        if placed is not None:  # else stopped too close to pass at that margin: the blend
+            x = x.copy()
+            x[:len(placed), robot] = placed
     return x
+
+
+def _routed(plan: np.ndarray, s: np.ndarray, ease: np.ndarray, end: int,
+            problem: Problem) -> np.ndarray | None:
+    """One robot's stations from where it stands along its way into `plan` (S, 2), ending
+    where the plan has it at the ease's end (station `end`) or, for a longer way, as far
+    along γ as the way is long; None when no way that is not a detour round an obstacle
+    keeps the slack."""
+    start, ramp = plan[0], float(s[end])
+    for slack in ROUTE_SLACK:
+        stop, route = end, None
+        for _ in range(3):  # the way's length sets where it ends, which sets its length
+            nearby = _obstacles_near(problem.obstacles, np.stack([start, plan[stop]]), 2.0)
+            route = shortest_disc_path(problem.workspace, nearby, start, plan[stop],
+                                       problem.team.clearance + slack)
+            straight = float(np.linalg.norm(plan[stop] - start))
+            if route is None or not route.exact or \
+                    route.length > DETOUR_FACTOR * straight + TURN_IN:  # round the block
+                route = None
+                break
+            if s[-1] <= 1e-9:
+                break  # the centroid stands at the goal: over the stations, as the others
+            longer = min(max(ramp, route.length), 0.5 * float(s[-1]))
+            wider = max(min(int(np.searchsorted(s, longer)), len(s) - 1), end)
+            if wider == stop:
+                break
+            stop = wider
+        if route is not None:
+            pace = ease[:stop + 1] if s[-1] <= 1e-9 else smoothstep(s[:stop + 1] / s[stop])
+            return _along(route.points, pace)
+    return None
 
 
 def _obstacles_near(obstacles, points: np.ndarray, reach: float) -> list[Obstacle]:
