@@ -125,7 +125,7 @@ def test_a_websocket_client_sees_the_run_live_and_what_it_sees_is_the_recording(
                   "/eflux/simulation/team_state"}
         seen = asyncio.run(watch(url, topics, run.proc, want=10))
         assert run.proc.poll() is None  # ten robot updates arrived before the run ended
-        out, _ = run.proc.communicate(timeout=300)
+        run.proc.wait(timeout=300)  # its stderr is the reader thread's; stdout is short
     finally:
         run.stop()
     assert run.proc.returncode == 0, "".join(run.lines)
