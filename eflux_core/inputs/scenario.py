@@ -543,7 +543,7 @@ def goal_shortfall(problem: Problem) -> str | None:
                       margin=-GEOMETRIC_TOLERANCE) is not None:
         return None
     nearby = goal_placement(world, team, goal, heading, margin=0.05)  # rounding-proof
-    hint = ("nothing within twice the formation's size of it fits either" if nearby is None
+    hint = ("nothing near it fits either" if nearby is None
             else f"the nearest place where it fits is ({nearby[0][0]:.2f}, {nearby[0][1]:.2f}), "
                  f"{math.dist(nearby[0], goal):.2f} m away")
     return (f"the nominal formation fits at the goal at no heading (every robot must keep "

@@ -27,6 +27,9 @@ RING_STEP = 0.1      # m between the rings of shifts tried
 RING_POINTS = 0.1    # m between the shifts on a ring
 TURN_STEP = math.radians(15.0)
 MARGIN = 0.02        # m beyond r + δ a placed slot keeps, so rounding does not undo it
+#: robot positions tried at most (turns x shifts x robots): a bound on the time a search
+#: takes where nothing fits (a formation tens of metres wide, a goal deep in a corridor)
+MAX_CHECKS = 10_000_000
 
 
 def goal_placement(world: World, team: Team, goal: Point, heading: float, *,
@@ -34,7 +37,7 @@ def goal_placement(world: World, team: Team, goal: Point, heading: float, *,
                    ) -> tuple[Point, float] | None:
     """(centre, heading) of the formation nearest `goal` that fits (every robot r + δ +
     `margin` from everything), trying `heading` first; None when nothing within `reach`
-    (default: twice the formation's size and 1 m) fits."""
+    (default: twice the formation's size and 1 m, as far as MAX_CHECKS allows) fits."""
     offsets = team.formation.array
     size = float(np.ptp(offsets, axis=0).max(initial=0.0)) if len(offsets) else 0.0
     reach = 2.0 * size + 1.0 if reach is None else reach
@@ -42,8 +45,12 @@ def goal_placement(world: World, team: Team, goal: Point, heading: float, *,
     turns = [0.0] + [sign * k * TURN_STEP for k in range(1, int(math.pi / TURN_STEP) + 1)
                      for sign in (1, -1)]
     rings = [(0.0, np.asarray(goal, dtype=float)[None])]
+    shifts = MAX_CHECKS // max(len(offsets) * len(turns), 1) - 1
     for radius in np.arange(RING_STEP, reach + 1e-9, RING_STEP):
         count = max(int(math.ceil(2 * math.pi * radius / RING_POINTS)), 1)
+        shifts -= count
+        if shifts < 0:
+            break
         angle = np.arange(count) * 2 * math.pi / count
         rings.append((radius, np.asarray(goal, dtype=float)
                       + radius * np.column_stack([np.cos(angle), np.sin(angle)])))
