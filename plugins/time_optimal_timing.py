@@ -98,9 +98,10 @@ class TimingLaw:
                               1).astype(int)
         self.segment = np.repeat(np.arange(len(self.lead)), self.parts)
         self.sigma = np.concatenate([[0.0], self.segment + _within(self.parts)])
+        self.reversal = self.reversals()                                      # (S,) rad
         self.rate = self._passes()
         self.node_times = self._node_times()
-        self.dwell = self.reversals() / max(self.omega, 1e-12)                 # (S,) s
+        self.dwell = self.reversal / max(self.omega, 1e-12)                   # (S,) s
         self._timeline = self._with_dwells()
 
     # ---- caps and passes -----------------------------------------------------------------
@@ -117,7 +118,7 @@ class TimingLaw:
         cap[1:] = np.minimum(cap[1:], speed)
         if s > 2:
             cap[1:-1] = np.minimum(cap[1:-1], self._corner_caps())
-        cap[self.reversals() > 0] = 0.0
+        cap[self.reversal > 0] = 0.0
         cap[0] = cap[-1] = 0.0
         return cap
 
