@@ -447,7 +447,8 @@ def _routed(plan: np.ndarray, s: np.ndarray, ease: np.ndarray, end: int,
             stop = wider
         if route is not None:
             pace = ease[:stop + 1] if s[-1] <= 1e-9 else smoothstep(s[:stop + 1] / s[stop])
-            return _along(route.points, pace)
+            way = CentroidPath.from_points(route.points)
+            return way.at(np.clip(pace, 0.0, 1.0) * way.length)
     return None
 
 
@@ -455,15 +456,6 @@ def _obstacles_near(obstacles, points: np.ndarray, reach: float) -> list[Obstacl
     lo, hi = points.min(axis=0) - reach, points.max(axis=0) + reach
     return [o for o in obstacles
             if (o.array.min(axis=0) <= hi).all() and (o.array.max(axis=0) >= lo).all()]
-
-
-def _along(polyline: np.ndarray, fraction: np.ndarray) -> np.ndarray:
-    """Points at the given fractions of a polyline's length."""
-    cumulative = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(polyline, axis=0),
-                                                                 axis=1))])
-    at = np.clip(fraction, 0.0, 1.0) * cumulative[-1]
-    return np.stack([np.interp(at, cumulative, polyline[:, 0]),
-                     np.interp(at, cumulative, polyline[:, 1])], axis=-1)
 
 
 # ---- feedback-driven escalation -------------------------------------------------------------
