@@ -10,7 +10,9 @@ closest point (which keeps the whole segment clear, the obstacle being convex); 
 of robots close along a segment must keep their relative position on one side of a line
 at distance 2(r + δ) at both stations (which keeps the swept approach clear). Repulsion
 is a hinge on the same half-planes out to Θ.refine.repulsion_range. The first and last
-stations stay fixed; the trust region is measured from the candidate Π_k. In plans of
+stations stay fixed; the trust region is measured from the candidate Π_k. While blocking
+violations remain and the validator's score falls, the refined plan is refined again
+(PASSES in all, each with its trust region from where it starts). In plans of
 more than WHOLE_PLAN waypoints only those near the blocking violations move (the robots
 they name over their stations and a few more, and the robots next to them), so the
 problem stays small for teams of 32; smaller plans are refined whole.
@@ -33,6 +35,9 @@ CLEARANCE_SLACK = 0.01  # m beyond r + δ (and 2(r + δ)) the half-planes ask fo
 WINDOW = 4              # stations either side of a violation the refiner may move
 NEIGHBOURHOOD = 0.8     # m: robots this close to a violating one may move with it
 WHOLE_PLAN = 2000       # waypoints up to which a plan is refined whole
+#: refinements of the refined plan, each from where the last ended, while the validator's
+#: score falls (the last blocking violations of a large team often need a second look)
+PASSES = 6
 
 
 @hookimpl
@@ -46,22 +51,43 @@ def refine(request: RefineRequest, ctx: StageContext) -> RefineResult:
     params = ctx.params.refine
     column = {r: k for k, r in enumerate(plan.robots)}
     order = [column[r] for r in problem.team.robot_ids]
-    original = plan.array[:, order]
+    inverse = np.argsort(order)
     world = World(problem.workspace, problem.obstacles)
-    active = active_entries(request.verdict, problem.team.robot_ids, original)
     started = time.perf_counter()
-    x, status = original.copy(), "unchanged"
+    x, verdict, status = plan.array[:, order], request.verdict, "unchanged"
+    for _ in range(PASSES):
+        active = active_entries(verdict, problem.team.robot_ids, x)
+        moved, status = _rounds(x, world, problem.team, params, active)
+        if moved is x:
+            break
+        moved_verdict = request.validator.validate(plan.with_array(moved[:, inverse]))
+        if moved_verdict.score >= verdict.score:
+            break
+        x, verdict = moved, moved_verdict
+        if verdict.admissible:
+            break
+    refined = plan.with_array(x[:, inverse], note=(plan.note + "; refined").lstrip("; "))
+    return RefineResult(plan=refined, status=status, solve_time=time.perf_counter() - started)
+
+
+def _rounds(start: np.ndarray, world: World, team, params, active: np.ndarray
+            ) -> tuple[np.ndarray, str]:
+    """One refinement of `start`: ROUNDS of linearizing and solving, the trust region
+    measured from `start`. An inaccurate OSQP solution is kept (the validator judges it)
+    and linearized again; `start` itself when nothing could be solved."""
+    x, status = start, "unchanged"
     for _ in range(ROUNDS):
-        rows = Constraints.linearize(x, world, problem.team, params, active)
+        rows = Constraints.linearize(x, world, team, params, active)
         if not rows.count:
             status = status if status != "unchanged" else "no active constraints"
             break
-        x, status = solve(original, x, rows, params, active)
-        if status != "solved":
+        solved, status = solve(start, x, rows, params, active)
+        if solved is x:
             break
-    inverse = np.argsort(order)
-    refined = plan.with_array(x[:, inverse], note=(plan.note + "; refined").lstrip("; "))
-    return RefineResult(plan=refined, status=status, solve_time=time.perf_counter() - started)
+        x = solved
+        if status not in ("solved", "failed: solved inaccurate"):
+            break
+    return x, status
 
 
 def active_entries(verdict, robots: tuple[str, ...], x: np.ndarray) -> np.ndarray:
@@ -118,7 +144,7 @@ class Constraints:
         moving = active[:-1] | active[1:]                          # (S-1, N) segments
         out._obstacles(x, world, team.clearance + CLEARANCE_SLACK, params.repulsion_range,
                        moving)
-        out._pairs(x, team.separation + CLEARANCE_SLACK, moving)
+        out._pairs(x, team.separation + CLEARANCE_SLACK, active)
         return out
 
     def _obstacles(self, x: np.ndarray, world: World, clearance: float, reach: float,
@@ -150,7 +176,7 @@ class Constraints:
                 self.rows.append((cols, [nv[0], nv[1]], off + clearance))
                 self.repulsion.append((cols, [nv[0], nv[1]], off + clearance + reach))
 
-    def _pairs(self, x: np.ndarray, separation: float, moving: np.ndarray) -> None:
+    def _pairs(self, x: np.ndarray, separation: float, active: np.ndarray) -> None:
         s, n = x.shape[:2]
         if n < 2:
             return
@@ -162,14 +188,32 @@ class Constraints:
                       np.maximum(np.einsum("spk,spk->sp", dd, dd), 1e-18), 0.0, 1.0)
         closest = d0 + tau[..., None] * dd
         dist = np.linalg.norm(closest, axis=-1)
-        ks, ps = np.nonzero((dist < separation + 0.1) & (moving[:, i] | moving[:, j]))
+        pair_active = active[:, i] | active[:, j]                     # (S, P) the pair moves
+        ks, ps = np.nonzero((dist < separation + 0.1) & (pair_active[:-1] | pair_active[1:]))
         for k, p in zip(ks, ps):
-            v = closest[k, p] if dist[k, p] > 1e-6 else d0[k, p]
-            nv = v / max(np.linalg.norm(v), 1e-12)
+            nv = _pair_normal(closest[k, p], d0[k, p], d1[k, p],
+                              bool(pair_active[k, p]), bool(pair_active[k + 1, p]))
             for station in (k, k + 1):
+                if not pair_active[station, p]:
+                    continue  # a fixed end: the line is square to the pair there
                 cols = [self.index(station, i[p], 0), self.index(station, i[p], 1),
                         self.index(station, j[p], 0), self.index(station, j[p], 1)]
                 self.rows.append((cols, [nv[0], nv[1], -nv[0], -nv[1]], separation))
+
+
+def _pair_normal(closest: np.ndarray, d0: np.ndarray, d1: np.ndarray, first_moves: bool,
+                 second_moves: bool) -> np.ndarray:
+    """The normal of the line a pair's relative position keeps to along a segment: at
+    its closest approach, or where one end is fixed (the start, the goal, a station the
+    refiner does not move), square to the pair there. The moving end is then asked for
+    the separation along that normal and the fixed end keeps what it has, so the whole
+    segment keeps at least the fixed end's distance: a formation whose neighbours start
+    or end exactly 2(r + δ) apart can still turn on its first or last segment, which a
+    line at the closest approach plus the slack would make infeasible at the fixed end."""
+    fixed = d0 if not first_moves else d1 if not second_moves else None
+    v = fixed if fixed is not None and np.linalg.norm(fixed) > 1e-6 else \
+        closest if np.linalg.norm(closest) > 1e-6 else d0
+    return v / max(float(np.linalg.norm(v)), 1e-12)
 
 
 def solve(original: np.ndarray, current: np.ndarray, rows: Constraints, params,

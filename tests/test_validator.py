@@ -16,6 +16,7 @@ from eflux_core.inputs import scenario
 from eflux_core.kernel.contracts import PathQuery, ValidationRequest
 from eflux_core.kernel.events import EventBus
 from eflux_core.kernel.pipeline import Planner
+from eflux_core.model.path import CentroidPath
 from eflux_core.model.plan import WaypointPlan
 from eflux_runtime.plugins import load_registry
 
@@ -226,6 +227,27 @@ def test_moving_sideways_is_a_direction_violation(open_room):
     direction = [v for v in verdict.blocking_violations if v.kind == "direction"]
     assert direction and direction[0].segments == (4, 4)
     assert direction[0].actual == pytest.approx(-(math.pi / 2 + math.atan2(0.2, 2.0)), abs=0.01)
+
+
+def test_a_file_cutting_the_inside_of_a_u_turn_keeps_gammas_direction():
+    """Two robots 4 m apart in file round a U-turn of γ (out along y = 4, back along
+    y = 6): their centroid cuts across the bend, and its projection jumps from the outward leg to the
+    return leg. Its motion follows γ there (across the bend), not the outward tangent."""
+    from eflux_plugins.geometric_validator import GeometricValidator
+    problem = scenario.loads(scenario_text("pair-in-the-open"))
+    corners = np.array([[2.0, 4.0], [14.0, 4.0], [14.0, 6.0], [6.0, 6.0]])
+    path = CentroidPath.from_points(corners)
+    validator = GeometricValidator(problem, path)
+    u = np.arange(0.0, path.length - 4.0, 0.1)
+    lead, trail = path.at(u + 4.0), path.at(u)
+    x = np.stack([lead, trail], axis=1)
+    centroid = x[1:].mean(axis=1)
+    assert np.ptp(path.project(centroid)[40:160]) > 0  # the projection does jump
+    assert "direction" not in kinds(validator.validate(_team_plan(problem, x)))
+    back = x.copy()
+    back[100:] = back[100][None]  # then the file turns round and goes back the way it came
+    back = np.concatenate([back[:101], x[100::-1][1:60]])
+    assert "direction" in kinds(validator.validate(_team_plan(problem, back)))
 
 
 def test_the_first_and_last_stations_must_be_the_start_and_the_nominal_goal(open_room):
