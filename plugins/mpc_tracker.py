@@ -254,7 +254,8 @@ class MpcTracker:
                               solver=self.tracking.solver,
                               max_iterations=self.tracking.max_iterations)
         solver_for(self.shape)  # build it now, in the thread that makes the tracker
-        self.edges = edges_of(tuple(problem.obstacles), problem.workspace)
+        self._world = (tuple(problem.obstacles), problem.workspace)
+        self.edges = edges_of(*self._world)
         self.reference = None
         self.u_prev = np.zeros(2)
         self._warm: np.ndarray | None = None
@@ -284,6 +285,12 @@ class MpcTracker:
 
         self.reference = Reference.from_stations(times, positions)
         self._warm = None
+
+    def avoid(self, obstacles) -> None:
+        """Keep clear of `obstacles` too, found while the robot runs (a failed robot
+        braking to rest ahead), keeping the warm start and the last command."""
+        fixed, workspace = self._world
+        self.edges = edges_of(fixed + tuple(obstacles), workspace)
 
     def step(self, t: float, state: np.ndarray, neighbours: np.ndarray) -> TrackerCommand:
         if self.reference is None:

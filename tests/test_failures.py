@@ -148,6 +148,20 @@ def test_a_failure_at_ten_moments_ends_with_the_survivors_at_the_goal_or_no_way_
             assert_survivors_at_the_goal(problem, run, "r2")
 
 
+def test_a_robot_closing_in_fast_behind_the_failed_one_steers_round_where_it_stops(planned):
+    """At 45 % of challenge-square r2 closes in on r1 at the 1.2 m corridor's mouth, at
+    1.7 m/s and 1.25 m behind it, faster than r1: when r1 fails and brakes to rest, r2
+    cannot stop as short at a_max. It steers round the lane r1 brakes in instead of
+    running into it (before, the two touched 1.5 s after the failure)."""
+    problem, run = fail(planned, "challenge-square", 0.45, robot="r1")
+    hold = run.episodes[1]
+    ids = list(hold.robots)
+    a, b = ids.index("r1"), ids.index("r2")
+    gap = np.linalg.norm(hold.poses[:, a, :2] - hold.poses[:, b, :2], axis=1)
+    assert gap.min() > 2 * problem.team.robot_radius
+    assert_survivors_at_the_goal(problem, run, "r1")
+
+
 def test_failure_specs_are_parsed_or_refused_with_an_example():
     assert parse_failure("r3@12.5") == Failure("r3", 12.5)
     with pytest.raises(Exception, match="ROBOT@SECONDS"):
