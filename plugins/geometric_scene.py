@@ -6,7 +6,8 @@ some connected deformation) can pass, and the relations to its neighbours. Every
 it quotes comes from B.
 
 Patterns, checked in this order:
-    dual_bypass          another traversable channel lies beside γ's, across one obstacle
+    dual_bypass          another traversable channel lies beside γ's, across one obstacle,
+                         and joins γ before and after the region
     funnel               the passage narrows gradually over the way in
     chicane              γ weaves: much turning, little net turn, bounded on both sides
     single_side_squeeze  bounded on one side of γ only
@@ -15,10 +16,15 @@ Patterns, checked in this order:
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 from eflux_core.kernel.contracts import Registration, SceneRequest, StageContext
 from eflux_core.kernel.hookspec import hookimpl
 from eflux_core.model.regions import Channel, NarrowRegion
 from eflux_core.model.scene import RegionContext, SceneContext, severity_of
+from eflux_core.numerics.bypass import ChannelJoins
+
+Joins = Callable[[NarrowRegion, Channel, Channel], bool]
 
 FUNNEL_SLOPES = (-1.0, -0.1)  # m of width per m of path: steeper is a corridor's mouth
 FUNNEL_RUN = 1.0               # m over which a funnel narrows at least
@@ -34,15 +40,17 @@ def eflux_register_scene_interpreters() -> list[Registration]:
 def interpret(request: SceneRequest, ctx: StageContext) -> SceneContext:
     team = request.problem.team
     regions = request.records.regions
+    joins = ChannelJoins(request.problem, request.path) if regions else None
     contexts = []
     for k, region in enumerate(regions):
         previous = regions[k - 1].relation_to_next if k > 0 else None
-        contexts.append(region_context(region, team, previous))
+        contexts.append(region_context(region, team, previous, joins))
     return SceneContext(regions=contexts, overview=overview(request, contexts))
 
 
-def region_context(region: NarrowRegion, team, relation_to_previous) -> RegionContext:
-    pattern = classify(region, team.separation)
+def region_context(region: NarrowRegion, team, relation_to_previous,
+                   joins: Joins | None = None) -> RegionContext:
+    pattern = classify(region, team.separation, joins)
     channels = region.cross_section.traversable_channels
     return RegionContext(
         region_id=region.id, severity=severity_of(region, team.robot_radius), pattern=pattern,
@@ -61,9 +69,12 @@ def path_channel(region: NarrowRegion) -> Channel | None:
     return None
 
 
-def bypass_channels(region: NarrowRegion, separation: float) -> list[Channel]:
+def bypass_channels(region: NarrowRegion, separation: float,
+                    joins: Joins | None = None) -> list[Channel]:
     """γ's channel and the traversable channels next to it that are separated from it by a
-    single obstacle (not the boundary): the lanes a parallel split can use."""
+    single obstacle (not the boundary) and, with `joins`, that free space really joins to
+    γ before and after the region (not the bay beyond a wall's end): the lanes a parallel
+    split can use."""
     channels = region.cross_section.channels
     own = path_channel(region)
     if own is None:
@@ -74,13 +85,14 @@ def bypass_channels(region: NarrowRegion, separation: float) -> list[Channel]:
         if 0 <= neighbour < len(channels):
             other = channels[neighbour]
             between = own.right_obstacle if neighbour < k else own.left_obstacle
-            if other.width >= separation and between not in ("boundary", "open"):
+            if other.width >= separation and between not in ("boundary", "open") and \
+                    (joins is None or joins(region, own, other)):
                 lanes.append(other)
     return sorted(lanes, key=lambda c: c.offset_min) if len(lanes) > 1 else []
 
 
-def classify(region: NarrowRegion, separation: float) -> str:
-    if bypass_channels(region, separation):
+def classify(region: NarrowRegion, separation: float, joins: Joins | None = None) -> str:
+    if bypass_channels(region, separation, joins):
         return "dual_bypass"
     steep, gentle = FUNNEL_SLOPES
     if steep < region.width_trend < gentle and \

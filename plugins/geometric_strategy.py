@@ -50,6 +50,7 @@ from eflux_core.model.strategy import (
     Reconfiguration,
     Subgroup,
 )
+from eflux_core.numerics.bypass import ChannelJoins
 from eflux_core.numerics.shapes import (
     columns_fitting,
     columns_width,
@@ -58,7 +59,7 @@ from eflux_core.numerics.shapes import (
     footprint_width,
 )
 from eflux_core.numerics.strategy_checks import check_strategy
-from eflux_plugins.geometric_scene import bypass_channels, path_channel
+from eflux_plugins.geometric_scene import Joins, bypass_channels, path_channel
 
 CHICANE_SHEAR = 0.4  # shear factor tried in chicanes
 
@@ -104,7 +105,8 @@ def adapt(request: StrategyRequest, ctx: StageContext) -> AdaptationStrategy:
     if any(len(c.regions) > 1 for c in clusters):
         trace.append("grouping: " + "; ".join("+".join(c.ids) for c in clusters if len(c.regions) > 1)
                      + " are continuous and adapt once")
-    clusters, adaptations = plan_clusters(clusters, problem, params, request.path.length, trace)
+    clusters, adaptations = plan_clusters(clusters, problem, params, request.path.length, trace,
+                                          ChannelJoins(problem, request.path))
     adaptations = chain_progressive(adaptations, clusters)
     strategy = AdaptationStrategy(adaptations=adaptations, trace=trace, checks=())
     problems, checks = check_strategy(strategy, records, problem.team, request.path.length)
@@ -125,12 +127,13 @@ def cluster_regions(regions, contexts) -> list[Cluster]:
 
 
 def plan_clusters(clusters: list[Cluster], problem, params, length: float,
-                  trace: list[str]) -> tuple[list[Cluster], list[Adaptation]]:
+                  trace: list[str], joins: Joins | None = None
+                  ) -> tuple[list[Cluster], list[Adaptation]]:
     """One adaptation per cluster. Where a team is longer than the gap between two
     regions, the two holds overlap: each robot then holds the shape of the region it is
     in (Stage III gives every robot its own lane), so the team need not take the tighter
     region's shape through both."""
-    adaptations = [plan_cluster(k, c, problem, params, length, trace)
+    adaptations = [plan_cluster(k, c, problem, params, length, trace, joins)
                    for k, c in enumerate(clusters)]
     return clusters, adaptations
 
@@ -139,7 +142,7 @@ def plan_clusters(clusters: list[Cluster], problem, params, length: float,
 
 
 def plan_cluster(k: int, cluster: Cluster, problem, params, length: float,
-                 trace: list[str]) -> Adaptation:
+                 trace: list[str], joins: Joins | None = None) -> Adaptation:
     team = problem.team
     offsets = team.formation.array
     binding = cluster.binding
@@ -155,7 +158,7 @@ def plan_cluster(k: int, cluster: Cluster, problem, params, length: float,
         trace.append(f"{note}; candidates {tried}; keep the connected {_mode_name(chosen[0])} "
                      f"(e_sim {chosen[2]:.3f} <= {params.max_distortion:.2f})")
         return deformation_adaptation(k, cluster, chosen, offsets, pattern, params, length)
-    lanes = bypass_channels(binding, team.separation)
+    lanes = bypass_channels(binding, team.separation, joins)
     if lanes:
         trace.append(f"{note}; candidates {tried}; the connected shape would distort too much "
                      f"and {len(lanes)} channels pass the obstacle: split")

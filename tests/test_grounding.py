@@ -17,8 +17,10 @@ from eflux_core.kernel.contracts import AnalysisRequest, PathQuery
 from eflux_core.kernel.events import EventBus
 from eflux_core.kernel.pipeline import Planner
 from eflux_core.model.path import CentroidPath
+from eflux_core.numerics.bypass import ChannelJoins
 from eflux_core.numerics.geometry import World
 from eflux_plugins.geometric_analysis import analyse, corridor_widths, placed_clearances
+from eflux_plugins.geometric_scene import bypass_channels
 from eflux_plugins.ompl_path import resample
 from eflux_runtime.plugins import load_registry
 
@@ -108,6 +110,47 @@ def test_a_block_in_the_middle_of_a_corridor_gives_two_channels():
     assert len(channels) == 2
     assert sorted(round(c.width, 3) for c in channels) == [0.8, 0.8]
     assert {channels[0].left_obstacle, channels[1].right_obstacle} == {"block"}
+
+
+WALL_END = """
+name = "wall-end"
+[workspace]
+size = [20.0, 8.0]
+[[obstacles]]
+id = "wall"
+rectangle = { center = [10.0, 3.25], size = [0.3, 6.5] }
+[team]
+robot_radius = 0.15
+safety_margin = 0.1
+formation = "square"
+size = 1.5
+[task]
+start = [4.0, 3.0]
+goal = [16.0, 3.0]
+"""
+
+
+def test_free_space_beyond_a_walls_end_is_no_bypass_but_a_block_is_passed_both_sides():
+    """A wall rising from the boundary leaves a 1.5 m opening at its end. The cross-
+    sections where γ rounds the wall's end also cross the bay beside it: one line sees a
+    channel beyond the wall, but that bay leads nowhere, so no parallel split may send a
+    subgroup into it. A block in the middle of a corridor is passed on both sides."""
+    problem = scenario.loads(WALL_END)
+    path = Planner(problem, REGISTRY.select({}), EventBus(lambda e: None)).call(
+        "path", PathQuery.for_centroid(problem))
+    joins = ChannelJoins(problem, path)
+    regions = analyse(AnalysisRequest(problem, path), context(problem)).regions
+    seen = [r for r in regions if len(bypass_channels(r, problem.team.separation)) == 2]
+    assert seen  # what one cross-section alone takes for a bypass
+    assert all(not bypass_channels(r, problem.team.separation, joins) for r in regions)
+    block = '[[obstacles]]\nid = "block"\nrectangle = { center = [10.0, 4.0], size = [2.0, 0.8] }'
+    problem = scenario.loads(corridor_text(2.4, block))
+    path = CentroidPath.from_points([[2.5, 4.0], [8.0, 4.0], [9.0, 4.8], [11.0, 4.8],
+                                     [12.0, 4.0], [17.5, 4.0]], clearance=0.25)
+    region = min(analyse(AnalysisRequest(problem, path), context(problem)).regions,
+                 key=lambda r: r.min_width)
+    assert len(bypass_channels(region, problem.team.separation,
+                               ChannelJoins(problem, path))) == 2
 
 
 def test_regions_relate_by_their_gaps():
