@@ -373,6 +373,10 @@ def test_a_killed_tracker_leaves_a_three_robot_team_that_replans_and_arrives(tea
     code, out = team.fail_tracker_at(3.0, "r2")
     assert code == 0, out + team.log()
     assert "replanned at" in out and "robot r2 failed -> plan 2 (3 robots, triangle)" in out
+    # the others held clear of where r2 braked to rest, not predicting it to move on
+    for robot in ("r1", "r3", "r4"):
+        said = (team.tmp / f"tracker-{robot}.log").read_text()
+        assert "keeping clear of where r2 brakes to rest while it holds" in said
     run = read(team.recording)
     trigger = run.of_kind("trigger")[0]
     assert (trigger.payload.kind, trigger.payload.robot) == ("robot_failed", "r2")

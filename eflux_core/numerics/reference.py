@@ -11,12 +11,14 @@ has the heading of that motion.
 
 from __future__ import annotations
 
+import math
 from functools import cached_property
 
 import numpy as np
 from attrs import field, frozen
 
 from eflux_core.model.plan import TimedPlan
+from eflux_core.model.problem import Obstacle
 
 #: Segments shorter than this are waits: they have no direction of their own.
 STILL = 1e-9
@@ -180,3 +182,17 @@ def _sampled(timed: TimedPlan) -> tuple[np.ndarray, np.ndarray]:
 def centroid_reference(timed: TimedPlan) -> Reference:
     """The team centroid's reference: the mean of the robots' station positions."""
     return Reference.from_stations(timed.plan.times, timed.plan.array.mean(axis=1))
+
+
+def braking_lane(pose, speed: float, a_max: float, radius: float, name: str) -> Obstacle:
+    """The ground a failed robot covers while it brakes straight on to rest (a disc of
+    radius r swept over v²/(2 a_max)), as an obstacle for the others' trackers: a robot
+    following close behind a fast one cannot always brake as short as it stops, and
+    must steer round it; trackers that predicted it to move on with the team would
+    not."""
+    heading = np.array([math.cos(pose[2]), math.sin(pose[2])])
+    side = np.array([-heading[1], heading[0]]) * radius
+    back = np.asarray(pose[:2], dtype=float) - radius * heading
+    front = back + (speed * speed / (2.0 * a_max) + 2.0 * radius) * heading
+    return Obstacle.from_polygon(name,
+                                 [back - side, front - side, front + side, back + side])

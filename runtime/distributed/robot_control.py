@@ -157,6 +157,15 @@ class RobotControl:
         self.hold_began, self._braking = None, None
         self.stopping = stopping
 
+    def avoid(self, obstacles) -> None:
+        """Have the tracker keep clear of `obstacles` found during the plan (where a
+        teammate whose tracker went brakes to rest), if it can."""
+        avoid = getattr(self.tracker, "avoid", None)
+        if obstacles and avoid is not None:
+            avoid(obstacles)
+            self.say(f"tracker {self.robot}: keeping clear of "
+                     f"{', '.join(o.id for o in obstacles)} while it holds")
+
     def halt(self, note: str) -> None:
         """Hold until a newer plan (the process's own decision)."""
         if self.plan is not None and self.halted_at != self.plan_id:

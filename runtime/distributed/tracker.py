@@ -31,6 +31,7 @@ import time
 from collections.abc import Callable, Iterable
 from typing import Any
 
+from eflux_core.numerics.reference import braking_lane
 from eflux_runtime.distributed.messages import (
     Keys,
     MissionState,
@@ -243,7 +244,18 @@ class TrackerProcess:
             plan = control.plan
             if plan is not None and robot in plan.robots and robot not in self.controls and \
                     (robot, session) in control.members:
+                control.avoid(self._braking_lane(robot, plan.problem))
                 control.halt(f"the tracker of {robot} disappeared")
+
+    def _braking_lane(self, robot: str, problem) -> list:
+        """Where a robot whose tracker went comes to rest, braking straight on from its
+        latest state (`reference.braking_lane`), for the trackers that hold round it."""
+        latest = self.states.get(robot)
+        if latest is None:
+            return []
+        state = latest[0]
+        return [braking_lane(state.pose, abs(state.v), problem.params.limits.a_max,
+                             problem.team.robot_radius, f"where {robot} brakes to rest")]
 
     def check_lease(self) -> None:
         """Hold every robot when the coordinator followed has said nothing for a lease;

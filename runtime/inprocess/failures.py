@@ -13,7 +13,6 @@ after which no admissible plan exists ends it with exit 1, saying why.
 
 from __future__ import annotations
 
-import math
 import re
 from collections.abc import Callable, Sequence
 
@@ -26,8 +25,8 @@ from eflux_core.kernel.events import EventBus
 from eflux_core.kernel.pipeline import Planner, PlanningResult
 from eflux_core.model.execution import TrackerCommand
 from eflux_core.model.plan import TimedPlan, WaypointPlan
-from eflux_core.model.problem import Obstacle, Problem
-from eflux_core.numerics.reference import Reference, braked, robot_references
+from eflux_core.model.problem import Problem
+from eflux_core.numerics.reference import Reference, braked, braking_lane, robot_references
 from eflux_core.numerics.replanning import (
     Trigger,
     no_way_through,
@@ -182,7 +181,7 @@ def _stop(problem: Problem, timed: TimedPlan, trackers: dict, episode: Episode,
     survivors = [r for r in robots if r != failure.robot]
     failed = robots.index(failure.robot)
     lane = braking_lane(last[failed], float(speed[failed]), limits.a_max,
-                        problem.team.robot_radius, failure.robot)
+                        problem.team.robot_radius, f"where {failure.robot} brakes to rest")
     for r in survivors:  # they steer round where the failed robot comes to rest
         avoid = getattr(trackers[r], "avoid", None)
         if avoid is not None:
@@ -195,21 +194,6 @@ def _stop(problem: Problem, timed: TimedPlan, trackers: dict, episode: Episode,
                      until=t + hold_time, t0=t).run()
     poses = {r: tuple(float(v) for v in hold.poses[-1][i]) for i, r in enumerate(robots)}
     return poses, hold
-
-
-def braking_lane(pose: np.ndarray, speed: float, a_max: float, radius: float,
-                 robot: str) -> Obstacle:
-    """The ground a failed robot covers while it brakes straight on to rest (a disc of
-    radius r swept over v²/(2 a_max)), as an obstacle for the others' trackers: a robot
-    following close behind a fast one cannot always brake as short as it stops, and
-    must steer round it; trackers that predicted it to move on with the team would
-    not."""
-    heading = np.array([math.cos(pose[2]), math.sin(pose[2])])
-    side = np.array([-heading[1], heading[0]]) * radius
-    back = np.asarray(pose[:2], dtype=float) - radius * heading
-    front = back + (speed * speed / (2.0 * a_max) + 2.0 * radius) * heading
-    return Obstacle.from_polygon(f"{robot} (failed)",
-                                 [back - side, front - side, front + side, back + side])
 
 
 class HeldTracker:
