@@ -347,7 +347,7 @@ class GeometricValidator:
                                    error=worst - tol))
         motion = np.diff(centroid, axis=0)
         length = np.linalg.norm(motion, axis=1)
-        tangent = self._direction_along(s)
+        tangent = self.path.advance_directions(s)
         cos = np.einsum("ij,ij->i", motion, tangent) / np.maximum(length, 1e-12)
         angle = np.arccos(np.clip(cos, -1.0, 1.0))
         limit = self.params.direction_tolerance
@@ -360,19 +360,6 @@ class GeometricValidator:
                                    f"(at most {math.degrees(limit):.0f} allowed)",
                                    error=worst - limit))
         return records
-
-    def _direction_along(self, s: np.ndarray) -> np.ndarray:
-        """(S-1, 2) γ's direction over each segment: along γ from the centroid's projection
-        at one station to the next. A long team cuts the inside of a U-turn, and its
-        centroid's projection then jumps round the bend: the tangent where it was would
-        point back along the corridor it is leaving. Where the projection does not advance
-        (the team waits or goes back), the tangent there."""
-        tangent = self.path.tangent(s[:-1])
-        chord = self.path.at(s[1:]) - self.path.at(s[:-1])
-        norm = np.linalg.norm(chord, axis=1)
-        ahead = (s[1:] > s[:-1]) & (norm > 1e-9)
-        chord = chord / np.maximum(norm, 1e-12)[:, None]
-        return np.where(ahead[:, None], chord, tangent)
 
     def _connectivity(self, plan: WaypointPlan, x: np.ndarray) -> list[Violation]:
         records = []

@@ -95,6 +95,20 @@ class CentroidPath:
             arc = np.where(beyond & (sign * extra > 0), end + extra, arc)
         return arc
 
+    def advance_directions(self, s: np.ndarray) -> np.ndarray:
+        """(S-1, 2) γ's direction over each step of a sequence of arc lengths s (S,):
+        along γ from one to the next. A long team cuts the inside of a U-turn, and its
+        centroid's projection then jumps round the bend: the tangent where it was would
+        point back along the corridor it is leaving. Where s does not advance (the team
+        waits or goes back), the tangent there."""
+        s = np.asarray(s, dtype=float)
+        tangent = self.tangent(s[:-1])
+        chord = self.at(s[1:]) - self.at(s[:-1])
+        norm = np.linalg.norm(chord, axis=1)
+        ahead = (s[1:] > s[:-1]) & (norm > 1e-9)
+        chord = chord / np.maximum(norm, 1e-12)[:, None]
+        return np.where(ahead[:, None], chord, tangent)
+
     def summary(self) -> str:
         return (f"γ {self.length:.2f} m, {len(self.points)} samples "
                 f"({len(self.raw)} planner vertices), {self.planner} in {self.solve_time:.3f} s")
