@@ -32,6 +32,7 @@ from eflux_core.numerics.geometry import World
 ROUNDS = 3              # linearize-and-solve rounds
 SEGMENT_SAMPLES = 9     # points per segment used to find its closest approach
 CLEARANCE_SLACK = 0.01  # m beyond r + δ (and 2(r + δ)) the half-planes ask for
+FIXED_MARGIN = 1e-3     # m beyond a fixed station's pair distance asked of the moving end
 WINDOW = 4              # stations either side of a violation the refiner may move
 NEIGHBOURHOOD = 0.8     # m: robots this close to a violating one may move with it
 WHOLE_PLAN = 2000       # waypoints up to which a plan is refined whole
@@ -191,29 +192,32 @@ class Constraints:
         pair_active = active[:, i] | active[:, j]                     # (S, P) the pair moves
         ks, ps = np.nonzero((dist < separation + 0.1) & (pair_active[:-1] | pair_active[1:]))
         for k, p in zip(ks, ps):
-            nv = _pair_normal(closest[k, p], d0[k, p], d1[k, p],
-                              bool(pair_active[k, p]), bool(pair_active[k + 1, p]))
-            for station in (k, k + 1):
-                if not pair_active[station, p]:
-                    continue  # a fixed end: the line is square to the pair there
+            moves = bool(pair_active[k, p]), bool(pair_active[k + 1, p])
+            nv, bound = _pair_line(closest[k, p], d0[k, p], d1[k, p], separation, *moves)
+            for station, moving in zip((k, k + 1), moves):
+                if not moving:
+                    continue  # a fixed end keeps what it has
                 cols = [self.index(station, i[p], 0), self.index(station, i[p], 1),
                         self.index(station, j[p], 0), self.index(station, j[p], 1)]
-                self.rows.append((cols, [nv[0], nv[1], -nv[0], -nv[1]], separation))
+                self.rows.append((cols, [nv[0], nv[1], -nv[0], -nv[1]], bound))
 
 
-def _pair_normal(closest: np.ndarray, d0: np.ndarray, d1: np.ndarray, first_moves: bool,
-                 second_moves: bool) -> np.ndarray:
-    """The normal of the line a pair's relative position keeps to along a segment: at
-    its closest approach, or where one end is fixed (the start, the goal, a station the
-    refiner does not move), square to the pair there. The moving end is then asked for
-    the separation along that normal and the fixed end keeps what it has, so the whole
-    segment keeps at least the fixed end's distance: a formation whose neighbours start
-    or end exactly 2(r + δ) apart can still turn on its first or last segment, which a
-    line at the closest approach plus the slack would make infeasible at the fixed end."""
+def _pair_line(closest: np.ndarray, d0: np.ndarray, d1: np.ndarray, separation: float,
+               first_moves: bool, second_moves: bool) -> tuple[np.ndarray, float]:
+    """The line a pair's relative position keeps to along a segment (its normal, and the
+    distance asked of the moving ends): at the closest approach, `separation` from it; or,
+    where one end is fixed (the start, the goal, a station the refiner does not move),
+    square to the pair there and FIXED_MARGIN beyond where it stands (at most
+    `separation`), so the whole segment keeps the fixed end's distance. A formation whose
+    neighbours start or end exactly 2(r + δ) apart can then still turn on its first or
+    last segment; a line at the closest approach plus the slack would ask the fixed end
+    for more than it has."""
     fixed = d0 if not first_moves else d1 if not second_moves else None
-    v = fixed if fixed is not None and np.linalg.norm(fixed) > 1e-6 else \
-        closest if np.linalg.norm(closest) > 1e-6 else d0
-    return v / max(float(np.linalg.norm(v)), 1e-12)
+    if fixed is not None and np.linalg.norm(fixed) > 1e-6:
+        length = float(np.linalg.norm(fixed))
+        return fixed / length, min(separation, length + FIXED_MARGIN)
+    v = closest if np.linalg.norm(closest) > 1e-6 else d0
+    return v / max(float(np.linalg.norm(v)), 1e-12), separation
 
 
 def solve(original: np.ndarray, current: np.ndarray, rows: Constraints, params,

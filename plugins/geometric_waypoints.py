@@ -20,8 +20,9 @@ overlap (a team longer than the gap between two regions: 12 robots or more on th
 challenge map), the first attempt uses the stream layout instead
 (`eflux_plugins.geometric_lanes`): every robot on a lane path of its own, spaced by a
 prioritized schedule, so each robot takes the shape of the region it is in and files
-form where a passage begins; its retries build both layouts and keep the one the
-validator scores better.
+form where a passage begins. Every retry builds both layouts and keeps the one the
+validator scores better (a rigid shape that the refiner could not clear is often a
+stream that fits, on cluttered fields and in mazes).
 
 Retries (Algorithm 1): the feedback buffer H says where earlier attempts had blocking
 violations. Each adaptation covering one is escalated (longer lead-in and recovery, a
@@ -77,10 +78,10 @@ def generate(request: WaypointRequest, ctx: StageContext) -> WaypointPlan:
     adaptations, note = tuned_adaptations(request, s)
     frame = Frame(path, problem)
     ids = problem.team.robot_ids
-    if rigid_fits(adaptations):
-        layout = "rigid"
-    else:  # retries try both layouts and keep the one the validator scores better
-        layout = "stream" if request.attempt <= 1 else "both"
+    if request.attempt > 1:  # retries try both layouts and keep the one the validator scores better
+        layout = "both"
+    else:
+        layout = "rigid" if rigid_fits(adaptations) else "stream"
     candidates = []
     if layout in ("both", "rigid"):
         placed = [(a, _place(a, frame, s, problem, ctx)) for a in adaptations]
