@@ -12,7 +12,8 @@ at distance 2(r + δ) at both stations (which keeps the swept approach clear). R
 is a hinge on the same half-planes out to Θ.refine.repulsion_range. The first and last
 stations stay fixed; the trust region is measured from the candidate Π_k. While blocking
 violations remain and the validator's score falls, the refined plan is refined again
-(PASSES in all, each with its trust region from where it starts). In plans of
+(PASSES in all: linearized afresh, with the robots its violations name, still within δ_max
+of Π_k). In plans of
 more than WHOLE_PLAN waypoints only those near the blocking violations move (the robots
 they name over their stations and a few more, and the robots next to them), so the
 problem stays small for teams of 32; smaller plans are refined whole.
@@ -36,8 +37,9 @@ FIXED_MARGIN = 1e-3     # m beyond a fixed station's pair distance asked of the 
 WINDOW = 4              # stations either side of a violation the refiner may move
 NEIGHBOURHOOD = 0.8     # m: robots this close to a violating one may move with it
 WHOLE_PLAN = 2000       # waypoints up to which a plan is refined whole
-#: refinements of the refined plan, each from where the last ended, while the validator's
-#: score falls (the last blocking violations of a large team often need a second look)
+#: passes over the refined plan, each from where the last ended (within δ_max of Π_k) while
+#: the validator's score falls: the last blocking violations of a large team often need a
+#: second look, at the robots they name then
 PASSES = 6
 
 
@@ -55,10 +57,11 @@ def refine(request: RefineRequest, ctx: StageContext) -> RefineResult:
     inverse = np.argsort(order)
     world = World(problem.workspace, problem.obstacles)
     started = time.perf_counter()
-    x, verdict, status = plan.array[:, order], request.verdict, "unchanged"
+    candidate = plan.array[:, order]
+    x, verdict, status = candidate, request.verdict, "unchanged"
     for _ in range(PASSES):
         active = active_entries(verdict, problem.team.robot_ids, x)
-        moved, status = _rounds(x, world, problem.team, params, active)
+        moved, status = _rounds(candidate, x, world, problem.team, params, active)
         if moved is x:
             break
         moved_verdict = request.validator.validate(plan.with_array(moved[:, inverse]))
@@ -71,18 +74,19 @@ def refine(request: RefineRequest, ctx: StageContext) -> RefineResult:
     return RefineResult(plan=refined, status=status, solve_time=time.perf_counter() - started)
 
 
-def _rounds(start: np.ndarray, world: World, team, params, active: np.ndarray
-            ) -> tuple[np.ndarray, str]:
-    """One refinement of `start`: ROUNDS of linearizing and solving, the trust region
-    measured from `start`. An inaccurate OSQP solution is kept (the validator judges it)
-    and linearized again; `start` itself when nothing could be solved."""
+def _rounds(candidate: np.ndarray, start: np.ndarray, world: World, team, params,
+            active: np.ndarray) -> tuple[np.ndarray, str]:
+    """One pass from `start`: ROUNDS of linearizing and solving, the objective and the
+    trust region always measured from the candidate Π_k. An inaccurate OSQP solution is
+    kept (the validator judges it) and linearized again; `start` itself when nothing
+    could be solved."""
     x, status = start, "unchanged"
     for _ in range(ROUNDS):
         rows = Constraints.linearize(x, world, team, params, active)
         if not rows.count:
             status = status if status != "unchanged" else "no active constraints"
             break
-        solved, status = solve(start, x, rows, params, active)
+        solved, status = solve(candidate, x, rows, params, active)
         if solved is x:
             break
         x = solved

@@ -353,6 +353,8 @@ class GeometricValidator:
         limit = self.params.direction_tolerance
         bad = (angle > limit) & (length > 0.02)
         for _, first, last in _runs(bad[:, None]):
+            if float(length[first:last + 1].sum()) <= tol:
+                continue  # a few centimetres astray, as a long team jostles round a U-turn
             worst = float(angle[first:last + 1].max())
             records.append(_record("direction", (), None, None, (first, last), limit, -worst,
                                    f"the team centroid moves {math.degrees(worst):.0f} degrees "

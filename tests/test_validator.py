@@ -229,6 +229,16 @@ def test_moving_sideways_is_a_direction_violation(open_room):
     assert direction[0].actual == pytest.approx(-(math.pi / 2 + math.atan2(0.2, 2.0)), abs=0.01)
 
 
+def test_a_jostle_of_centimetres_is_not_a_direction_violation(open_room):
+    """A step 0.1 m aside and 2 cm back turns the centroid's motion 101 degrees from γ,
+    but over less than progress_tolerance (0.3 m): a long team flowing round a bend
+    jostles its centroid like this. The 2 m step aside above is blocking."""
+    problem, validator = open_room
+    x = straight_stations(problem, 9)
+    x = np.insert(x, 5, x[4] + [-0.02, 0.1], axis=0)
+    assert "direction" not in kinds(validator.validate(_team_plan(problem, x)))
+
+
 def test_a_file_cutting_the_inside_of_a_u_turn_keeps_gammas_direction():
     """Two robots 4 m apart in file round a U-turn of γ (out along y = 4, back along
     y = 6): their centroid cuts across the bend, and its projection jumps from the outward leg to the

@@ -136,9 +136,12 @@ class ValidationParams:
     """The deterministic validator M."""
 
     progress_tolerance: float = param(0.3, "largest backwards step of the centroid's progress "
-                                      "along γ", unit="m", minimum=0, maximum=1000)
+                                      "along γ, and the farthest it may travel at more than "
+                                      "direction_tolerance from γ's direction", unit="m",
+                                      minimum=0, maximum=1000)
     direction_tolerance: float = param(1.5708, "largest angle between the centroid's motion and "
-                                       "γ's tangent", unit="rad", minimum=0, maximum=3.1416)
+                                       "γ's direction, beyond a stretch of progress_tolerance",
+                                       unit="rad", minimum=0, maximum=3.1416)
     turn_limit: float = param(2.0, "turn angles above this at a station are reported as "
                               "non-smooth", unit="rad", minimum=0, maximum=6.2832)
     endpoint_tolerance: float = param(0.05, "the first station must put every robot this close to "
