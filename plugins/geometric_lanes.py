@@ -32,6 +32,7 @@ from eflux_core.model.strategy import Adaptation, Deformation, Subgroup
 from eflux_core.numerics.geometry import GEOMETRIC_TOLERANCE
 from eflux_core.numerics.metrics import min_pairwise_distance
 from eflux_core.numerics.shapes import SEPARATION_SLACK, column_offsets, deformed
+from eflux_core.numerics.shortest_path import shortest_disc_path
 from eflux_core.numerics.streams import RobotPath, SmoothCurve, schedule, smoothstep
 
 SAMPLE = 0.05          # m between the samples of a robot's path
@@ -48,6 +49,7 @@ BIAS_ROUNDS = 3        # corrections of a lane's sideways shift by its clearance
 GATE_THICKNESS = 0.1   # m, the bar that closes a channel to a subgroup's path planner
 DETOUR_FACTOR, DETOUR_SLACK = 1.5, 1.0  # a channel route at most this much longer than γ
 ROUTE_MARGIN = 0.08    # m beyond r + δ a subgroup's route keeps where its channel allows
+ROUTE_SLACKS = (0.06, 0.03, 0.01)  # m beyond r + δ a way out of a lane keeps, tried in turn
 
 
 @frozen
@@ -88,7 +90,8 @@ def stream_stations(problem: Problem, frame, adaptations: list[Adaptation], reco
     start = problem.start_positions()
     u0 = _start_progress(problem, frame, start, slots)
     sets = _lane_sets(problem, frame, adaptations, records, ctx, slots)
-    paths = [robot_path(i, frame, slots, sets, start[i], u0[i]) for i in range(len(slots))]
+    paths = [robot_path(i, frame, slots, sets, start[i], u0[i], team.clearance)
+             for i in range(len(slots))]
     order = priority(slots, u0, sets)
     plan = schedule(paths, order, step=spacing, separation=team.separation + SEPARATION_SLACK,
                     least=team.separation - GEOMETRIC_TOLERANCE / 2)
@@ -136,7 +139,7 @@ def _start_progress(problem: Problem, frame, start: np.ndarray, slots: np.ndarra
 
 
 def robot_path(i: int, frame, offsets: np.ndarray, sets: list[LaneSet], start: np.ndarray,
-               u0: float) -> RobotPath:
+               u0: float, clearance: float = 0.0) -> RobotPath:
     """Robot i's path from where it stands to its slot (of `offsets`) at the goal."""
     x_i = float(offsets[i, 0])
     end = frame.length + x_i
@@ -145,12 +148,50 @@ def robot_path(i: int, frame, offsets: np.ndarray, sets: list[LaneSet], start: n
     points = _blended(slot, [(s.window.weight(u), s.position(i, u)) for s in sets])
     goal = frame.rigid(np.array([frame.length]), offsets[i:i + 1])[0, 0]
     if np.linalg.norm(points[-1] - goal) > 1e-9:  # a lane still held at the goal: ease out
-        ease = smoothstep((end - u) / min(START_EASE, max(end - u0, 1e-9)))[:, None]
+        ramp = min(START_EASE, max(end - u0, 1e-9))
+        ease = smoothstep((end - u) / ramp)[:, None]
         points = (1 - ease) * goal + ease * points
+        u, points = _out_round_obstacles(u, points, int(np.searchsorted(u, end - ramp)), frame,
+                                         clearance)
     if np.linalg.norm(points[0] - start) > 1e-9:  # standing elsewhere: ease in
         ease = smoothstep((u - u0) / START_EASE)[:, None]
         points = (1 - ease) * start + ease * points
     return RobotPath(u=u, points=points)
+
+
+def _out_round_obstacles(u: np.ndarray, points: np.ndarray, first: int, frame,
+                         clearance: float) -> tuple[np.ndarray, np.ndarray]:
+    """A robot leaving its lane for its slot at the goal eases out along a straight blend,
+    which cuts the end of a wall when the goal lies just past a passage (in a maze, the
+    file comes out of the last opening and the slots lie beside it). There it follows
+    instead the shortest way that keeps r + δ and a slack from every obstacle, as long as
+    it is, from where the ease begins to its slot."""
+    part = points[first:]
+    if clearance <= 0.0 or len(part) < 2:
+        return u, points
+    clear, _ = frame.world.segment_clearance(part[:-1], part[1:], clearance + 0.1)
+    if (clear >= clearance).all():
+        return u, points
+    nearby = obstacles_near(frame.world.obstacles, part, 2.0)
+    straight = float(np.linalg.norm(part[-1] - part[0]))
+    for slack in ROUTE_SLACKS:
+        route = shortest_disc_path(frame.world.workspace, nearby, part[0], part[-1],
+                                   clearance + slack)
+        if route is None or not route.exact or \
+                route.length > DETOUR_FACTOR * straight + DETOUR_SLACK:
+            continue
+        way = CentroidPath.from_points(route.points)
+        along = np.linspace(0.0, way.length, max(int(math.ceil(way.length / SAMPLE)), 1) + 1)
+        return (np.concatenate([u[:first], u[first] + along]),
+                np.concatenate([points[:first], way.at(along)]))
+    return u, points
+
+
+def obstacles_near(obstacles, points: np.ndarray, reach: float) -> list[Obstacle]:
+    """The obstacles whose bounding boxes come within `reach` of the points' box."""
+    lo, hi = points.min(axis=0) - reach, points.max(axis=0) + reach
+    return [o for o in obstacles
+            if (o.array.min(axis=0) <= hi).all() and (o.array.max(axis=0) >= lo).all()]
 
 
 def _blended(slot: np.ndarray, parts: list[tuple[np.ndarray, np.ndarray]]) -> np.ndarray:

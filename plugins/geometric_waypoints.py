@@ -49,7 +49,7 @@ from eflux_core.model.strategy import Adaptation, Deformation, Subgroup
 from eflux_core.numerics.shapes import LINE_SLACK, deformed, line_offsets
 from eflux_core.numerics.shortest_path import FreeSpace, shortest_disc_path
 from eflux_core.numerics.streams import MAX_WINDOW, SmoothCurve, smoothstep
-from eflux_plugins.geometric_lanes import stream_stations
+from eflux_plugins.geometric_lanes import obstacles_near, stream_stations
 
 HEADING_WINDOW = 1.0   # m of γ averaged for the formation's heading
 #: a subgroup's route through its channel may be at most this much longer than γ there
@@ -91,9 +91,16 @@ def generate(request: WaypointRequest, ctx: StageContext) -> WaypointPlan:
         candidates.append(WaypointPlan.from_array(ids, x, groups, attempt=request.attempt,
                                                   note=note + "; rigid shapes"))
     if layout in ("both", "stream"):
-        x, groups = stream_stations(problem, frame, adaptations, request.records, ctx, spacing)
-        candidates.append(WaypointPlan.from_array(ids, x, groups, attempt=request.attempt,
-                                                  note=note + "; streams"))
+        # the first retry of a rigid attempt streams A as given: each robot already takes
+        # its own lane, which the rigid shapes' escalation (longer ramps, narrower
+        # targets) only pushes into the walls round a maze's turns
+        plain = layout == "both" and request.attempt == 2 and \
+            rigid_fits(list(request.strategy.adaptations))
+        streamed = list(request.strategy.adaptations) if plain else adaptations
+        x, groups = stream_stations(problem, frame, streamed, request.records, ctx, spacing)
+        candidates.append(WaypointPlan.from_array(
+            ids, x, groups, attempt=request.attempt,
+            note=("attempt 2: A as given" if plain else note) + "; streams"))
     if len(candidates) == 1:
         return candidates[0]
     return _better(candidates, request)
@@ -410,7 +417,7 @@ def _around_obstacles(x: np.ndarray, s: np.ndarray, ease: np.ndarray,
         return x
     for robot in range(x.shape[1]):
         blend = x[:end + 1, robot]
-        nearby = _obstacles_near(problem.obstacles, blend, 2.0)
+        nearby = obstacles_near(problem.obstacles, blend, 2.0)
         if FreeSpace(problem.workspace, nearby, problem.team.clearance).segments_free(
                 blend[:-1], blend[1:]).all():
             continue
@@ -431,7 +438,7 @@ def _routed(plan: np.ndarray, s: np.ndarray, ease: np.ndarray, end: int,
     for slack in ROUTE_SLACK:
         stop, route = end, None
         for _ in range(3):  # the way's length sets where it ends, which sets its length
-            nearby = _obstacles_near(problem.obstacles, np.stack([start, plan[stop]]), 2.0)
+            nearby = obstacles_near(problem.obstacles, np.stack([start, plan[stop]]), 2.0)
             route = shortest_disc_path(problem.workspace, nearby, start, plan[stop],
                                        problem.team.clearance + slack)
             straight = float(np.linalg.norm(plan[stop] - start))
@@ -451,12 +458,6 @@ def _routed(plan: np.ndarray, s: np.ndarray, ease: np.ndarray, end: int,
             way = CentroidPath.from_points(route.points)
             return way.at(np.clip(pace, 0.0, 1.0) * way.length)
     return None
-
-
-def _obstacles_near(obstacles, points: np.ndarray, reach: float) -> list[Obstacle]:
-    lo, hi = points.min(axis=0) - reach, points.max(axis=0) + reach
-    return [o for o in obstacles
-            if (o.array.min(axis=0) <= hi).all() and (o.array.max(axis=0) >= lo).all()]
 
 
 # ---- feedback-driven escalation -------------------------------------------------------------

@@ -82,7 +82,7 @@ def test_a_second_run_takes_finished_episodes_from_the_cache(tmp_path):
 def test_an_interrupted_run_says_how_to_resume_and_continues_from_its_cache(tmp_path):
     out = tmp_path / "bench"
     args = ["bench", "-o", str(out), "--no-plots", "--suite", "main", "--methods", "eflux",
-            "--scenarios", "corridor-1.2", "--formations", "triangle", "--trials", "6", "-j", "1"]
+            "--scenarios", "corridor-1.2", "--formations", "triangle", "--trials", "16", "-j", "1"]
     process = subprocess.Popen([sys.executable, "-m", "eflux_cli.main", *args], cwd=tmp_path,
                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     wait_until(lambda: list((out / "cache").glob("*.json")), 120, what="a first cached episode")
@@ -92,10 +92,10 @@ def test_an_interrupted_run_says_how_to_resume_and_continues_from_its_cache(tmp_
     assert process.returncode == 130, err
     assert "run the same command again to continue" in err
     assert not list((out / "cache").glob("*.tmp*"))  # no half-written entries
-    assert 1 <= done < 6
+    assert 1 <= done < 16  # 16 trials: room for a few to finish while the signal is sent
     resumed = run_eflux(*args[:-2], "-j", "2", cwd=tmp_path)
     assert resumed.returncode == 0, resumed.stderr
-    assert f"6 episodes: {6 - done} run, {done} from cache" in resumed.stderr
+    assert f"16 episodes: {16 - done} run, {done} from cache" in resumed.stderr
 
 
 def test_the_same_seed_gives_the_same_numbers_whatever_the_parallelism(tmp_path):
