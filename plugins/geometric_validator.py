@@ -338,11 +338,15 @@ class GeometricValidator:
         s = self.path.project(centroid)
         records = []
         tol = self.params.progress_tolerance
-        behind = np.maximum.accumulate(s) - s
+        # the team's progress is its robots' mean progress along γ: in a U-turn a long
+        # team's centroid lies between the legs, and its projection flips from one to the
+        # other while every robot goes on along its own way
+        mean = self.path.project(x.reshape(-1, 2)).reshape(x.shape[:2]).mean(axis=1)
+        behind = np.maximum.accumulate(mean) - mean
         for _, first, last in _runs((behind > tol)[:, None]):
             worst = float(behind[first:last + 1].max())
             records.append(_record("progress", (), None, (first, last), None, tol, -worst,
-                                   f"the team centroid goes back along γ by {worst:.2f} m at "
+                                   f"the team goes back along γ by {worst:.2f} m at "
                                    f"stations {_span(first, last)} (at most {tol:.2f} m allowed)",
                                    error=worst - tol))
         motion = np.diff(centroid, axis=0)
@@ -353,8 +357,9 @@ class GeometricValidator:
         limit = self.params.direction_tolerance
         bad = (angle > limit) & (length > 0.02)
         for _, first, last in _runs(bad[:, None]):
-            if float(length[first:last + 1].sum()) <= tol:
-                continue  # a few centimetres astray, as a long team jostles round a U-turn
+            if float(length[first:last + 1].sum()) <= tol or mean[last + 1] > mean[first]:
+                continue  # a few centimetres astray, or the robots go on along γ all the
+                # same (their centroid crossing between the legs of a U-turn)
             worst = float(angle[first:last + 1].max())
             records.append(_record("direction", (), None, None, (first, last), limit, -worst,
                                    f"the team centroid moves {math.degrees(worst):.0f} degrees "

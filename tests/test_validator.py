@@ -229,6 +229,27 @@ def test_moving_sideways_is_a_direction_violation(open_room):
     assert direction[0].actual == pytest.approx(-(math.pi / 2 + math.atan2(0.2, 2.0)), abs=0.01)
 
 
+def test_robots_going_on_along_both_legs_of_a_u_turn_are_not_going_back():
+    """One robot comes back along the return leg of a U-turn, fast, while the other is
+    still on the outward leg, slowly: both go on along γ, but their centroid, midway
+    between the legs, projects onto the outward leg and moves back along it. Judged by
+    the robots' own progress, the team is not going back; when both turn round, it is
+    (though the centroid then seems to go on)."""
+    from eflux_plugins.geometric_validator import GeometricValidator
+    problem = scenario.loads(scenario_text("pair-in-the-open"))
+    path = CentroidPath.from_points([[2.0, 4.0], [14.0, 4.0], [14.0, 5.0], [2.0, 5.0]])
+    validator = GeometricValidator(problem, path)
+    t = np.arange(12.0)[:, None]
+    on_both_legs = np.stack([np.column_stack([10.0 - 0.5 * t[:, 0], np.full(12, 5.0)]),
+                             np.column_stack([6.0 + 0.1 * t[:, 0], np.full(12, 4.0)])], axis=1)
+    centroid = on_both_legs.mean(axis=1)
+    assert np.diff(path.project(centroid)).sum() < -1.0  # what the centroid alone says
+    verdict = validator.validate(_team_plan(problem, on_both_legs))
+    assert not {"progress", "direction"} & set(kinds(verdict))
+    turned_round = on_both_legs[::-1]
+    assert "progress" in kinds(validator.validate(_team_plan(problem, turned_round)))
+
+
 def test_a_jostle_of_centimetres_is_not_a_direction_violation(open_room):
     """A step 0.1 m aside and 2 cm back turns the centroid's motion 101 degrees from γ,
     but over less than progress_tolerance (0.3 m): a long team flowing round a bend

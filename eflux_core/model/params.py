@@ -135,9 +135,10 @@ class WaypointParams:
 class ValidationParams:
     """The deterministic validator M."""
 
-    progress_tolerance: float = param(0.3, "largest backwards step of the centroid's progress "
-                                      "along γ, and the farthest it may travel at more than "
-                                      "direction_tolerance from γ's direction", unit="m",
+    progress_tolerance: float = param(0.3, "largest backwards step of the team's progress "
+                                      "along γ (its robots' mean), and the farthest the "
+                                      "centroid may travel at more than direction_tolerance "
+                                      "from γ's direction", unit="m",
                                       minimum=0, maximum=1000)
     direction_tolerance: float = param(1.5708, "largest angle between the centroid's motion and "
                                        "γ's direction, beyond a stretch of progress_tolerance",
