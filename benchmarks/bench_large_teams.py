@@ -21,7 +21,6 @@ its exit code and wall time; the figures are the success counts per kind. --save
 
 from __future__ import annotations
 
-import math
 import subprocess
 import sys
 import tempfile
@@ -31,9 +30,11 @@ from pathlib import Path
 
 import numpy as np
 from benchlib import Report, arguments
+from make_fields import field
 
 KINDS = ("field", "tight", "maze", "comb")
 TEAMS = {12: ("square", 1.5), 16: ("grid", 1.5), 24: ("grid", 2.0), 32: ("grid", 2.5)}
+KEEP_CLEAR = 2.5  # m beyond an obstacle's reach kept free round the start and goal (a 2.5 m grid)
 
 
 def main() -> int:
@@ -81,10 +82,12 @@ def scenario_text(kind: str, n: int, seed: int) -> str:
     rng = np.random.default_rng(1000 * KINDS.index(kind) + 10 * n + seed)
     if kind == "field":
         room, start, goal = (50.0, 24.0), (4.0, 12.0), (46.0, 12.0)
-        blocks = field(rng, 45, room, float(rng.uniform(1.2, 1.4)), start, goal)
+        blocks = field(None, 45, room, float(rng.uniform(1.2, 1.4)), start, goal, rng=rng,
+                       keep_clear=KEEP_CLEAR)
     elif kind == "tight":
         room, start, goal = (30.0, 12.0), (3.0, 6.0), (27.0, 6.0)
-        blocks = field(rng, 34, room, float(rng.uniform(0.7, 1.0)), start, goal)
+        blocks = field(None, 34, room, float(rng.uniform(0.7, 1.0)), start, goal, rng=rng,
+                       keep_clear=KEEP_CLEAR)
     elif kind == "maze":
         room, start, goal, blocks = serpentine(float(rng.uniform(1.6, 2.4)))
     else:
@@ -94,32 +97,6 @@ def scenario_text(kind: str, n: int, seed: int) -> str:
             f'\n[team]\nrobot_radius = 0.15\nsafety_margin = 0.1\nformation = "{formation}"\n'
             f'size = {size}\ncount = {n}\n\n[task]\nstart = [{start[0]:.2f}, {start[1]:.2f}]\n'
             f'goal = [{goal[0]:.2f}, {goal[1]:.2f}]\n')
-
-
-def field(rng, count: int, room, gap: float, start, goal) -> list[str]:
-    """Circles and rectangles at least `gap` apart (by their circumcircles), clear of the
-    start and goal areas, as benchmarks/make_fields.py places them."""
-    placed: list[tuple[np.ndarray, float]] = []
-    blocks: list[str] = []
-    for _ in range(20000):
-        if len(placed) == count:
-            break
-        centre = rng.uniform([3.5, 0.6], [room[0] - 3.5, room[1] - 0.6])
-        if rng.random() < 0.5:
-            reach = float(rng.uniform(0.35, 0.8))
-            shape = f"circle = {{ center = [{centre[0]:.3f}, {centre[1]:.3f}], radius = {reach:.3f} }}"
-        else:
-            w, h = rng.uniform(0.5, 1.6, 2)
-            shape = (f"rectangle = {{ center = [{centre[0]:.3f}, {centre[1]:.3f}], size = "
-                     f"[{w:.3f}, {h:.3f}], angle = {float(rng.uniform(0, math.pi)):.3f} }}")
-            reach = 0.5 * math.hypot(w, h)
-        if min(math.dist(centre, start), math.dist(centre, goal)) < reach + 2.5:
-            continue
-        if any(np.linalg.norm(centre - c) < reach + r + gap for c, r in placed):
-            continue
-        placed.append((centre, reach))
-        blocks.append(f'[[obstacles]]\nid = "o{len(placed)}"\n{shape}\n')
-    return blocks
 
 
 def _wall(k: int, cx: float, cy: float, w: float, h: float) -> str:

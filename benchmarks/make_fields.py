@@ -19,9 +19,13 @@ TEAMS = {"triangle": 'formation = "triangle"\nsize = 1.5\n',
          "square": 'formation = "square"\nsize = 1.5\n'}
 
 
-def field(seed: int, count: int, size: tuple[float, float], gap: float,
-          start: tuple[float, float], goal: tuple[float, float]) -> list[str]:
-    rng = np.random.default_rng(seed)
+def field(seed: int | None, count: int, size: tuple[float, float], gap: float,
+          start: tuple[float, float], goal: tuple[float, float], *, rng=None,
+          keep_clear: float = 2.0) -> list[str]:
+    """[[obstacles]] blocks: circles and rectangles at least `gap` apart (by their
+    circumcircles) and `keep_clear` metres beyond their reach from the start and goal;
+    drawn from `rng`, or from a generator seeded with `seed`."""
+    rng = np.random.default_rng(seed) if rng is None else rng
     placed: list[tuple[np.ndarray, float]] = []
     blocks: list[str] = []
     tries = 0
@@ -38,7 +42,7 @@ def field(seed: int, count: int, size: tuple[float, float], gap: float,
             shape = (f"rectangle = {{ center = [{center[0]:.3f}, {center[1]:.3f}], "
                      f"size = [{w:.3f}, {h:.3f}], angle = {angle:.3f} }}")
             reach = 0.5 * math.hypot(w, h)
-        if min(math.dist(center, start), math.dist(center, goal)) < reach + 2.0:
+        if min(math.dist(center, start), math.dist(center, goal)) < reach + keep_clear:
             continue
         if any(np.linalg.norm(center - c) < reach + r + gap for c, r in placed):
             continue

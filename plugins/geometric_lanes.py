@@ -139,7 +139,7 @@ def _start_progress(problem: Problem, frame, start: np.ndarray, slots: np.ndarra
 
 
 def robot_path(i: int, frame, offsets: np.ndarray, sets: list[LaneSet], start: np.ndarray,
-               u0: float, clearance: float = 0.0) -> RobotPath:
+               u0: float, clearance: float) -> RobotPath:
     """Robot i's path from where it stands to its slot (of `offsets`) at the goal."""
     x_i = float(offsets[i, 0])
     end = frame.length + x_i
@@ -167,24 +167,33 @@ def _out_round_obstacles(u: np.ndarray, points: np.ndarray, first: int, frame,
     instead the shortest way that keeps r + δ and a slack from every obstacle, as long as
     it is, from where the ease begins to its slot."""
     part = points[first:]
-    if clearance <= 0.0 or len(part) < 2:
+    if len(part) < 2:
         return u, points
     clear, _ = frame.world.segment_clearance(part[:-1], part[1:], clearance + 0.1)
     if (clear >= clearance).all():
         return u, points
     nearby = obstacles_near(frame.world.obstacles, part, 2.0)
-    straight = float(np.linalg.norm(part[-1] - part[0]))
     for slack in ROUTE_SLACKS:
-        route = shortest_disc_path(frame.world.workspace, nearby, part[0], part[-1],
-                                   clearance + slack)
-        if route is None or not route.exact or \
-                route.length > DETOUR_FACTOR * straight + DETOUR_SLACK:
+        route = way_round(frame.world.workspace, nearby, part[0], part[-1], clearance + slack)
+        if route is None:
             continue
         way = CentroidPath.from_points(route.points)
         along = np.linspace(0.0, way.length, max(int(math.ceil(way.length / SAMPLE)), 1) + 1)
         return (np.concatenate([u[:first], u[first] + along]),
                 np.concatenate([points[:first], way.at(along)]))
     return u, points
+
+
+def way_round(workspace, obstacles, start: np.ndarray, end: np.ndarray, rho: float):
+    """The shortest way of a disc of radius `rho` from `start` to `end` among `obstacles`
+    (`shortest_disc_path`), or None where there is none, it is only the straight-line
+    bound, or it is a detour round an obstacle (longer than DETOUR_FACTOR times the
+    straight line plus DETOUR_SLACK)."""
+    route = shortest_disc_path(workspace, obstacles, start, end, rho)
+    straight = float(np.linalg.norm(np.asarray(end) - np.asarray(start)))
+    if route is None or not route.exact or route.length > DETOUR_FACTOR * straight + DETOUR_SLACK:
+        return None
+    return route
 
 
 def obstacles_near(obstacles, points: np.ndarray, reach: float) -> list[Obstacle]:

@@ -357,9 +357,10 @@ class GeometricValidator:
         limit = self.params.direction_tolerance
         bad = (angle > limit) & (length > 0.02)
         for _, first, last in _runs(bad[:, None]):
+            # not a few centimetres astray, nor the centroid crossing between the legs of a
+            # U-turn while the robots go on along γ all the same
             if float(length[first:last + 1].sum()) <= tol or mean[last + 1] > mean[first]:
-                continue  # a few centimetres astray, or the robots go on along γ all the
-                # same (their centroid crossing between the legs of a U-turn)
+                continue
             worst = float(angle[first:last + 1].max())
             records.append(_record("direction", (), None, None, (first, last), limit, -worst,
                                    f"the team centroid moves {math.degrees(worst):.0f} degrees "

@@ -47,9 +47,9 @@ from eflux_core.model.plan import WaypointPlan
 from eflux_core.model.problem import Obstacle, Problem
 from eflux_core.model.strategy import Adaptation, Deformation, Subgroup
 from eflux_core.numerics.shapes import LINE_SLACK, deformed, line_offsets
-from eflux_core.numerics.shortest_path import FreeSpace, shortest_disc_path
+from eflux_core.numerics.shortest_path import FreeSpace
 from eflux_core.numerics.streams import MAX_WINDOW, SmoothCurve, smoothstep
-from eflux_plugins.geometric_lanes import obstacles_near, stream_stations
+from eflux_plugins.geometric_lanes import obstacles_near, stream_stations, way_round
 
 HEADING_WINDOW = 1.0   # m of γ averaged for the formation's heading
 #: a subgroup's route through its channel may be at most this much longer than γ there
@@ -439,12 +439,9 @@ def _routed(plan: np.ndarray, s: np.ndarray, ease: np.ndarray, end: int,
         stop, route = end, None
         for _ in range(3):  # the way's length sets where it ends, which sets its length
             nearby = obstacles_near(problem.obstacles, np.stack([start, plan[stop]]), 2.0)
-            route = shortest_disc_path(problem.workspace, nearby, start, plan[stop],
-                                       problem.team.clearance + slack)
-            straight = float(np.linalg.norm(plan[stop] - start))
-            if route is None or not route.exact or \
-                    route.length > DETOUR_FACTOR * straight + TURN_IN:  # round the block
-                route = None
+            route = way_round(problem.workspace, nearby, start, plan[stop],
+                              problem.team.clearance + slack)
+            if route is None:  # none at this slack, or only round the block
                 break
             if s[-1] <= 1e-9:
                 break  # the centroid stands at the goal: over the stations, as the others

@@ -33,7 +33,6 @@ class ChannelJoins:
     region, from the obstacles near it only."""
 
     def __init__(self, problem: Problem, path: CentroidPath) -> None:
-        self.problem = problem
         self.path = path
         self.clearance = problem.team.clearance
         self.room = Polygon(problem.workspace.array).buffer(-self.clearance)
