@@ -152,9 +152,9 @@ class GeometricValidator:
         station_sep, sep_records = self._separation(x)
         violations += sep_records
         violations += self._swept_separation(x, station_sep)
-        station_ok, clearance_records, min_clearance = self._station_clearance(x)
+        station_ok, station_limits, clearance_records, min_clearance = self._station_clearance(x)
         violations += clearance_records
-        violations += self._segment_clearance(x, station_ok)
+        violations += self._segment_clearance(x, station_ok, station_limits)
         violations += self._progress_and_direction(x)
         violations += self._connectivity(parsed, x)
         errors = shape_error(x, self.nominal, self.adjacency)
@@ -287,11 +287,16 @@ class GeometricValidator:
                                    f"stations are fine); they must keep {self.separation:.3f} m"))
         return records
 
-    def _station_clearance(self, x: np.ndarray) -> tuple[np.ndarray, list[Violation], float]:
+    def _station_clearance(self, x: np.ndarray
+                           ) -> tuple[np.ndarray, np.ndarray, list[Violation], float]:
+        """Whether each station keeps its clearance, the limits (S, N) it keeps to (a
+        given start's own where it stopped inside the margin), the violations, and the
+        least clearance."""
         s, n = x.shape[:2]
         clearance, owner = self.world.clearance(x.reshape(-1, 2), self.reach)
         clearance, owner = clearance.reshape(s, n), owner.reshape(s, n)
-        ok = clearance >= self._given_start_limits(clearance, self._clearance_limit)
+        limits = self._given_start_limits(clearance, self._clearance_limit)
+        ok = clearance >= limits
         records = []
         for robot in range(n):
             for first, last, who in _owner_runs(~ok[:, robot], owner[:, robot]):
@@ -307,9 +312,13 @@ class GeometricValidator:
                                        f"robot {self.robots[robot]} is {where} at stations "
                                        f"{_span(first, last)}; it must keep r+δ = "
                                        f"{self.clearance:.3f} m"))
-        return ok, records, float(clearance.min())
+        return ok, limits, records, float(clearance.min())
 
-    def _segment_clearance(self, x: np.ndarray, station_ok: np.ndarray) -> list[Violation]:
+    def _segment_clearance(self, x: np.ndarray, station_ok: np.ndarray,
+                           station_limits: np.ndarray) -> list[Violation]:
+        """Segments between clear stations that pass closer: a segment keeps the lower of
+        its stations' limits (a robot stepping out of the margin it stopped in may pass
+        as close as it started, no closer)."""
         s, n = x.shape[:2]
         if s < 2:
             return []
@@ -318,9 +327,10 @@ class GeometricValidator:
         clearance, owner = self.world.segment_clearance(a, b, self.reach)
         clearance, owner = clearance.reshape(s - 1, n), owner.reshape(s - 1, n)
         between = station_ok[:-1] & station_ok[1:]
+        limit = np.minimum(station_limits[:-1], station_limits[1:])
         records = []
         for robot in range(n):
-            bad = (clearance[:, robot] < self._clearance_limit) & between[:, robot]
+            bad = (clearance[:, robot] < limit[:, robot]) & between[:, robot]
             for first, last, who in _owner_runs(bad, owner[:, robot]):
                 worst = float(clearance[first:last + 1, robot].min())
                 what = self.world.owner_id(who)

@@ -405,3 +405,39 @@ def test_a_given_start_closer_than_the_separation_may_only_open_up(planned):
     closing = validator.validate(WaypointPlan.from_array(result.final.plan.robots, x,
                                                          [[list(result.final.plan.robots)]] * len(x)))
     assert [v.stations for v in closing.blocking_violations if v.kind == "separation"] == [(1, 1)]
+
+
+def test_a_given_start_inside_the_margin_may_step_out_never_pass_closer(planned):
+    """A robot stopped r+δ - 15 mm from a failed robot (now an obstacle): its first segment
+    may go on from there while it steps out of the margin, and no closer than it stood.
+    Before, the segment was held to r+δ from its very start, so no plan could leave."""
+    import attrs
+
+    from eflux_core.model.problem import Obstacle
+
+    problem, result, _ = planned
+    r, clearance = problem.team.robot_radius, problem.team.clearance
+    x = result.final.plan.array.copy()
+    ahead = x[2, 0] - x[0, 0]
+    ahead /= np.linalg.norm(ahead)
+    outward = np.array([-ahead[1], ahead[0]])  # the failed robot stands beside r1, outside
+    outward *= np.sign(outward @ (x[0, 0] - x[0].mean(axis=0)))
+    stood = clearance - 0.015
+    failed = Obstacle.from_circle("failed-r9", tuple(x[0, 0] + outward * (r + stood)), r)
+    given = attrs.evolve(problem, obstacles=problem.obstacles + (failed,),
+                         task=attrs.evolve(problem.task, positions=dict(
+                             zip(result.final.plan.robots, map(tuple, x[0])))))
+    validator = Planner(given, REGISTRY.select({}), EventBus(lambda e: None)).call(
+        "validation", ValidationRequest(given, result.path))
+    robots = result.final.plan.robots
+
+    def near_failed(first_station) -> list[str]:
+        x[1] = 0.5 * (x[0] + x[2])
+        x[1, 0] = first_station
+        verdict = validator.validate(WaypointPlan.from_array(robots, x, [[list(robots)]] * len(x)))
+        return [v.kind for v in verdict.blocking_violations
+                if v.obstacle == "failed-r9" and v.robots == ("r1",)]  # r2 passes it later
+
+    assert near_failed(x[0, 0] + 0.1 * (ahead - outward)) == []  # out of the margin
+    # on along a chord that first dips to 0.219 m: closer than it stood
+    assert near_failed(x[0, 0] + 0.5 * ahead + 0.15 * outward) == ["segment_clearance"]

@@ -71,7 +71,10 @@ def goal_placement(world: World, team: Team, goal: Point, heading: float, *,
 def unreachable(world: World, clearance: float, positions: dict[str, Point],
                 goal: Point) -> list[str]:
     """The robots (by id) whose position is not in the piece of free space the goal is in,
-    for a disk keeping `clearance`; [] when the goal itself has no room."""
+    for a disk keeping `clearance`; [] when the goal itself has no room. A robot that
+    stopped inside the margin (closer than `clearance` to an obstacle, a failed robot
+    now among them, but not touching it) is in the piece it can step out into: the
+    nearest one."""
     from shapely import Point as ShapelyPoint
     from shapely.geometry import Polygon
 
@@ -85,4 +88,14 @@ def unreachable(world: World, clearance: float, positions: dict[str, Point],
     if home is None:
         return []
     grown = home.buffer(1e-6)
-    return [r for r, p in positions.items() if not grown.contains(ShapelyPoint(p))]
+    return [r for r, p in positions.items()
+            if not grown.contains(ShapelyPoint(p)) and _nearest(pieces, ShapelyPoint(p),
+                                                                  room) is not home]
+
+
+def _nearest(pieces: list, point, room):
+    """The piece of free space nearest to a point outside all of them (None inside one
+    other than the nearest: it is in that piece)."""
+    if room.buffer(1e-6).contains(point):
+        return None
+    return min(pieces, key=point.distance)
