@@ -194,3 +194,30 @@ def test_eflux_run_fail_says_why_when_nothing_can_pass_and_refuses_unknown_robot
         bad = run_eflux("run", "corridor-0.7-square", "--fail", spec, "--no-record", cwd=tmp_path)
         assert bad.returncode == 2 and words in bad.stderr, bad.stderr
         assert bad.stderr.startswith("eflux: error: ") and bad.stderr.count("\n") == 1
+
+
+def test_a_failure_in_a_twelve_robot_field_brakes_each_survivor_as_hard_as_it_can(registry):
+    """Twelve robots in a seeded field; r1 fails at 25 % with r2 right behind it at about
+    its speed while the team's fastest robot, on the outside of a turn, goes 1.8 m/s.
+    Braked over the fastest robot's time, r2 braked softer than r1 and ran into it; each
+    survivor now brakes as hard as a_max allows. r2 stops inside r1's margin, not
+    touching it, and is not taken for cut off; the eleven survivors, too many for the
+    1.5 m square's perimeter, get a larger one, and reach the goal."""
+    from conftest import SCENARIOS
+
+    problem = scenario.load(SCENARIOS / "field-12.toml")
+    stages = registry.select({})
+    bus = EventBus(lambda e: None)
+    result = Planner(problem, stages, bus).run()
+    assert result.admissible
+    trackers = trackers_of(stages, lambda p: StageContext.for_stage(p, stages, bus, "tracking"))
+    failure = Failure("r1", round(0.25 * result.timed.duration, 3))
+    run = execute_with_failures(problem, stages, bus, result, [failure], trackers)
+    hold = run.episodes[1]
+    ids = list(hold.robots)
+    gap = np.linalg.norm(hold.poses[:, ids.index("r1"), :2] - hold.poses[:, ids.index("r2"), :2],
+                         axis=1)
+    assert 2 * problem.team.robot_radius < gap[-1] < problem.team.separation  # inside the margin
+    assert gap.min() > 2 * problem.team.robot_radius
+    assert_survivors_at_the_goal(problem, run, "r1")
+    assert run.problem.team.formation.size > problem.team.formation.size

@@ -130,3 +130,38 @@ def test_a_robot_failed_in_the_goal_formation_moves_the_goal_to_the_nearest_plac
     assert np.linalg.norm(end.mean(axis=0) - candidate.task.goal) < 1e-6
     clearance, _ = World(candidate.workspace, candidate.obstacles).clearance(end, 1.0)
     assert clearance.min() >= candidate.team.clearance - 1e-6
+
+
+@pytest.mark.parametrize("formation, size, count", [("square", 1.5, 12), ("grid", 2.0, 24),
+                                                   ("circle", 1.5, 8)])
+def test_survivors_get_a_template_whose_neighbours_keep_the_separation(formation, size, count):
+    """A template at the team's old size can stand fewer robots closer: 12 robots on a
+    1.5 m square's perimeter are exactly 2(r+δ) apart, 11 of them 0.40 m. The survivors'
+    template grows until they are not."""
+    from eflux_core.model.formations import from_template
+    from eflux_core.model.problem import Team
+
+    team = Team(robot_radius=0.15, safety_margin=0.1,
+                formation=from_template(formation, size, count))
+    for lost in range(1, 4):
+        smaller = resized_team(team, list(team.robot_ids[lost:]))
+        xy = smaller.formation.array
+        gaps = np.linalg.norm(xy[:, None] - xy[None], axis=-1)[np.triu_indices(len(xy), 1)]
+        assert gaps.min() >= team.separation - 1e-9, (formation, count - lost)
+        assert smaller.formation.size >= size
+
+
+def test_a_survivor_stopped_inside_the_margin_is_not_cut_off():
+    """A survivor that braked to a stop 0.1 m from a failed robot's body (inside r+δ,
+    not touching) can still step away: it is in the piece of free space next to it."""
+    from eflux_core.model.problem import Obstacle
+    from eflux_core.numerics.geometry import World
+    from eflux_core.numerics.placement import unreachable
+
+    problem = scenario.load("corridor-1.2-square")
+    r, clearance = problem.team.robot_radius, problem.team.clearance
+    failed = Obstacle.from_circle("failed-r1", (3.0, 4.0), r)
+    world = World(problem.workspace, problem.obstacles + (failed,))
+    stopped = {"r2": (3.0 - 2 * r - 0.1, 4.0), "r3": (1.0, 1.0)}
+    assert 2 * r < np.linalg.norm(np.subtract(stopped["r2"], (3.0, 4.0))) < r + clearance
+    assert unreachable(world, clearance, stopped, problem.task.goal) == []

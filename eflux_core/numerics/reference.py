@@ -136,6 +136,22 @@ class Reference:
         return np.array([x, y, float(self.heading(self.times[0]))])
 
 
+#: a held robot's reference slows to rest in this share of the time a_max takes from its
+#: speed: its tracker (whose commands are bounded by a_max) then brakes at a_max from the
+#: first step, not lagging behind a reference that brakes exactly as hard as a failed
+#: robot ahead of it, which brakes straight on at a_max
+BRAKING_SHARE = 0.85
+MIN_BRAKING = 0.5  # s, the shortest slowing of a reference to rest
+
+
+def braking_time(speed: float, a_max: float) -> float:
+    """Seconds over which a held robot's reference slows to rest from `speed`: each robot
+    as hard as a_max allows, never softer. A common time for the whole team (set by its
+    fastest robot) would keep the formation while it brakes, but let a slower robot close
+    in on a failed one ahead of it that brakes at a_max."""
+    return max(BRAKING_SHARE * abs(speed) / a_max, MIN_BRAKING)
+
+
 def braked(reference: Reference, at: float, duration: float, step: float = 0.05) -> Reference:
     """The same path with its progress slowed linearly to a stop over `duration` from time
     `at`, sampled every `step` seconds and at the reference's own times: the reference's

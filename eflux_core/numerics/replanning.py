@@ -251,7 +251,8 @@ def resized_team(team: Team, robot_ids: list[str], *, keep_slots: bool = False) 
     if old.name in TEMPLATES and old.size is not None and not keep_slots:
         name = old.name if takes_count(old.name, len(robot_ids)) else \
             TEMPLATE_FOR_COUNT.get(len(robot_ids), "circle")
-        formation = from_template(name, old.size, len(robot_ids), robot_ids=robot_ids)
+        size = roomy_size(name, old.size, len(robot_ids), team.separation)
+        formation = from_template(name, size, len(robot_ids), robot_ids=robot_ids)
     else:
         kept = [old.offsets[old.robot_ids.index(r)] for r in robot_ids if r in old.robot_ids]
         if len(kept) != len(robot_ids):
@@ -259,6 +260,18 @@ def resized_team(team: Team, robot_ids: list[str], *, keep_slots: bool = False) 
             kept += [(0.0, -radius - team.separation)] * (len(robot_ids) - len(kept))
         formation = Formation.from_offsets("custom", robot_ids, kept, size=old.size)
     return attrs.evolve(team, formation=formation)
+
+
+def roomy_size(name: str, size: float, count: int, separation: float) -> float:
+    """`size`, or the template's footprint grown until its neighbours stand `separation`
+    apart: a template at the old size can put fewer robots closer (12 robots on a 1.5 m
+    square's perimeter stand 0.5 m apart; 11 on a 1.5 m circle, 0.42 m)."""
+    offsets = from_template(name, size, count).array
+    if len(offsets) < 2:
+        return size
+    gaps = np.linalg.norm(offsets[:, None] - offsets[None], axis=-1)
+    closest = float(gaps[np.triu_indices(len(offsets), 1)].min())
+    return size if closest >= separation else size * separation / max(closest, 1e-9) * (1 + 1e-6)
 
 
 def switched_formation(old: Formation, name: str) -> Formation:

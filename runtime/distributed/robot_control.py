@@ -278,11 +278,13 @@ class RobotControl:
         """Give the tracker its reference slowed to a stop from when the hold began."""
         if self._braking is not None and self._braking[0] == self.hold_began:
             return
-        from eflux_core.numerics.reference import Reference, braked
+        from eflux_core.numerics.reference import Reference, braked, braking_time
 
         limits = self.params.limits
         own = Reference.from_stations(self.reference.times, self.reference.positions)
-        slowed = braked(own, self.hold_began - self.reference.t0, limits.v_max / limits.a_max)
+        speed = abs(self.own.v) if self.own is not None else limits.v_max
+        slowed = braked(own, self.hold_began - self.reference.t0,
+                        braking_time(speed, limits.a_max))
         self.tracker.set_reference(slowed.times, slowed.positions)
         self._braking = (self.hold_began, slowed)
 

@@ -26,7 +26,13 @@ from eflux_core.kernel.pipeline import Planner, PlanningResult
 from eflux_core.model.execution import TrackerCommand
 from eflux_core.model.plan import TimedPlan, WaypointPlan
 from eflux_core.model.problem import Problem
-from eflux_core.numerics.reference import Reference, braked, braking_lane, robot_references
+from eflux_core.numerics.reference import (
+    Reference,
+    braked,
+    braking_lane,
+    braking_time,
+    robot_references,
+)
 from eflux_core.numerics.replanning import (
     Trigger,
     no_way_through,
@@ -35,11 +41,6 @@ from eflux_core.numerics.replanning import (
 )
 from eflux_core.numerics.simulator import Episode, Simulator
 
-MIN_BRAKING = 0.5  # s, the shortest slowing of a reference to rest
-#: the references slow to rest in this share of the time a_max takes: the trackers (whose
-#: commands are bounded by a_max) then brake at a_max from the first step, not lagging
-#: behind a reference that brakes exactly as hard as the failed robot ahead of them
-BRAKING_SHARE = 0.85
 HOLD = 2.5  # s at least that the team gets to brake and stand still before the snapshot
 
 
@@ -160,19 +161,16 @@ def _stop(problem: Problem, timed: TimedPlan, trackers: dict, episode: Episode,
     """Every robot brakes to a stop, as in the Zenoh world: the failed one at a_max
     straight on, because nothing commands it any more; the others on their own
     references slowed to a stop along the plan (`reference.braked`, as the distributed
-    trackers hold, but as hard as the failed robot brakes), so they keep their validated
-    paths and formation while they brake.
+    trackers hold), each as hard as a_max allows (`reference.braking_time`), so they keep
+    their validated paths while they brake and none closes in on the failed robot.
     Their poses when they stand, and the hold."""
     robots = list(episode.robots)
     last = episode.poses[-1]
     speed = _speeds(episode)
     limits = problem.params.limits
     dt = 1.0 / problem.params.tracking.rate
-    # s over which the references slow to rest: the fastest survivor at least at a_max,
-    # like the failed robot (a file behind it must not run into it)
-    fastest = max((float(v) for r, v in zip(robots, speed) if r != failure.robot), default=0.0)
-    braking = max(BRAKING_SHARE * fastest / limits.a_max, MIN_BRAKING)
-    hold_time = max(HOLD, braking + 1.0)
+    braking = {r: braking_time(float(v), limits.a_max) for r, v in zip(robots, speed)}
+    hold_time = max(HOLD, max(braking.values()) + 1.0)
     plan = WaypointPlan.from_array(robots, np.stack([last[:, :2], last[:, :2]]),
                                    [[robots]] * 2, times=np.array([0.0, hold_time]))
     hold_plan = TimedPlan(plan=plan, duration=hold_time, peak_speed=0.0, peak_turn_rate=0.0)
@@ -186,7 +184,7 @@ def _stop(problem: Problem, timed: TimedPlan, trackers: dict, episode: Episode,
         avoid = getattr(trackers[r], "avoid", None)
         if avoid is not None:
             avoid([lane])
-    holders: dict = {r: HeldTracker(trackers[r], braked(references[r], t - t0, braking), t0)
+    holders: dict = {r: HeldTracker(trackers[r], braked(references[r], t - t0, braking[r]), t0)
                      for r in survivors}
     holders[failure.robot] = Braking(float(speed[robots.index(failure.robot)]), limits.a_max, dt)
     hold = Simulator(problem, hold_plan, holders, emit=emit,
@@ -253,7 +251,7 @@ def _replan(problem: Problem, stages: Selection, bus: EventBus, snapshot, failur
         verdict = result.final.verdict if result.final is not None else None
         if verdict is not None:
             reasons.append("; ".join(v.message for v in verdict.blocking_violations[:2]))
-    why = reasons[0] if reasons else "no candidate could be planned"
+    why = "; then, ".join(reasons) if reasons else "no candidate could be planned"
     return Replan(failure, t, (), "", None,
                   f"no admissible plan for the team without {failure.robot} from where it "
                   f"stopped (t={failure.t:.1f} s): {why}")
