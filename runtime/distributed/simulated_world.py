@@ -52,6 +52,9 @@ REPEAT = 0.05
 #: process has heard of it before the world moves on (the order in which processes learn
 #: of a lost link is not fixed, and a lock-step world is faster than their reactions).
 SETTLE = 0.1
+#: Lock-step: a wait that overran its wake-up by more than this (wall time) means the
+#: world process itself stood still; the step's deadline is moved on by as much.
+STOOD_STILL = 0.25
 
 
 def start_poses(problem: Problem, extra: Mapping[str, Pose] = {}) -> dict[str, Pose]:
@@ -102,6 +105,7 @@ class SimulatedWorld:
         self.latencies: list[float] = []  # wall time from a state to the command answering it
         self.periods = 0  # robot-periods with a live tracker
         self.missing = 0  # ... of which no command answered in time
+        self.late: set[str] = set()  # robots that missed the latest period's command
 
     @property
     def t(self) -> float:
@@ -182,7 +186,7 @@ class SimulatedWorld:
             with self.cond:
                 expected = self.expected()
             self.periods += len(expected)
-            self.missing += len(expected - set(received))
+            self.note_missing(expected - set(received))
             controls, active = self.controls_for(received)
             if not self.real_time and not active and not self.controls.any() and not controls.any():
                 stop.wait(REPEAT)  # nothing executes: the clock stands
@@ -195,6 +199,15 @@ class SimulatedWorld:
                 self.security.flush()
             if self.real_time:
                 stop.wait(max(began + self.dt - time.monotonic(), 0.0))
+
+    def note_missing(self, robots: set[str]) -> None:
+        """Count the robots advanced without a command (they brake); in lock-step, say so
+        when a robot starts missing its commands, not at every period it goes on missing them."""
+        self.missing += len(robots)
+        for robot in sorted(robots - self.late) if not self.real_time else ():
+            self.say(f"world: t={self.t:.1f} s: no command from the tracker of {robot} "
+                     f"within {self.step_timeout:g} s; {robot} brakes")
+        self.late = set(robots)
 
     def summary(self) -> str:
         """What the world saw of its trackers, for the log."""
@@ -231,10 +244,17 @@ class SimulatedWorld:
                     if abs(c.t - t) < 1e-9 and r not in self.doubled}
 
         repeat = began + self.lease / 4
+        woke = began
         with self.cond:
             while not stop.is_set():
                 got = answered()
-                left = deadline - time.monotonic()
+                now = time.monotonic()
+                if not self.real_time and now - woke > STOOD_STILL:
+                    # this process itself stood still (stopped, swapped out): that time is
+                    # not the trackers' to answer in, and their commands are still queued
+                    deadline += now - woke
+                woke = now
+                left = deadline - now
                 if self.expected() - self.doubled <= set(got) or left <= 0:
                     return got
                 if time.monotonic() >= repeat:  # still here: say so, with the same states
