@@ -135,7 +135,7 @@ class Team:
         the moment is exact; let the coordinator notice and the mission run to its end."""
         self.pause_world_at(t)
         self.trackers[robot].send_signal(signal.SIGKILL)
-        self.wait_event("trigger")
+        self.wait_trigger()
         self.resume_world()
         return self.finish()
 
@@ -156,6 +156,15 @@ class Team:
 
         self._wait(seen, f"a {kind} event")
         return found[0]
+
+    def wait_trigger(self) -> dict:
+        """The coordinator's trigger event, once the hold that follows it has gone out
+        too (the trigger is announced first: a world let go on at the trigger would run
+        on, by as much as the machine is slow, before the team holds)."""
+        trigger = self.wait_event("trigger")
+        self.wait_event("mission", lambda e: e["seq"] > trigger["seq"] and
+                        e["payload"]["mode"] == "hold")
+        return trigger
 
     def _wait(self, condition, what: str) -> None:
         def met() -> bool:
@@ -453,7 +462,7 @@ def test_a_robot_that_joins_meets_the_team_then_counts(team_of, open_room):
     team = team_of(open_room, sim_args=("--robot", "r5@1.0,1.0,0.0"))
     team.pause_world_at(3.0)
     team.start_tracker("r5")
-    team.wait_event("trigger")
+    team.wait_trigger()
     team.resume_world()
     code, out = team.finish()
     assert code == 0, out + team.log()
@@ -461,9 +470,11 @@ def test_a_robot_that_joins_meets_the_team_then_counts(team_of, open_room):
     run = read(team.recording)
     trigger = run.of_kind("trigger")[0]
     assert (trigger.payload.kind, trigger.payload.robot) == ("robot_joined", "r5")
-    meet, joined = plans(run)[1:]
-    assert meet.kind == "rendezvous" and meet.robots == ("r5",)
+    *meets, joined = plans(run)[1:]  # a rendezvous missed on a slow machine is planned again
+    assert 1 <= len(meets) <= 3
+    assert all(m.kind == "rendezvous" and m.robots == ("r5",) for m in meets)
     assert joined.kind == "team" and joined.robots == (*ROBOTS, "r5")
+    meet = meets[-1]
     snapshots = [e.payload for e in run.of_kind("snapshot")]
     assert len(snapshots) == 2 and "r5" in snapshots[-1].poses
     end = meet.timed.plan.array[-1, 0]  # r5 was where the rendezvous plan ends before it counted
@@ -478,7 +489,7 @@ def test_a_new_goal_replans_in_full_from_where_the_team_stopped(team_of, open_ro
     ask = eflux_process("goal", "--team", team.team, "--connect", team.endpoint, "--keys",
                         team.keys_dir, "12", "5.5",
                         log=team.tmp / "goal.log", stdout=subprocess.PIPE)
-    team.wait_event("trigger")
+    team.wait_trigger()
     team.resume_world()
     answer, _ = ask.communicate(timeout=WAIT)
     assert ask.returncode == 0, answer + (team.tmp / "goal.err").read_text()
@@ -510,7 +521,7 @@ def test_a_formation_switch_reuses_the_path_and_arrives_in_the_new_shape(team_of
     ask = eflux_process("formation", "--team", team.team, "--connect", team.endpoint,
                         "--keys", team.keys_dir, "diamond",
                         log=team.tmp / "formation.log", stdout=subprocess.PIPE)
-    team.wait_event("trigger")
+    team.wait_trigger()
     team.resume_world()
     answer, _ = ask.communicate(timeout=WAIT)
     assert ask.returncode == 0 and "switch to the diamond formation" in answer
