@@ -26,6 +26,11 @@ from eflux_runtime.distributed.intake import BEHIND, STALE
 from eflux_runtime.distributed.messages import ControlReply
 from eflux_runtime.distributed.mission import Replan
 
+#: Rendezvous plans a joining robot gets before the team goes on without it.
+RENDEZVOUS_TRIES = 3
+#: World time past a rendezvous plan's end after which the robot has missed it.
+RENDEZVOUS_SLACK = 3.0
+
 
 class Replanner:
     """Replanning steps of the coordinator."""
@@ -172,6 +177,49 @@ class Replanner:
         self.line(f"coordinator: resuming plan {team.message.plan_id} after the pause ({reason})")
         self.resume()
 
+    def go_to_rendezvous(self, base: Problem, poses, robot: str, meet, trigger: Trigger) -> str:
+        """One rendezvous plan for `robot` from where it stands to `meet`, followed until it
+        is there ('met'), the world's clock has run RENDEZVOUS_SLACK past the plan's end
+        without it ('missed': a loaded machine, a hold), the world stood still for the
+        join timeout ('stuck'), its tracker left ('gone') or the mission ended."""
+        sub = rendezvous_problem(base, poses, robot, meet)
+        try:
+            result = self.plan(sub)
+        except PlanningFailed as exc:
+            result = None
+            self.line(f"coordinator: no path for {robot} to the team: {exc.message}")
+        if result is None or not result.admissible or result.timed is None:
+            return "no path"
+        t0 = self.now + self.options.lead
+        self.publish("rendezvous", sub, result.timed, (robot,), trigger, result.path, t0=t0)
+        goal = np.asarray(meet)
+        end_t = t0 + result.timed.duration
+        tolerance = self.problem.params.sim.slot_tolerance
+
+        def there() -> bool:
+            s = self.states.get(robot)
+            return s is not None and self.state_mt[robot] >= end_t and not s.moving and \
+                np.linalg.norm(np.array(s.pose[:2]) - goal) <= tolerance
+
+        def over() -> bool:
+            return robot not in self.trackers() or there() or self.now > end_t + RENDEZVOUS_SLACK
+
+        if not self.wait_while_world_runs(over, self.options.join_timeout):
+            return "stuck" if self.ended is None and not self.stop.is_set() else "ended"
+        if robot not in self.trackers():
+            return "gone"
+        return "met" if there() else "missed"
+
+    def wait_while_world_runs(self, done, stand: float) -> bool:
+        """`wait_until` done, for as long as the world's clock moves: False once it has
+        stood still for `stand` seconds of wall time (or the mission ended)."""
+        while True:
+            seen = self.now
+            if self.wait_until(lambda: done() or self.now > seen, stand) and done():
+                return True
+            if self.now <= seen:
+                return False
+
     def join(self, trigger: Trigger, asker, poses, t_plan: float, parent: int,
              began: float) -> None:
         robot, team = trigger.robot, self.team_plan
@@ -187,32 +235,25 @@ class Replanner:
         first_event = self.emit("snapshot", first, (parent,))
         bigger = resized_team(base.team, list(team.robots) + [robot])
         meet = rendezvous(bigger, first, robot)
-        sub = rendezvous_problem(base, poses, robot, meet)
-        try:
-            result = self.plan(sub)
-        except PlanningFailed as exc:
-            result = None
-            self.line(f"coordinator: no path for {robot} to the team: {exc.message}")
-        if result is None or not result.admissible or result.timed is None:
-            self.refuse(asker, f"{robot} cannot reach its rendezvous "
-                               f"{tuple(round(v, 2) for v in meet)} behind the team")
-            return
-        t0 = self.now + self.options.lead
-        self.publish("rendezvous", sub, result.timed, (robot,), trigger, result.path, t0=t0)
-        goal = np.asarray(meet)
-        end_t = t0 + result.timed.duration
-        tolerance = self.problem.params.sim.slot_tolerance
-
-        def met() -> bool:
-            s = self.states.get(robot)
-            return robot not in self.trackers() or (
-                s is not None and self.state_mt[robot] >= end_t and not s.moving and
-                np.linalg.norm(np.array(s.pose[:2]) - goal) <= tolerance)
-
-        if not self.wait_until(met, self.options.join_timeout) or robot not in self.trackers():
+        for attempt in range(RENDEZVOUS_TRIES):
+            outcome = self.go_to_rendezvous(base, poses, robot, meet, trigger)
+            if outcome != "missed" or attempt == RENDEZVOUS_TRIES - 1:
+                break
+            self.line(f"coordinator: {robot} did not reach its rendezvous by the end of its "
+                      f"plan; planning it again from where it stops")
+            stopped = self.hold(set(team.robots) | {robot})
+            if stopped is None:
+                return
+            poses[robot] = stopped[robot]
+        if outcome != "met" or robot not in self.trackers():
             if self.ended is None:
-                self.refuse(asker, f"{robot} did not reach its rendezvous (its tracker "
-                                   f"{'left' if robot not in self.trackers() else 'was too slow'})")
+                self.refuse(asker, {
+                    "no path": f"{robot} cannot reach its rendezvous "
+                               f"{tuple(round(v, 2) for v in meet)} behind the team",
+                    "missed": f"{robot} did not reach its rendezvous in {RENDEZVOUS_TRIES} tries",
+                    "stuck": f"{robot} did not reach its rendezvous (the world stood still for "
+                             f"{self.options.join_timeout:g} s)",
+                }.get(outcome, f"{robot} did not reach its rendezvous (its tracker left)"))
             return
         poses = self.hold(set(team.robots) | {robot})
         if poses is None:
