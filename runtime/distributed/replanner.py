@@ -215,7 +215,7 @@ class Replanner:
         stood still for `stand` seconds of wall time (or the mission ended)."""
         while True:
             seen = self.now
-            if self.wait_until(lambda: done() or self.now > seen, stand) and done():
+            if self.wait_until(lambda seen=seen: done() or self.now > seen, stand) and done():
                 return True
             if self.now <= seen:
                 return False
