@@ -18,6 +18,7 @@ from hypothesis import strategies as st
 from eflux_core.inputs import scenario
 from eflux_core.kernel.events import EventBus
 from eflux_core.model.plan import TimedPlan, WaypointPlan
+from eflux_core.numerics.reference import braking_time
 from eflux_plugins.mpc_tracker import make_tracker
 from eflux_runtime.distributed.keys import init_team, member_keys
 from eflux_runtime.distributed.messages import (
@@ -88,9 +89,10 @@ def test_a_robot_takes_its_own_newer_plans_and_holds_when_told():
                            {}, MissionState(team="unit", plan_id=2, mode="hold", t=0.5))
     limits = PROBLEM.params.limits
     assert held.status == "hold" and abs(held.v - 0.5) <= limits.a_max * DT + 1e-9
-    # it brakes along the plan: its reference stops v_max / a_max after the hold began,
-    # where the plan would have been half that time later (0.5 m/s from t = 0.5 s)
-    slowed, stop = control.tracker.reference, limits.v_max / limits.a_max
+    # it brakes along the plan: its reference stops its own braking time after the hold
+    # began (from 0.5 m/s at t = 0.5 s), where the plan would have been half that time later
+    slowed, stop = control.tracker.reference, braking_time(0.5, limits.a_max)
+    assert stop < limits.v_max / limits.a_max  # as hard as it can, not as from v_max
     assert slowed.times[-1] == pytest.approx(0.5 + stop, abs=0.05)
     assert np.allclose(slowed.positions[-1], START[0] + [min(0.5 * (0.5 + 0.5 * stop), 1.0), 0.0],
                        atol=0.03)
