@@ -96,7 +96,10 @@ def test_launch_drives_a_fake_ros2_team_to_the_goal_without_contact(tmp_path):
         for connection, _, raw in reader.messages(connections=odom):
             last = reader.deserialize(raw, connection.msgtype)
     x, y = last.pose.pose.position.x, last.pose.pose.position.y
-    assert math.hypot(x - seen["poses"]["r3"][0], y - seen["poses"]["r3"][1]) < 0.2
+    # ... to the end: the coordinator lets the team brake to a stop after it arrives (it
+    # arrives within the slot tolerance still moving; the robots ran on 0.2 m after the
+    # recording ended, on the last command the launch's trackers sent)
+    assert math.hypot(x - seen["poses"]["r3"][0], y - seen["poses"]["r3"][1]) < 0.02
 
 
 def test_without_a_coordinator_zero_velocity_and_without_odometry_a_failed_robot(tmp_path):

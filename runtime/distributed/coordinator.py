@@ -193,6 +193,7 @@ class Coordinator(Intake, Replanner):
             self.check_states()
             if self.provisional and not self.recovering():
                 self.settle_provisional()
+        self.come_to_rest()
         self.finish_episode()
         self.outcome.wall = time.monotonic() - began
         return self.outcome
@@ -319,6 +320,30 @@ class Coordinator(Intake, Replanner):
             self.line(f"coordinator: security: {item[1].summary()}")
 
     # ---- the episode --------------------------------------------------------------------
+
+    def come_to_rest(self) -> None:
+        """Once the team has arrived, let it brake to a stop (its trackers brake at a_max
+        when the mission says done) before the coordinator goes, for at most stop_timeout:
+        a team arrives within the slot tolerance still moving, and a launch that stopped
+        its trackers then would leave the robots running on their last command. The
+        recording ends with the team standing; the episode's samples end at arrival."""
+        if self.ended is None or self.ended[0] != "success":
+            return
+        team = self.problem.team.robot_ids if self.team_plan is None else self.team_plan.robots
+        deadline = time.monotonic() + self.options.stop_timeout
+        while not self.stop.is_set() and time.monotonic() < deadline:
+            latest = [self.states.get(r) for r in team]
+            if all(s is not None and not s.moving for s in latest):
+                return
+            try:
+                item = self.inbox.get(timeout=0.05)
+            except queue.Empty:
+                continue
+            if item[0] != "state":
+                self.handle(item)
+            elif item[2] == self.worlds.get(item[1].robot):
+                self.states[item[1].robot] = item[1]
+                self.emit("robot_state", item[1])
 
     def finish_episode(self) -> None:
         """The episode's result, metrics and trajectories (`measured_episode`)."""
