@@ -1,6 +1,6 @@
 """Replanning after a robot failure, at many moments: how often the survivors reach the goal.
 
-    python benchmarks/bench_failures.py [--scenario NAME ...] [--robots r1,r2] [--moments 10]
+    python benchmarks/bench_failures.py [--scenario NAME|FILE ...] [--robots r1,r2] [--moments 10]
 
 Each scenario is planned once; then each robot in turn fails at `--moments` moments
 spread over the plan (5 %, 15 %, ... 95 % of its duration), in one process, as
