@@ -123,10 +123,10 @@ class Team:
             self.pause_world()  # at once, on Zenoh's thread: the world runs faster than a poll
             self.paused.set()
 
-    def start_tracker(self, rid: str) -> subprocess.Popen:
+    def start_tracker(self, rid: str, *extra: str) -> subprocess.Popen:
         self.trackers[rid] = eflux_process(
             "tracker", "--team", self.team, "--robot", rid, "--connect", self.endpoint,
-            "--keys", self.keys_dir,
+            "--keys", self.keys_dir, *extra,
             *self._config(f"tracker-{rid}"), log=self.tmp / f"tracker-{rid}.log")
         return self.trackers[rid]
 
@@ -453,6 +453,28 @@ def test_a_hung_tracker_is_dropped_after_its_lease(team_of, open_room):
     finally:
         team.trackers["r3"].send_signal(signal.SIGCONT)
     assert code == 0, out + team.log()
+    assert "robot r3 failed -> plan 2 (3 robots" in out
+    run = read(team.recording)
+    assert plans(run)[-1].robots == ("r1", "r2", "r4")
+
+
+def test_a_tracker_alive_but_silent_is_taken_for_failed_before_its_lease(team_of, open_room):
+    """r3's tracker stops (SIGSTOP) with a Zenoh lease of 300 s: its token lives on, so
+    the team, held because r3's commands stopped, would wait for it that long, and the
+    lock-step world would wait a step deadline for it every period. The world stops
+    waiting after 10 periods; once r3's tracker has answered none of its states for
+    answer_timeout, r3 is taken for failed and the others go on without it."""
+    team = team_of(open_room, robots=("r1", "r2", "r4"))
+    team.start_tracker("r3", "--lease", "300")
+    team.wait_world_time(3.0)
+    team.trackers["r3"].send_signal(signal.SIGSTOP)
+    try:
+        code, out = team.finish()
+    finally:
+        team.trackers["r3"].send_signal(signal.SIGCONT)
+    assert code == 0, out + team.log()
+    assert "the tracker of r3 is alive but has not answered its robot" in out + team.log()
+    assert "not waiting for it" in (team.tmp / "sim.log").read_text()
     assert "robot r3 failed -> plan 2 (3 robots" in out
     run = read(team.recording)
     assert plans(run)[-1].robots == ("r1", "r2", "r4")

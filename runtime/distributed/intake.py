@@ -82,6 +82,7 @@ class Intake:
         self.answered: dict[str, float] = {}  # robot -> mission time its latest command answers
         self.heard: dict[str, float] = {}  # ... whatever plan that command was for
         self.pause: str | None = None  # why the team is held outside a trigger
+        self.silent_since: float | None = None  # wall time a live tracker went unanswering
         self.world_silent = False
 
     # ---- states -------------------------------------------------------------------------

@@ -38,6 +38,7 @@ class CoordinatorOptions:
     stop_timeout: float = field(default=10.0, metadata={"doc": "wall time allowed for the team to stop on a hold", "unit": "s"})
     start_timeout: float | None = field(default=None, metadata={"doc": "wall time allowed for the trackers and states to appear (None: wait)", "unit": "s"})
     state_timeout: float = field(default=10.0, metadata={"doc": "wall time without any robot state that ends the mission", "unit": "s"})
+    answer_timeout: float = field(default=15.0, metadata={"doc": "wall time a tracker whose token is alive may leave its robot's fresh states unanswered while the team holds, before the robot is taken for failed", "unit": "s"})
     join_timeout: float = field(default=60.0, metadata={"doc": "wall time the world may stand still while a joining robot goes to its rendezvous", "unit": "s"})
     progress_every: float = field(default=5.0, metadata={"doc": "world time between progress lines", "unit": "s"})
 

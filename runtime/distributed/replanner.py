@@ -170,12 +170,38 @@ class Replanner:
                self.now - self.heard.get(r, -math.inf) > behind for r in team.robots):
             self.pump(0.1)  # a robot without states, or whose tracker does not answer yet
             self.check_states()
+            self.give_up_on_silent(team.robots, behind)
             return
+        self.silent_since = None
         reason, self.pause = self.pause, None
         if self.hold(set(team.robots)) is None:
             return
         self.line(f"coordinator: resuming plan {team.message.plan_id} after the pause ({reason})")
         self.resume()
+
+    def give_up_on_silent(self, robots, behind: float) -> None:
+        """A robot whose states come but whose tracker, its token alive, has answered none
+        of them for answer_timeout (a tracker stuck inside, not gone) is taken for failed,
+        as if the token had gone: the team replans without it, and it stands where the
+        world braked it, as an obstacle; should the tracker speak again, it joins.
+        Otherwise the team would hold for as long as the token lives."""
+        silent = [r for r in robots if r in self.states and r in self.trackers() and
+                  self.now - self.state_mt[r] <= STALE and
+                  self.now - self.heard.get(r, -math.inf) > behind]
+        if not silent:
+            self.silent_since = None
+            return
+        now = time.monotonic()
+        if self.silent_since is None:
+            self.silent_since = now
+        if now - self.silent_since < self.options.answer_timeout:
+            return
+        self.silent_since = None
+        for robot in silent:
+            self.line(f"coordinator: the tracker of {robot} is alive but has not answered its "
+                      f"robot for {self.options.answer_timeout:g} s; taking {robot} for failed")
+            for session in sorted(self.confirmed.get(robot, set())):
+                self.drop_tracker(robot, session, now)
 
     def go_to_rendezvous(self, base: Problem, poses, robot: str, meet, trigger: Trigger) -> str:
         """One rendezvous plan for `robot` from where it stands to `meet`, followed until it

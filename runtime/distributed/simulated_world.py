@@ -55,6 +55,11 @@ SETTLE = 0.1
 #: Lock-step: a wait that overran its wake-up by more than this (wall time) means the
 #: world process itself stood still; the step's deadline is moved on by as much.
 STOOD_STILL = 0.25
+#: Lock-step: after this many periods in a row without a command from a robot's live
+#: tracker, the world stops waiting for it (its robot brakes and stands) until it speaks
+#: again; a tracker stuck inside, its token alive, would otherwise hold every period up
+#: by the step deadline.
+GIVE_UP = 10
 
 
 def start_poses(problem: Problem, extra: Mapping[str, Pose] = {}) -> dict[str, Pose]:
@@ -106,6 +111,7 @@ class SimulatedWorld:
         self.periods = 0  # robot-periods with a live tracker
         self.missing = 0  # ... of which no command answered in time
         self.late: set[str] = set()  # robots that missed the latest period's command
+        self.misses: dict[str, int] = {}  # robot -> periods in a row it missed its command
 
     @property
     def t(self) -> float:
@@ -134,6 +140,7 @@ class SimulatedWorld:
             sources = self.sources.setdefault(cmd.robot, {})
             sources[session] = time.monotonic()
             self._check_doubled(cmd.robot)
+            self.misses.pop(cmd.robot, None)
             self.commands[cmd.robot] = cmd
             self.cond.notify_all()
 
@@ -164,7 +171,8 @@ class SimulatedWorld:
     def expected(self) -> set[str]:
         """The robots whose commands a lock-step period waits for: a live tracker token
         and signed commands from that tracker session (called with the lock held)."""
-        return {r for r, s in self.alive if r in self.index and s in self.sources.get(r, {})}
+        return {r for r, s in self.alive if r in self.index and s in self.sources.get(r, {})
+                and self.misses.get(r, 0) < GIVE_UP}
 
     # ---- the loop -----------------------------------------------------------------------
 
@@ -204,6 +212,11 @@ class SimulatedWorld:
         """Count the robots advanced without a command (they brake); in lock-step, say so
         when a robot starts missing its commands, not at every period it goes on missing them."""
         self.missing += len(robots)
+        for robot in robots:
+            self.misses[robot] = self.misses.get(robot, 0) + 1
+            if self.misses[robot] == GIVE_UP and not self.real_time:
+                self.say(f"world: no command from the tracker of {robot} for {GIVE_UP} periods; "
+                         f"not waiting for it until it speaks again")
         for robot in sorted(robots - self.late) if not self.real_time else ():
             self.say(f"world: t={self.t:.1f} s: no command from the tracker of {robot} "
                      f"within {self.step_timeout:g} s; {robot} brakes")
