@@ -87,15 +87,10 @@ def unreachable(world: World, clearance: float, positions: dict[str, Point],
     home = next((p for p in pieces if p.buffer(1e-6).contains(ShapelyPoint(goal))), None)
     if home is None:
         return []
-    grown = home.buffer(1e-6)
-    return [r for r, p in positions.items()
-            if not grown.contains(ShapelyPoint(p)) and _nearest(pieces, ShapelyPoint(p),
-                                                                  room) is not home]
-
-
-def _nearest(pieces: list, point, room):
-    """The piece of free space nearest to a point outside all of them (None inside one
-    other than the nearest: it is in that piece)."""
-    if room.buffer(1e-6).contains(point):
-        return None
-    return min(pieces, key=point.distance)
+    stuck = []
+    for robot, p in positions.items():
+        point = ShapelyPoint(p)
+        home_distance = point.distance(home)  # 0 in it; inside the margin, how far out
+        if home_distance > 1e-6 and home_distance > min(point.distance(g) for g in pieces):
+            stuck.append(robot)  # in another piece, or nearer one
+    return stuck
