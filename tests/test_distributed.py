@@ -130,6 +130,16 @@ class Team:
             *self._config(f"tracker-{rid}"), log=self.tmp / f"tracker-{rid}.log")
         return self.trackers[rid]
 
+    def hang_tracker_at(self, t: float, robot: str) -> tuple[int, str]:
+        """Stop `robot`'s tracker (SIGSTOP) at world time t and let the mission run to its
+        end; the tracker goes on (SIGCONT) afterwards, whatever happened."""
+        self.wait_world_time(t)
+        self.trackers[robot].send_signal(signal.SIGSTOP)
+        try:
+            return self.finish()
+        finally:
+            self.trackers[robot].send_signal(signal.SIGCONT)
+
     def fail_tracker_at(self, t: float, robot: str) -> tuple[int, str]:
         """Kill `robot`'s tracker (SIGKILL) at world time t, the world paused meanwhile so
         the moment is exact; let the coordinator notice and the mission run to its end."""
@@ -446,12 +456,7 @@ def test_robots_away_from_the_start_get_a_first_plan_from_where_they_stand(team_
 
 def test_a_hung_tracker_is_dropped_after_its_lease(team_of, open_room):
     team = team_of(open_room)
-    team.wait_world_time(3.0)
-    team.trackers["r3"].send_signal(signal.SIGSTOP)
-    try:
-        code, out = team.finish()
-    finally:
-        team.trackers["r3"].send_signal(signal.SIGCONT)
+    code, out = team.hang_tracker_at(3.0, "r3")
     assert code == 0, out + team.log()
     assert "robot r3 failed -> plan 2 (3 robots" in out
     run = read(team.recording)
@@ -466,12 +471,7 @@ def test_a_tracker_alive_but_silent_is_taken_for_failed_before_its_lease(team_of
     answer_timeout, r3 is taken for failed and the others go on without it."""
     team = team_of(open_room, robots=("r1", "r2", "r4"))
     team.start_tracker("r3", "--lease", "300")
-    team.wait_world_time(3.0)
-    team.trackers["r3"].send_signal(signal.SIGSTOP)
-    try:
-        code, out = team.finish()
-    finally:
-        team.trackers["r3"].send_signal(signal.SIGCONT)
+    code, out = team.hang_tracker_at(3.0, "r3")
     assert code == 0, out + team.log()
     assert "the tracker of r3 is alive but has not answered its robot" in out + team.log()
     assert "not waiting for it" in (team.tmp / "sim.log").read_text()

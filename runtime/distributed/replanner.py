@@ -185,7 +185,8 @@ class Replanner:
         as if the token had gone: the team replans without it, and it stands where the
         world braked it, as an obstacle; should the tracker speak again, it joins.
         Otherwise the team would hold for as long as the token lives."""
-        silent = [r for r in robots if r in self.states and r in self.trackers() and
+        live = self.trackers()
+        silent = [r for r in robots if r in self.states and r in live and
                   self.now - self.state_mt[r] <= STALE and
                   self.now - self.heard.get(r, -math.inf) > behind]
         if not silent:

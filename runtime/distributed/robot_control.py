@@ -282,7 +282,7 @@ class RobotControl:
 
         limits = self.params.limits
         own = Reference.from_stations(self.reference.times, self.reference.positions)
-        speed = abs(self.own.v) if self.own is not None else limits.v_max
+        speed = self.own.v if self.own is not None else limits.v_max
         slowed = braked(own, self.hold_began - self.reference.t0,
                         braking_time(speed, limits.a_max))
         self.tracker.set_reference(slowed.times, slowed.positions)

@@ -110,7 +110,6 @@ class SimulatedWorld:
         self.latencies: list[float] = []  # wall time from a state to the command answering it
         self.periods = 0  # robot-periods with a live tracker
         self.missing = 0  # ... of which no command answered in time
-        self.late: set[str] = set()  # robots that missed the latest period's command
         self.misses: dict[str, int] = {}  # robot -> periods in a row it missed its command
 
     @property
@@ -212,15 +211,16 @@ class SimulatedWorld:
         """Count the robots advanced without a command (they brake); in lock-step, say so
         when a robot starts missing its commands, not at every period it goes on missing them."""
         self.missing += len(robots)
-        for robot in robots:
+        for robot in sorted(robots):
             self.misses[robot] = self.misses.get(robot, 0) + 1
-            if self.misses[robot] == GIVE_UP and not self.real_time:
+            if self.real_time:
+                continue
+            if self.misses[robot] == 1:
+                self.say(f"world: t={self.t:.1f} s: no command from the tracker of {robot} "
+                         f"within {self.step_timeout:g} s; {robot} brakes")
+            elif self.misses[robot] == GIVE_UP:
                 self.say(f"world: no command from the tracker of {robot} for {GIVE_UP} periods; "
                          f"not waiting for it until it speaks again")
-        for robot in sorted(robots - self.late) if not self.real_time else ():
-            self.say(f"world: t={self.t:.1f} s: no command from the tracker of {robot} "
-                     f"within {self.step_timeout:g} s; {robot} brakes")
-        self.late = set(robots)
 
     def summary(self) -> str:
         """What the world saw of its trackers, for the log."""
