@@ -8,9 +8,11 @@ the reference pace (catching up at most `catch_up` times faster after a wait) as
 it can while it keeps `separation` from every robot of higher priority, now, along the
 straight move to the next station, and over the next `lookahead` stations of theirs (so
 it never steps into the way of one about to come). The robot with the highest priority
-never waits, so the team always makes progress; a robot that would have to wait forever
-(its path runs into the final slot of one that arrived before it) stops where it is and
-the validator reports it.
+never waits, so the team always makes progress. A robot that has waited PATIENCE
+stations goes on at the lesser gap (`least`, 2(r+δ)) where only waiting would keep the
+preferred one: its way passes one that has arrived, which no wait moves. A robot that
+would have to wait for ever (its path runs into the final slot of one that arrived before
+it) stops where it is and the validator reports it.
 
 This is prioritized path-velocity decomposition: it turns a team that must pass a
 passage in files into a queue that forms where the passage begins, not a rigid shape
@@ -29,6 +31,10 @@ from eflux_core.model.path import CentroidPath
 HEADING_WINDOW = 1.0   # m of a curve averaged for its smoothed heading
 CANDIDATES = 7         # advances tried per robot and station, the longest first
 MIN_MOVE = 1e-3        # m: a station where no robot moves farther than this is dropped
+PATIENCE = 8           # stations a robot waits where it keeps the separation before it
+                       # passes one that stands in its way at the lesser gap
+ARRIVED = 1e-6         # m short of its path's end a robot has arrived (an approach that
+                       # may come no closer than it is creeps towards the end for ever)
 
 
 MAX_WINDOW = 10_000     # samples of a smoothing window, whatever the path's length
@@ -144,13 +150,17 @@ def schedule(paths: Sequence[RobotPath], priority: Sequence[int], *, step: float
     fastest = 0.0  # the longest station-to-station move of the robots scheduled so far
     for j in priority:
         path = paths[j]
-        u, k = path.start, 0
+        u, k, waited = path.start, 0, 0
         x[0, j], at[0, j] = path.at(path.start), u
         others = np.array(done, dtype=int)
         while u < path.end - 1e-9 and k < cap:
             k += 1
             hi = min(path.start + k * step, u + catch_up * step, path.end)
-            u = _advance(path, u, hi, x[k - 1, j], x, k, others, gaps, lookahead, fastest)
+            was = u
+            u = _advance(path, u, hi, x[k - 1, j], x, k, others, gaps, lookahead, fastest,
+                         patient=waited < PATIENCE)
+            u = path.end if u >= path.end - ARRIVED else u
+            waited = waited + 1 if u - was < MIN_MOVE else 0  # a creep is a wait too
             x[k, j], at[k, j] = path.at(u), u
         x[k + 1:, j], at[k + 1:, j] = x[k, j], u
         moves = np.linalg.norm(np.diff(x[:k + 1, j], axis=0), axis=1)
@@ -178,10 +188,11 @@ def _distinct(x: np.ndarray) -> np.ndarray:
 
 def _advance(path: RobotPath, u: float, hi: float, here: np.ndarray, x: np.ndarray, k: int,
              others: np.ndarray, gaps: tuple[float, float], lookahead: int,
-             fastest: float) -> float:
+             fastest: float, patient: bool = True) -> float:
     """The farthest of the candidate advances in [u, hi] that keeps the separation from
     every robot already scheduled (else the lesser gap); where none does, the one that
-    comes least close."""
+    comes least close. A robot no longer `patient` moves on with the lesser gap rather
+    than wait where it keeps the separation."""
     if not others.size:
         return hi
     candidates = np.linspace(hi, u, CANDIDATES) if hi > u + 1e-9 else np.array([u])
@@ -203,10 +214,12 @@ def _advance(path: RobotPath, u: float, hi: float, here: np.ndarray, x: np.ndarr
     closest = float(np.einsum("dk,dk->d", now, now).min())
     # a pair already closer than the lesser gap (robots exactly 2(r+δ) apart at the
     # start) may move on as long as it comes no closer than it is
+    moving = len(candidates) - (0 if patient else 1)  # the last candidate is to stay
     for need in (gaps[0], min(gaps[1], closest - 1e-12)):
-        ok = np.flatnonzero(gap >= need)
+        ok = np.flatnonzero(gap[:moving] >= need)
         if ok.size:
             return float(candidates[ok[0]])
+        moving = len(candidates)
     return float(candidates[int(np.argmax(gap))])
 
 
