@@ -147,16 +147,46 @@ def robot_path(i: int, frame, offsets: np.ndarray, sets: list[LaneSet], start: n
     slot = frame.rigid(u - x_i, offsets[i:i + 1])[:, 0]
     points = _blended(slot, [(s.window.weight(u), s.position(i, u)) for s in sets])
     goal = frame.rigid(np.array([frame.length]), offsets[i:i + 1])[0, 0]
-    if np.linalg.norm(points[-1] - goal) > 1e-9:  # a lane still held at the goal: ease out
-        ramp = min(START_EASE, max(end - u0, 1e-9))
-        ease = smoothstep((end - u) / ramp)[:, None]
-        points = (1 - ease) * goal + ease * points
-        u, points = _out_round_obstacles(u, points, int(np.searchsorted(u, end - ramp)), frame,
-                                         clearance)
+    if np.linalg.norm(points[-1] - goal) > 1e-9:  # a lane still held at the goal
+        u, points = _into_slot(u, points, goal, end, x_i - float(offsets[:, 0].min()), frame,
+                               clearance)
     if np.linalg.norm(points[0] - start) > 1e-9:  # standing elsewhere: ease in
         ease = smoothstep((u - u0) / START_EASE)[:, None]
         points = (1 - ease) * start + ease * points
     return RobotPath(u=u, points=points)
+
+
+def _into_slot(u: np.ndarray, points: np.ndarray, goal: np.ndarray, end: float,
+               behind: float, frame, clearance: float) -> tuple[np.ndarray, np.ndarray]:
+    """A robot still in its lane at the goal leaves it behind the goal shape's last row
+    and comes to its slot straight along its own column, from behind: the robots arrive
+    front to back, as the schedule orders them, and none crosses a slot already taken
+    (out of the lane straight into the slot, a front robot cut in front of the rows it
+    fans out past). `behind` is how far the slot is from the last row. Where the column's
+    way in meets an obstacle (a goal just past a wall's end), the robot leaves its lane
+    nearer its slot; where even that does, it eases out of its lane straight into its
+    slot over its last metre."""
+    h = float(frame.heading(np.array(frame.length)))
+    forward = np.array([math.cos(h), math.sin(h)])
+    column = goal - np.maximum(end - u, 0.0)[:, None] * forward
+    lane, _ = frame.world.segment_clearance(points[:-1], points[1:], clearance + 0.1)
+    for approach in (behind + HOLD_PAD, 0.5 * (behind + HOLD_PAD), 0.0):
+        begin = end - approach - START_EASE
+        ease = smoothstep((u - begin) / START_EASE)[:, None]
+        along = (1 - ease) * points + ease * column
+        first = int(np.searchsorted(u, begin))
+        if first >= len(u) - 1:
+            break
+        clear, _ = frame.world.segment_clearance(along[first:-1], along[first + 1:],
+                                                 clearance + 0.1)
+        # only the way in's own fault counts: a lane short of room anyway is the refiner's
+        if not ((clear < clearance) & (clear < lane[first:] - 1e-6)).any():
+            return u, along
+    ramp = min(START_EASE, max(end - float(u[0]), 1e-9))
+    ease = smoothstep((end - u) / ramp)[:, None]
+    straight = (1 - ease) * goal + ease * points
+    return _out_round_obstacles(u, straight, int(np.searchsorted(u, end - ramp)), frame,
+                                clearance)
 
 
 def _out_round_obstacles(u: np.ndarray, points: np.ndarray, first: int, frame,

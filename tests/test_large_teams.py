@@ -7,6 +7,7 @@ simulator; the trajectories are checked from the file alone."""
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -53,6 +54,24 @@ def test_twelve_robots_snake_through_a_comb_in_columns_and_arrive(eflux, tmp_pat
     adaptations = recording.last("strategy").payload.adaptations
     assert adaptations and all(a.kind == "deformation" for a in adaptations)
     plan = recording.last("plan").payload
+    assert plan.admissible
+    x = plan.plan.array[:, [plan.plan.robots.index(r) for r in problem.team.robot_ids]]
+    assert shapely_violations(problem, x) == []
+    check_trajectories(json.loads(trajectory.read_text()), problem,
+                       final_team=problem.team.robot_ids)
+
+
+def test_twenty_four_robots_wind_through_a_serpentine_and_fan_out_into_their_grid(eflux, tmp_path):
+    """The files come out of the last opening beside the goal. Each robot leaves its file
+    behind the grid's last row and comes to its slot along its own column, front rows
+    first (out of the files straight into their slots, the robots crossed slots already
+    taken, and the schedule left four of them in the opening)."""
+    file = Path(__file__).parent / "scenarios" / "serpentine-24.toml"
+    problem = scenario.load(file)
+    run, trajectory = tmp_path / "run.mcap", tmp_path / "trajectory.json"
+    result = eflux("run", file, "-o", run, "--trajectory-json", trajectory)
+    assert result.returncode == 0, result.stdout + result.stderr
+    plan = read(run).last("plan").payload
     assert plan.admissible
     x = plan.plan.array[:, [plan.plan.robots.index(r) for r in problem.team.robot_ids]]
     assert shapely_violations(problem, x) == []
