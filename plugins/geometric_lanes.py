@@ -47,6 +47,7 @@ LANE_SMOOTHING = 1.2   # m over which a lane's sideways shift is averaged
 LANE_MARGIN = 0.03     # m beyond r + δ a lane keeps from what bounds it
 BIAS_ROUNDS = 3        # corrections of a lane's sideways shift by its clearance
 GATE_THICKNESS = 0.1   # m, the bar that closes a channel to a subgroup's path planner
+FACING_AWAY = math.radians(30)  # a start heading this far from γ's first direction
 DETOUR_FACTOR, DETOUR_SLACK = 1.5, 1.0  # a channel route at most this much longer than γ
 ROUTE_MARGIN = 0.08    # m beyond r + δ a subgroup's route keeps where its channel allows
 ROUTE_SLACKS = (0.06, 0.03, 0.01)  # m beyond r + δ a way out of a lane keeps, tried in turn
@@ -89,10 +90,15 @@ def stream_stations(problem: Problem, frame, adaptations: list[Adaptation], reco
     slots = relaxed(team)
     start = problem.start_positions()
     u0 = _start_progress(problem, frame, start, slots)
-    sets = _lane_sets(problem, frame, adaptations, records, ctx, slots)
+    # a team standing turned away from γ's first direction leaves in the order it stands
+    # along γ, each robot taking the lane of its rank across γ
+    facing = _facing_away(problem, frame, start)
+    ahead, across = (u0, slots[:, 1]) if facing is None else facing
+    sets = _lane_sets(problem, frame, adaptations, records, ctx, slots,
+                      None if facing is None else across)
     paths = [robot_path(i, frame, slots, sets, start[i], u0[i], team.clearance)
              for i in range(len(slots))]
-    order = priority(slots, u0, sets)
+    order = priority(across, ahead, sets)
     plan = schedule(paths, order, step=spacing, separation=team.separation + SEPARATION_SLACK,
                     least=team.separation - GEOMETRIC_TOLERANCE / 2)
     positions = np.concatenate([plan.positions, _gathered(plan.positions[-1], frame, team, spacing)])
@@ -125,6 +131,26 @@ def _gathered(last: np.ndarray, frame, team, spacing: float) -> np.ndarray:
     steps = max(int(math.ceil(reach / spacing)), 1)
     f = np.arange(1, steps + 1)[:, None, None] / steps
     return (1 - f) * last[None] + f * goal[None]
+
+
+def _facing_away(problem: Problem, frame, start: np.ndarray
+                 ) -> tuple[np.ndarray, np.ndarray] | None:
+    """Where each robot stands along and across γ's own first direction, when the team
+    stands in its nominal formation turned more than FACING_AWAY from it (a team facing
+    its goal beside a γ that leaves sideways); None otherwise."""
+    if problem.task.positions is not None:
+        return None
+    origin = frame.path.at(0.0)
+    ahead = frame.path.at(min(1.0, frame.length)) - origin
+    if np.linalg.norm(ahead) < 1e-9:
+        return None
+    t = ahead / np.linalg.norm(ahead)
+    h = problem.task.initial_heading()
+    turn = abs(math.remainder(math.atan2(t[1], t[0]) - h, 2 * math.pi))
+    if turn < FACING_AWAY:
+        return None
+    rel = start - origin
+    return rel @ t, rel @ np.array([-t[1], t[0]])
 
 
 def _start_progress(problem: Problem, frame, start: np.ndarray, slots: np.ndarray) -> np.ndarray:
@@ -243,12 +269,12 @@ def _blended(slot: np.ndarray, parts: list[tuple[np.ndarray, np.ndarray]]) -> np
     return out
 
 
-def priority(offsets: np.ndarray, u0: np.ndarray, sets: list[LaneSet]) -> list[int]:
-    """Front to back; within a row, the robots nearest their first lane first, then
-    left to right."""
-    first = sets[0].offsets if sets else np.zeros(len(offsets))
-    lateral = np.abs(offsets[:, 1] - first)
-    return [int(k) for k in np.lexsort((-offsets[:, 1], lateral.round(3), -u0.round(3)))]
+def priority(across: np.ndarray, ahead: np.ndarray, sets: list[LaneSet]) -> list[int]:
+    """Front to back (by `ahead`); within a row, the robots nearest their first lane
+    first, then left to right (by `across`)."""
+    first = sets[0].offsets if sets else np.zeros(len(across))
+    lateral = np.abs(across - first)
+    return [int(k) for k in np.lexsort((-across, lateral.round(3), -ahead.round(3)))]
 
 
 def _groups(u: np.ndarray, sets: list[LaneSet], ids) -> list[list[str]]:
@@ -264,7 +290,8 @@ def _groups(u: np.ndarray, sets: list[LaneSet], ids) -> list[list[str]]:
 
 
 def _lane_sets(problem: Problem, frame, adaptations: list[Adaptation], records,
-               ctx: StageContext, slots: np.ndarray) -> list[LaneSet]:
+               ctx: StageContext, slots: np.ndarray, across: np.ndarray | None = None
+               ) -> list[LaneSet]:
     sets: list[LaneSet] = []
     for a in adaptations:
         place = _narrow_place(a, problem, frame, records, slots)
@@ -272,7 +299,7 @@ def _lane_sets(problem: Problem, frame, adaptations: list[Adaptation], records,
         ramp_out = max(a.s_end - a.s_release, MIN_RAMP)
         window = Window(place[0] - HOLD_PAD - ramp_in, place[0] - HOLD_PAD,
                         place[1] + HOLD_PAD, place[1] + HOLD_PAD + ramp_out)
-        position, lateral = _lanes(a, window, problem, frame, ctx, slots)
+        position, lateral = _lanes(a, window, problem, frame, ctx, slots, across)
         window = _fitted_window(window, position, problem, frame, slots)
         sets.append(LaneSet(a, window, position, lateral))
     return _ordered(sets)
@@ -356,7 +383,7 @@ def _ramp_clashes(w: Window, position: Lanes, frame, offsets: np.ndarray, n: int
 
 
 def _lanes(a: Adaptation, window: Window, problem: Problem, frame, ctx: StageContext,
-           slots: np.ndarray) -> tuple[Lanes, np.ndarray]:
+           slots: np.ndarray, across: np.ndarray | None = None) -> tuple[Lanes, np.ndarray]:
     team = problem.team
     offsets = team.formation.array
     if a.reconfiguration is not None and a.reconfiguration.split != "sequential":
@@ -366,12 +393,23 @@ def _lanes(a: Adaptation, window: Window, problem: Problem, frame, ctx: StageCon
     deformation = a.deformation if a.reconfiguration is None else \
         Deformation(mode="line", axis="lateral", target_width=2 * team.robot_radius)
     lateral = lane_offsets(offsets, deformation, team)
+    if across is not None:
+        lateral = ranked(lateral, across)
     bias = _fitted_bias(frame, window, lateral, deformation.lateral_bias, team.clearance)
 
     def position(i: int, u: np.ndarray) -> np.ndarray:
         return frame.beside(u, lateral[i] + bias(u))
 
     return position, lateral
+
+
+def ranked(lateral: np.ndarray, across: np.ndarray) -> np.ndarray:
+    """The same lanes given out in the order the robots stand across γ (unchanged where
+    they already are: ties go by the lane each had)."""
+    order = np.lexsort((lateral, across.round(3)))
+    out = np.empty_like(lateral)
+    out[order] = np.sort(lateral)
+    return out
 
 
 def lane_offsets(offsets: np.ndarray, d: Deformation, team) -> np.ndarray:

@@ -77,3 +77,19 @@ def test_twenty_four_robots_wind_through_a_serpentine_and_fan_out_into_their_gri
     assert shapely_violations(problem, x) == []
     check_trajectories(json.loads(trajectory.read_text()), problem,
                        final_team=problem.team.robot_ids)
+
+
+def test_thirty_two_robots_facing_their_goal_pour_into_files_that_leave_sideways(eflux, tmp_path):
+    """The grid faces east, its goal; γ leaves the first bay northwards. The robots leave
+    in the order they stand along γ, each taking the lane of its rank across γ (in the
+    order the grid stood facing east, its rows crossed each other pouring into the files,
+    and the best plan kept 34 violations)."""
+    file = Path(__file__).parent / "scenarios" / "comb-32.toml"
+    problem = scenario.load(file)
+    run = tmp_path / "plan.mcap"
+    result = eflux("plan", file, "-o", run)
+    assert result.returncode == 0, result.stdout + result.stderr
+    plan = read(run).last("plan").payload
+    assert plan.admissible
+    x = plan.plan.array[:, [plan.plan.robots.index(r) for r in problem.team.robot_ids]]
+    assert shapely_violations(problem, x) == []
