@@ -19,6 +19,7 @@ import signal
 import subprocess
 import sys
 import threading
+import time
 from pathlib import Path
 
 import numpy as np
@@ -419,6 +420,25 @@ def test_a_killed_tracker_leaves_a_three_robot_team_that_replans_and_arrives(tea
     check_trajectories(data, problem, final_team=("r1", "r3", "r4"),
                        stopped={"r2": (snapshot.payload.t, snapshot.payload.poses["r2"][:2])})
     assert run.last("run_finished").payload.outcome == "success"
+
+
+def test_a_tracker_killed_while_the_coordinator_stood_still_is_noticed_while_the_world_is_silent(
+        team_of, open_room):
+    """A token that goes while the coordinator stands still is only provisionally gone (it
+    may come back). It was settled only once the world spoke again, so a world silent
+    meanwhile (here paused until the trigger; CI met it once on corridor-0.7) held the
+    team for the whole state timeout."""
+    team = team_of(open_room)
+    team.pause_world_at(2.0)
+    team.coordinator.send_signal(signal.SIGSTOP)
+    team.trackers["r2"].send_signal(signal.SIGKILL)
+    time.sleep(1.0)  # the fault itself: the coordinator stands still for a second
+    team.coordinator.send_signal(signal.SIGCONT)
+    team.wait_trigger()
+    team.resume_world()
+    code, out = team.finish()
+    assert code == 0, out + team.log()
+    assert "robot r2 failed -> plan 2" in out and "this process stood still" in team.log()
 
 
 @pytest.mark.slow

@@ -158,6 +158,11 @@ class Replanner:
         if self.world_silent or self.recovering():
             self.pump(0.1)
             self.check_states()
+            if self.provisional and not self.recovering():
+                # a tracker whose token went while this process stood still is gone,
+                # whether or not the world speaks: settled here, its trigger is not held
+                # up until the world comes back
+                self.settle_provisional()
             return
         if self.mode != "hold":
             self.set_mode("hold")
