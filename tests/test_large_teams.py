@@ -39,6 +39,28 @@ def comb_text(count: int = 12, size: float = 1.5, bay: float = 3.0, opening: flo
             f'[task]\nstart = [{bay / 2}, {height / 2}]\ngoal = [{length - bay / 2:.2f}, {height / 2}]\n')
 
 
+def run_to_goal(eflux, file: Path, problem, tmp_path):
+    """`eflux run FILE` must exit 0; its plan is checked (`check_plan`) and its
+    trajectories from the file alone. The recording, for more checks."""
+    run, trajectory = tmp_path / "run.mcap", tmp_path / "trajectory.json"
+    result = eflux("run", file, "-o", run, "--trajectory-json", trajectory)
+    assert result.returncode == 0, result.stdout + result.stderr
+    recording = read(run)
+    check_plan(recording, problem)
+    check_trajectories(json.loads(trajectory.read_text()), problem,
+                       final_team=problem.team.robot_ids)
+    return recording
+
+
+def check_plan(recording, problem) -> None:
+    """The recorded plan is admissible, and shapely finds no violation on its stations
+    and segments."""
+    plan = recording.last("plan").payload
+    assert plan.admissible
+    x = plan.plan.array[:, [plan.plan.robots.index(r) for r in problem.team.robot_ids]]
+    assert shapely_violations(problem, x) == []
+
+
 def test_twelve_robots_snake_through_a_comb_in_columns_and_arrive(eflux, tmp_path):
     text = comb_text()
     file = tmp_path / "comb.toml"
@@ -46,19 +68,10 @@ def test_twelve_robots_snake_through_a_comb_in_columns_and_arrive(eflux, tmp_pat
     problem = scenario.loads(text)
     assert np.isclose(min(np.linalg.norm(a - b) for k, a in enumerate(problem.team.formation.array)
                           for b in problem.team.formation.array[k + 1:]), problem.team.separation)
-    run, trajectory = tmp_path / "run.mcap", tmp_path / "trajectory.json"
-    result = eflux("run", file, "-o", run, "--trajectory-json", trajectory)
-    assert result.returncode == 0, result.stdout + result.stderr
-    recording = read(run)
+    recording = run_to_goal(eflux, file, problem, tmp_path)
     # beyond each wall's end the cross-section sees the bay beside the wall: no split into it
     adaptations = recording.last("strategy").payload.adaptations
     assert adaptations and all(a.kind == "deformation" for a in adaptations)
-    plan = recording.last("plan").payload
-    assert plan.admissible
-    x = plan.plan.array[:, [plan.plan.robots.index(r) for r in problem.team.robot_ids]]
-    assert shapely_violations(problem, x) == []
-    check_trajectories(json.loads(trajectory.read_text()), problem,
-                       final_team=problem.team.robot_ids)
 
 
 def test_twenty_four_robots_wind_through_a_serpentine_and_fan_out_into_their_grid(eflux, tmp_path):
@@ -67,16 +80,7 @@ def test_twenty_four_robots_wind_through_a_serpentine_and_fan_out_into_their_gri
     first (out of the files straight into their slots, the robots crossed slots already
     taken, and the schedule left four of them in the opening)."""
     file = Path(__file__).parent / "scenarios" / "serpentine-24.toml"
-    problem = scenario.load(file)
-    run, trajectory = tmp_path / "run.mcap", tmp_path / "trajectory.json"
-    result = eflux("run", file, "-o", run, "--trajectory-json", trajectory)
-    assert result.returncode == 0, result.stdout + result.stderr
-    plan = read(run).last("plan").payload
-    assert plan.admissible
-    x = plan.plan.array[:, [plan.plan.robots.index(r) for r in problem.team.robot_ids]]
-    assert shapely_violations(problem, x) == []
-    check_trajectories(json.loads(trajectory.read_text()), problem,
-                       final_team=problem.team.robot_ids)
+    run_to_goal(eflux, file, scenario.load(file), tmp_path)
 
 
 def test_thirty_two_robots_facing_their_goal_pour_into_files_that_leave_sideways(eflux, tmp_path):
@@ -89,7 +93,4 @@ def test_thirty_two_robots_facing_their_goal_pour_into_files_that_leave_sideways
     run = tmp_path / "plan.mcap"
     result = eflux("plan", file, "-o", run)
     assert result.returncode == 0, result.stdout + result.stderr
-    plan = read(run).last("plan").payload
-    assert plan.admissible
-    x = plan.plan.array[:, [plan.plan.robots.index(r) for r in problem.team.robot_ids]]
-    assert shapely_violations(problem, x) == []
+    check_plan(read(run), problem)
