@@ -31,8 +31,9 @@ from eflux_core.model.problem import Obstacle, Problem
 from eflux_core.model.strategy import Adaptation, Deformation, Subgroup
 from eflux_core.numerics.geometry import GEOMETRIC_TOLERANCE
 from eflux_core.numerics.metrics import min_pairwise_distance
+from eflux_core.numerics.replanning import standing_progress
 from eflux_core.numerics.shapes import SEPARATION_SLACK, column_offsets, deformed
-from eflux_core.numerics.shortest_path import shortest_disc_path
+from eflux_core.numerics.shortest_path import obstacles_near, shortest_disc_path
 from eflux_core.numerics.streams import RobotPath, SmoothCurve, schedule, smoothstep
 
 SAMPLE = 0.05          # m between the samples of a robot's path
@@ -98,6 +99,8 @@ def stream_stations(problem: Problem, frame, adaptations: list[Adaptation], reco
                       None if facing is None else across)
     paths = [robot_path(i, frame, slots, sets, start[i], u0[i], team.clearance)
              for i in range(len(slots))]
+    if problem.task.positions is not None:
+        ahead = np.array([lead_in(path, u) for path, u in zip(paths, u0)])
     order = priority(across, ahead, sets)
     plan = schedule(paths, order, step=spacing, separation=team.separation + SEPARATION_SLACK,
                     least=team.separation - GEOMETRIC_TOLERANCE / 2)
@@ -155,10 +158,13 @@ def _facing_away(problem: Problem, frame, start: np.ndarray
 
 def _start_progress(problem: Problem, frame, start: np.ndarray, slots: np.ndarray) -> np.ndarray:
     """Each robot's arc length along γ where its path begins: its slot's place for a team
-    in its nominal formation at X_s, otherwise where it stands, measured along γ."""
+    in its nominal formation at X_s, otherwise where it stands along γ as far as it
+    sees (`standing_progress`; one that sees none of γ begins at γ's start, and its
+    way in goes round what hides it)."""
     if problem.task.positions is None:
         return slots[:, 0].copy()
-    return np.asarray(frame.path.project(start), dtype=float)
+    u = standing_progress(frame.world, frame.path, start)
+    return np.clip(u, 0.0, frame.length)
 
 
 # ---- one robot's path ---------------------------------------------------------------------------
@@ -177,9 +183,42 @@ def robot_path(i: int, frame, offsets: np.ndarray, sets: list[LaneSet], start: n
         u, points = _into_slot(u, points, goal, end, x_i - float(offsets[:, 0].min()), frame,
                                clearance)
     if np.linalg.norm(points[0] - start) > 1e-9:  # standing elsewhere: ease in
-        ease = smoothstep((u - u0) / START_EASE)[:, None]
-        points = (1 - ease) * start + ease * points
+        u, points = _into_lane(u, points, start, u0, frame, clearance)
     return RobotPath(u=u, points=points)
+
+
+def _into_lane(u: np.ndarray, points: np.ndarray, start: np.ndarray, u0: float, frame,
+               clearance: float) -> tuple[np.ndarray, np.ndarray]:
+    """A robot standing off its path (a replan from where the team stopped) eases into it
+    over START_EASE. Where that straight blend cuts an obstacle the path itself clears
+    (it stopped behind a wall's end, the passage's opening round the corner), it takes
+    instead the shortest way that keeps r + δ and a slack, to where the ease would have
+    ended; that way's length counts back from there in u, so a robot farther round the
+    corner comes later in the file."""
+    ease = smoothstep((u - u0) / START_EASE)[:, None]
+    eased = (1 - ease) * start + ease * points
+    join = min(int(np.searchsorted(u, u0 + START_EASE)), len(u) - 1)
+    if join < 1:
+        return u, eased
+    lane, _ = frame.world.segment_clearance(points[:join], points[1:join + 1], clearance + 0.1)
+    clear, _ = frame.world.segment_clearance(eased[:join], eased[1:join + 1], clearance + 0.1)
+    if not ((clear < clearance) & (clear < lane - 1e-6)).any():
+        return u, eased
+    way = _detour(frame, start, points[join], clearance, bounded=False)
+    if way is None:
+        return u, eased
+    along, route = _sampled(way)
+    return (np.concatenate([u[join] - way.length + along[:-1], u[join:]]),
+            np.concatenate([route[:-1], points[join:]]))
+
+
+def lead_in(path: RobotPath, u0: float) -> float:
+    """How far along its lane a robot stands, counted back from where it has eased in
+    (u0 + START_EASE) by the length of its way there: the order of a file that stopped
+    round a corner, where every robot behind γ's start projects onto its first point."""
+    join = min(int(np.searchsorted(path.u, u0 + START_EASE)), len(path.u) - 1)
+    way = float(np.linalg.norm(np.diff(path.points[:join + 1], axis=0), axis=1).sum())
+    return float(path.u[join]) - way
 
 
 def _into_slot(u: np.ndarray, points: np.ndarray, goal: np.ndarray, end: float,
@@ -228,16 +267,36 @@ def _out_round_obstacles(u: np.ndarray, points: np.ndarray, first: int, frame,
     clear, _ = frame.world.segment_clearance(part[:-1], part[1:], clearance + 0.1)
     if (clear >= clearance).all():
         return u, points
-    nearby = obstacles_near(frame.world.obstacles, part, 2.0)
+    way = _detour(frame, part[0], part[-1], clearance, part)
+    if way is None:
+        return u, points
+    along, route = _sampled(way)
+    return np.concatenate([u[:first], u[first] + along]), np.concatenate([points[:first], route])
+
+
+def _sampled(way: CentroidPath) -> tuple[np.ndarray, np.ndarray]:
+    """A way's arc lengths every SAMPLE metres (both ends included) and its points there."""
+    along = np.linspace(0.0, way.length, max(int(math.ceil(way.length / SAMPLE)), 1) + 1)
+    return along, way.at(along)
+
+
+def _detour(frame, a: np.ndarray, b: np.ndarray, clearance: float,
+            span: np.ndarray | None = None, bounded: bool = True) -> CentroidPath | None:
+    """The shortest way from a to b that keeps r + δ and the largest of ROUTE_SLACKS it
+    can from the obstacles near `span` (default: the two points), or None. A `bounded`
+    way is no detour round an obstacle (`way_round`); an unbounded one is as long as it
+    must be (a robot that stopped behind a wall has to come round it)."""
+    nearby = obstacles_near(frame.world.obstacles, np.vstack([a, b]) if span is None else span,
+                            2.0)
     for slack in ROUTE_SLACKS:
-        route = way_round(frame.world.workspace, nearby, part[0], part[-1], clearance + slack)
-        if route is None:
-            continue
-        way = CentroidPath.from_points(route.points)
-        along = np.linspace(0.0, way.length, max(int(math.ceil(way.length / SAMPLE)), 1) + 1)
-        return (np.concatenate([u[:first], u[first] + along]),
-                np.concatenate([points[:first], way.at(along)]))
-    return u, points
+        if bounded:
+            route = way_round(frame.world.workspace, nearby, a, b, clearance + slack)
+        else:
+            route = shortest_disc_path(frame.world.workspace, nearby, a, b, clearance + slack)
+            route = route if route is not None and route.exact else None
+        if route is not None:
+            return CentroidPath.from_points(route.points)
+    return None
 
 
 def way_round(workspace, obstacles, start: np.ndarray, end: np.ndarray, rho: float):
@@ -250,13 +309,6 @@ def way_round(workspace, obstacles, start: np.ndarray, end: np.ndarray, rho: flo
     if route is None or not route.exact or route.length > DETOUR_FACTOR * straight + DETOUR_SLACK:
         return None
     return route
-
-
-def obstacles_near(obstacles, points: np.ndarray, reach: float) -> list[Obstacle]:
-    """The obstacles whose bounding boxes come within `reach` of the points' box."""
-    lo, hi = points.min(axis=0) - reach, points.max(axis=0) + reach
-    return [o for o in obstacles
-            if (o.array.min(axis=0) <= hi).all() and (o.array.max(axis=0) >= lo).all()]
 
 
 def _blended(slot: np.ndarray, parts: list[tuple[np.ndarray, np.ndarray]]) -> np.ndarray:

@@ -47,9 +47,9 @@ from eflux_core.model.plan import WaypointPlan
 from eflux_core.model.problem import Obstacle, Problem
 from eflux_core.model.strategy import Adaptation, Deformation, Subgroup
 from eflux_core.numerics.shapes import LINE_SLACK, deformed, line_offsets
-from eflux_core.numerics.shortest_path import FreeSpace
+from eflux_core.numerics.shortest_path import FreeSpace, obstacles_near
 from eflux_core.numerics.streams import MAX_WINDOW, SmoothCurve, smoothstep
-from eflux_plugins.geometric_lanes import obstacles_near, stream_stations, way_round
+from eflux_plugins.geometric_lanes import stream_stations, way_round
 
 HEADING_WINDOW = 1.0   # m of γ averaged for the formation's heading
 #: a subgroup's route through its channel may be at most this much longer than γ there

@@ -3,6 +3,8 @@ processes that trigger it are tested in test_distributed.py)."""
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -130,6 +132,42 @@ def test_a_robot_failed_in_the_goal_formation_moves_the_goal_to_the_nearest_plac
     assert np.linalg.norm(end.mean(axis=0) - candidate.task.goal) < 1e-6
     clearance, _ = World(candidate.workspace, candidate.obstacles).clearance(end, 1.0)
     assert clearance.min() >= candidate.team.clearance - 1e-6
+
+
+#: where a 12-robot comb team stood 18.4 s into its plan when r1 failed (a recorded run):
+#: the front half out of the first opening, the rest in a file round wall1's end
+STOPPED_ROUND_THE_WALL = {
+    "r1": (5.385, 9.520, -1.303), "r2": (5.208, 10.167, -1.382), "r3": (5.393, 10.857, -0.817),
+    "r4": (4.686, 11.278, -0.383), "r5": (4.110, 11.437, -0.188), "r6": (3.230, 11.616, -0.235),
+    "r7": (3.039, 9.247, 2.003), "r8": (2.766, 9.815, 2.028), "r9": (2.962, 10.340, 1.647),
+    "r10": (3.034, 11.071, -0.103), "r11": (4.924, 10.599, -0.758), "r12": (4.516, 10.786, -0.339),
+}
+
+
+@pytest.mark.slow
+def test_a_file_stopped_round_a_walls_end_replans_round_it_in_the_order_it_stands():
+    """γ_rem starts at the survivors' centroid in the opening, so the robots still west of
+    wall1 all lie behind its start. They come round the wall's end (not through it) and
+    in the order of their way there: the last round the corner fills the last row."""
+    from test_validator import shapely_violations
+
+    problem = scenario.load(Path(__file__).parent / "scenarios" / "comb-12.toml")
+    result = Planner(problem, REGISTRY.select({}), EventBus(lambda e: None)).run()
+    snapshot = take_snapshot(Trigger("robot_failed", robot="r1"), 18.4, STOPPED_ROUND_THE_WALL,
+                             result.path, result.timed)
+    candidate, _, replanned = replan(problem, snapshot)
+    x = replanned.final.plan.array
+    # r11 and r12 braked to 0.45 m of each other: that pair may part, never come closer
+    start = np.linalg.norm(x[0][:, None] - x[0][None], axis=-1)
+    tight = {(i, j) for i, j in zip(*np.nonzero(start < candidate.team.separation)) if i < j}
+    assert [f for f in shapely_violations(candidate, x)
+            if not (f.startswith("pair") and tuple(map(int, f.split()[2:])) in tight)] == []
+    for i, j in tight:
+        assert np.linalg.norm(x[:, i] - x[:, j], axis=1).min() >= start[i, j] - 1e-6
+    slots = candidate.team.formation.array
+    ids = list(candidate.team.robot_ids)
+    # r7, the farthest round the corner, takes a slot in the rearmost row
+    assert slots[ids.index("r7"), 0] == pytest.approx(slots[:, 0].min())
 
 
 @pytest.mark.parametrize("formation, size, count", [("square", 1.5, 12), ("grid", 2.0, 24),

@@ -74,6 +74,7 @@ class Snapshot:
     progress: float = field(metadata={"doc": "arc length of γ the team had reached", "unit": "m"})
     remaining_path: CentroidPath = field(metadata={"doc": "γ_rem, from the team's centroid on"})
     remaining_plan: WaypointPlan = field(metadata={"doc": "Π_rem, the stations not yet reached"})
+    passed_path: CentroidPath | None = field(default=None, metadata={"doc": "γ from its start to where the team had reached: the way the robots behind its centroid came (None at γ's start)"})
 
     def summary(self) -> str:
         return (f"t={self.t:.1f} s, {self.trigger.summary()}: {len(self.poses)} robots stopped "
@@ -93,7 +94,8 @@ def take_snapshot(trigger: Trigger, t: float, poses: Mapping[str, Sequence[float
     upcoming = [s for s, when in zip(plan.stations, times) if when > t] or list(plan.stations[-1:])
     return Snapshot(t=t, trigger=trigger, poses=dict(poses), progress=progress,
                     remaining_path=remaining_path(path, progress, centroid),
-                    remaining_plan=WaypointPlan(robots=plan.robots, stations=upcoming))
+                    remaining_plan=WaypointPlan(robots=plan.robots, stations=upcoming),
+                    passed_path=passed_path(path, progress))
 
 
 def remaining_path(path: CentroidPath, progress: float, centroid: np.ndarray) -> CentroidPath:
@@ -102,6 +104,17 @@ def remaining_path(path: CentroidPath, progress: float, centroid: np.ndarray) ->
     ahead = path.array[path.s > progress + 1e-6]
     points = np.vstack([here[None], ahead]) if len(ahead) else np.vstack([here, path.array[-1]])
     return CentroidPath.from_points(points, raw=points.tolist(), planner="remaining",
+                                    clearance=path.clearance)
+
+
+def passed_path(path: CentroidPath, progress: float) -> CentroidPath | None:
+    """γ from its start to the point the team had reached, or None there."""
+    if progress <= 1e-6:
+        return None
+    points = np.vstack([path.array[path.s < progress - 1e-6], path.at(progress)[None]])
+    if len(points) < 2:
+        return None
+    return CentroidPath.from_points(points, raw=points.tolist(), planner="passed",
                                     clearance=path.clearance)
 
 
@@ -132,16 +145,17 @@ def replanning_problem(problem: Problem, snapshot: Snapshot, *, keep_slots: bool
     elif trigger.kind == "goal_changed":
         goal = trigger.goal
     positions = {r: snapshot.poses[r][:2] for r in team.robot_ids}
+    world = World(problem.workspace, obstacles)
     if not keep_slots and trigger.kind in ("robot_failed", "robot_joined", "formation_changed"):
-        team = attrs.evolve(team, formation=matched_slots(team.formation, positions,
-                                                          snapshot.remaining_path))
+        team = attrs.evolve(team, formation=matched_slots(
+            team.formation, positions, snapshot.remaining_path, world=world,
+            passed=snapshot.passed_path))
     headings = [snapshot.poses[r][2] for r in team.robot_ids]
     centroid = np.mean(list(positions.values()), axis=0)
     heading = math.atan2(np.mean(np.sin(headings)), np.mean(np.cos(headings)))
     # a new goal, or a restarted world (the robots stand where the new world has them),
     # is planned in full
     reuse = None if trigger.kind in ("goal_changed", "world_restarted") else snapshot.remaining_path
-    world = World(problem.workspace, obstacles)
     if reuse is not None and not _clear(world, reuse, team.clearance):
         reuse = None  # the failed robot blocks γ_rem: plan around it
     placed = goal_placement(world, team, goal, _arrival_heading(reuse, snapshot, goal))
@@ -187,14 +201,16 @@ def _arrival_heading(path: CentroidPath | None, snapshot: Snapshot, goal) -> flo
 
 
 def matched_slots(formation: Formation, positions: Mapping[str, Point],
-                  path: CentroidPath) -> Formation:
+                  path: CentroidPath, world: World | None = None,
+                  passed: CentroidPath | None = None) -> Formation:
     """The formation with its slots handed to the robots in the order they stand: robots
     front to back along γ fill the slots front to back, row by row, and within a row
     left to right by where they stand across γ. So robots that stopped in a file, or
-    that lost a neighbour, do not cross each other's way to the new shape."""
+    that lost a neighbour, do not cross each other's way to the new shape. With the
+    world, where they stand along γ is `standing_progress`."""
     ids = list(formation.robot_ids)
     xy = np.array([positions[r] for r in ids], dtype=float)
-    u = path.along_track(xy)
+    u = path.along_track(xy) if world is None else standing_progress(world, path, xy, passed)
     tangent = path.tangent(u)
     across = np.einsum("ij,ij->i", xy - path.at(u), np.column_stack([-tangent[:, 1], tangent[:, 0]]))
     offsets = formation.array
@@ -208,6 +224,41 @@ def matched_slots(formation: Formation, positions: Mapping[str, Point],
         assigned[members] = offsets[slots[row]]
         k += len(row)
     return Formation.from_offsets(formation.name, ids, assigned, formation.edges, formation.size)
+
+
+PROGRESS_SAMPLE = 0.1  # m between the points of γ a stopped robot is tested to see
+
+
+def standing_progress(world: World, path: CentroidPath, points: np.ndarray,
+                      passed: CentroidPath | None = None) -> np.ndarray:
+    """Where stopped robots stand along γ (`along_track`), as a file that has to come
+    round a corner does: a robot that does not see its projection on γ (γ is nearest
+    across a wall) stands at the nearest point of γ it sees (γ's start if it sees none);
+    with `passed` (γ up to γ's start: the way the team came), a robot behind γ's start
+    stands where it is along that way, not along γ's first tangent carried backwards
+    (which, round a wall's end, ranks the last robot of the file among the first)."""
+    xy = np.asarray(points, dtype=float).reshape(-1, 2)
+    u = path.along_track(xy)
+    if passed is not None and passed.length > 1e-6:
+        behind = u < 0
+        u[behind] = np.minimum(passed.along_track(xy[behind]) - passed.length, 0.0)
+    ahead = np.flatnonzero(u > 0)
+    hidden = ahead[~_sees(world, xy[ahead], path.at(u[ahead]))]
+    if not hidden.size:
+        return u
+    s = np.linspace(0.0, path.length, max(int(math.ceil(path.length / PROGRESS_SAMPLE)), 1) + 1)
+    samples = path.at(s)
+    for i in hidden:
+        visible = _sees(world, np.repeat(xy[i:i + 1], len(s), axis=0), samples)
+        near = np.linalg.norm(samples - xy[i], axis=1)
+        u[i] = s[int(np.argmin(np.where(visible, near, np.inf)))] if visible.any() else 0.0
+    return u
+
+
+def _sees(world: World, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Whether nothing solid lies on each straight segment a-b."""
+    value, _ = world.segment_clearance(a, b, reach=0.01)
+    return value > 0.0
 
 
 def _rows(x: np.ndarray) -> list[np.ndarray]:

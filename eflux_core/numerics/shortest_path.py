@@ -129,6 +129,15 @@ def shortest_disc_path(workspace: Workspace, obstacles: Sequence[Obstacle], star
     return graph.shortest()
 
 
+def obstacles_near(obstacles: Sequence[Obstacle], points: np.ndarray, reach: float
+                   ) -> list[Obstacle]:
+    """The obstacles whose bounding boxes come within `reach` of the points' box: the ones
+    a short way between those points can wind round."""
+    lo, hi = points.min(axis=0) - reach, points.max(axis=0) + reach
+    return [o for o in obstacles
+            if (o.array.min(axis=0) <= hi).all() and (o.array.max(axis=0) >= lo).all()]
+
+
 class TangentGraph:
     """Nodes: 0 the start, 1 the goal, then tangent points on circles."""
 
