@@ -76,24 +76,30 @@ def _sender() -> str:
 def ask(args, kind: str, request) -> int:
     from eflux_core.kernel.errors import ExecutionFailed, InputError
     from eflux_runtime.distributed.messages import ControlReply, Keys
-    from eflux_runtime.distributed.transport import open_transport, probe
+    from eflux_runtime.distributed.transport import open_transport, probe, resolved
 
     keys = Keys(args.team)
     if args.timeout <= 0:
         raise InputError(f"--timeout must be positive, got {args.timeout}")
     security = network.operator_security(args, args.team)
-    transport = open_transport(network.network_options(args), f"eflux {kind}", security=security)
+    options = resolved(network.network_options(args), rendezvous=False)
+    reply = None
     try:
-        coordinator = find_coordinator(transport, keys, args.timeout)
-        reply = None if coordinator is None else transport.ask(
-            keys.control(kind), request, ControlReply, args.timeout, to=coordinator)
-    finally:
-        transport.close()
+        transport = open_transport(options, f"eflux {kind}", security=security)
+    except ExecutionFailed:
+        pass  # no Zenoh router answers where --connect points: no coordinator either
+    else:
+        try:
+            coordinator = find_coordinator(transport, keys, args.timeout)
+            reply = None if coordinator is None else transport.ask(
+                keys.control(kind), request, ControlReply, args.timeout, to=coordinator)
+        finally:
+            transport.close()
     if reply is None:
-        why = "; ".join(filter(None, (probe(e) for e in transport.options.connect)))
+        why = "; ".join(filter(None, (probe(e) for e in options.connect)))
         raise ExecutionFailed(
             f"no coordinator of team {args.team!r} answered on {keys.control(kind)} within "
-            f"{args.timeout:g} s ({transport.options.describe()}{': ' + why if why else ''}). "
+            f"{args.timeout:g} s ({options.describe()}{': ' + why if why else ''}). "
             f"Is `eflux coordinator --team {args.team}` running, and does --connect reach it?")
     if not reply.accepted:
         raise ExecutionFailed(f"the coordinator refused: {reply.message}")

@@ -605,6 +605,37 @@ def test_a_tracker_without_a_coordinator_keeps_waiting_and_says_so(tmp_path):
             tracker.kill()
 
 
+def test_clients_of_a_router_that_is_not_there_wait_or_say_so_and_stop_on_sigterm(eflux, tmp_path):
+    """With a Zenoh client config (the deployment of docs/zenoh/) and no router up, the
+    session itself cannot open: a tracker keeps trying, says what it waits for and exits
+    143 on SIGTERM; `eflux goal` exits 1 saying no coordinator answered."""
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    config = tmp_path / "client.json5"
+    config.write_text(json.dumps({"mode": "client", "connect": {"endpoints": [endpoint]},
+                                  "scouting": {"multicast": {"enabled": False}}}))
+    keys = team_keys(tmp_path, "routed")
+    log = tmp_path / "tracker.log"
+    tracker = eflux_process("tracker", "--team", "routed", "--robot", "r1", "--zenoh-config",
+                            config, "--keys", keys, log=log)
+    try:
+        def waiting() -> bool:
+            assert tracker.poll() is None, log.read_text()
+            return "still waiting" in log.read_text()
+
+        wait_until(waiting, WAIT, what="the tracker to say it is still waiting")
+        assert "the coordinator has not appeared" in log.read_text()
+        tracker.send_signal(signal.SIGTERM)
+        assert tracker.wait(timeout=20) == 128 + signal.SIGTERM
+    finally:
+        if tracker.poll() is None:
+            tracker.kill()
+    nobody = eflux("goal", "--team", "routed", "--zenoh-config", config, "--keys", keys,
+                   "3", "3", "--timeout", "1")
+    assert nobody.returncode == 1, nobody.stderr
+    assert "no coordinator of team 'routed' answered" in nobody.stderr
+    assert "Traceback" not in nobody.stderr
+
+
 def test_bad_input_and_unreachable_coordinators_are_one_paragraph(eflux, tmp_path):
     bad_team = eflux("tracker", "--team", "a/b", "--robot", "r1")
     assert bad_team.returncode == 2 and "team name" in bad_team.stderr

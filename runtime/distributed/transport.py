@@ -16,6 +16,7 @@ from __future__ import annotations
 import json
 import logging
 import re
+import signal
 import socket
 import threading
 from collections.abc import Callable, Iterable
@@ -26,6 +27,7 @@ from attrs import field, frozen
 
 from eflux_core.kernel import codec
 from eflux_core.kernel.errors import ExecutionFailed, InputError
+from eflux_core.kernel.interrupts import Interrupted
 
 T = TypeVar("T")
 log = logging.getLogger("eflux.transport")
@@ -432,8 +434,10 @@ def open_transport(options: NetworkOptions, role: str, *, rendezvous: bool = Fal
         now = time.monotonic()
         if now >= next_note:
             next_note = now + 5.0
-            wait(f"{role}: waiting for the network ({options.describe()}): {text}; retrying")
+            wait(f"{role}: still waiting: the coordinator has not appeared (no Zenoh router "
+                 f"answers: {options.describe()}: {text}); retrying")
         if stop is not None and stop.wait(1.0):
-            raise KeyboardInterrupt
+            # the signal that set `stop` decides the exit code (143 for SIGTERM)
+            raise Interrupted(getattr(stop, "signal", None) or signal.SIGINT)
         if stop is None:
             time.sleep(1.0)
