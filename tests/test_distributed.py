@@ -525,6 +525,21 @@ def test_a_robot_that_joins_meets_the_team_then_counts(team_of, open_room):
     check_trajectories(data, scenario.load(open_room), final_team=(*ROBOTS, "r5"))
 
 
+def test_a_world_that_stops_for_good_while_a_robot_joins_ends_the_mission_on_the_state_timeout(
+        team_of, open_room):
+    """The world stops at 3 s and never comes back; r5's tracker appears meanwhile. The
+    hold that the join begins with waits for states that never come: the mission ends
+    there on --state-timeout (5 s), not after the hold's own 10 s and a rendezvous."""
+    team = team_of(open_room, sim_args=("--robot", "r5@1.0,1.0,0.0"),
+                   coordinator_args=("--state-timeout", "5"))
+    team.pause_world_at(3.0)
+    team.start_tracker("r5")
+    code, out = team.finish()
+    assert code == 1, out + team.log()
+    assert "no robot state arrived" in out
+    assert [p.kind for p in plans(read(team.recording))] == ["team"]
+
+
 def test_a_new_goal_replans_in_full_from_where_the_team_stopped(team_of, open_room):
     team = team_of(open_room)
     team.pause_world_at(3.0)

@@ -291,11 +291,15 @@ class Coordinator(Intake, Replanner):
         self.last_tick = now
 
     def wait_until(self, done: Callable[[], bool], timeout: float) -> bool:
+        """Pump until `done`; False at the timeout or when the mission ends, which it does
+        here too when the world stays silent for --state-timeout (a hold or a rendezvous
+        would otherwise wait out its own timeouts first)."""
         deadline = time.monotonic() + timeout
         while not done():
             if self.ended is not None or self.stop.is_set() or time.monotonic() > deadline:
                 return False
             self.pump(0.05)
+            self.end_without_states()
         return True
 
     def handle(self, item) -> None:

@@ -174,13 +174,21 @@ class Intake:
             self.line(f"{'execution':>10} . t={elapsed:.0f} s, centroid "
                       f"{np.linalg.norm(centroid - plan.goal):.1f} m from the goal")
 
-    def check_states(self) -> None:
-        """A world silent for a lease holds the team; for --state-timeout, ends the mission."""
+    def end_without_states(self) -> bool:
+        """Ends the mission when no robot state came for --state-timeout; whether it did."""
         quiet = time.monotonic() - self.last_state_wall
         if self.ended is None and quiet > self.options.state_timeout:
             self.end("no_states", f"no robot state arrived for {quiet:.0f} s: the simulator or "
                                   f"the robots' drivers stopped publishing")
-        elif quiet > self.options.lease and not self.world_silent and self.mode == "executing":
+            return True
+        return False
+
+    def check_states(self) -> None:
+        """A world silent for a lease holds the team; for --state-timeout, ends the mission."""
+        quiet = time.monotonic() - self.last_state_wall
+        if self.end_without_states():
+            return
+        if quiet > self.options.lease and not self.world_silent and self.mode == "executing":
             self.world_silent = True
             self.pause = self.pause or f"the world fell silent for {quiet:.1f} s"
             self.line(f"coordinator: no robot state for {quiet:.1f} s; holding the team")
