@@ -197,7 +197,7 @@ def _into_lane(u: np.ndarray, points: np.ndarray, start: np.ndarray, u0: float, 
     corner comes later in the file."""
     ease = smoothstep((u - u0) / START_EASE)[:, None]
     eased = (1 - ease) * start + ease * points
-    join = min(int(np.searchsorted(u, u0 + START_EASE)), len(u) - 1)
+    join = _eased_in(u, u0)
     if join < 1:
         return u, eased
     lane, _ = frame.world.segment_clearance(points[:join], points[1:join + 1], clearance + 0.1)
@@ -216,9 +216,14 @@ def lead_in(path: RobotPath, u0: float) -> float:
     """How far along its lane a robot stands, counted back from where it has eased in
     (u0 + START_EASE) by the length of its way there: the order of a file that stopped
     round a corner, where every robot behind γ's start projects onto its first point."""
-    join = min(int(np.searchsorted(path.u, u0 + START_EASE)), len(path.u) - 1)
+    join = _eased_in(path.u, u0)
     way = float(np.linalg.norm(np.diff(path.points[:join + 1], axis=0), axis=1).sum())
     return float(path.u[join]) - way
+
+
+def _eased_in(u: np.ndarray, u0: float) -> int:
+    """The index of the first sample past the ease from where a robot stands (u0)."""
+    return min(int(np.searchsorted(u, u0 + START_EASE)), len(u) - 1)
 
 
 def _into_slot(u: np.ndarray, points: np.ndarray, goal: np.ndarray, end: float,

@@ -185,9 +185,9 @@ class Intake:
 
     def check_states(self) -> None:
         """A world silent for a lease holds the team; for --state-timeout, ends the mission."""
-        quiet = time.monotonic() - self.last_state_wall
         if self.end_without_states():
             return
+        quiet = time.monotonic() - self.last_state_wall
         if quiet > self.options.lease and not self.world_silent and self.mode == "executing":
             self.world_silent = True
             self.pause = self.pause or f"the world fell silent for {quiet:.1f} s"
