@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -32,7 +33,13 @@ from waiting import wait_until
 
 from eflux_core.inputs import scenario
 from eflux_recordings.reader import read
-from eflux_runtime.distributed.messages import Keys, PlanMessage, RobotCommand, RobotState
+from eflux_runtime.distributed.messages import (
+    Keys,
+    MissionState,
+    PlanMessage,
+    RobotCommand,
+    RobotState,
+)
 from eflux_runtime.distributed.transport import NetworkOptions, open_transport
 
 pytestmark = pytest.mark.slow
@@ -62,6 +69,13 @@ def eflux_process(*args, log: Path, stdout=None, cwd: Path = REPO) -> subprocess
     return subprocess.Popen([sys.executable, "-m", "eflux_cli.main", *map(str, args)],
                             stdout=stdout or open(log, "w"), stderr=open(log.with_suffix(".err"), "w")
                             if stdout else subprocess.STDOUT, text=True, env=env, cwd=cwd)
+
+
+def replanned(out: str, why: str, then: str = "") -> bool:
+    """Whether the coordinator's summary says a plan followed `why` ("robot r2 failed"):
+    under any plan id, since a loaded machine can make the coordinator hold the team and
+    publish a `resume` plan first (CI met it), or plan a missed rendezvous again."""
+    return re.search(rf"{re.escape(why)} -> plan \d+ {re.escape(then)}", out) is not None
 
 
 class Team:
@@ -94,9 +108,14 @@ class Team:
             self.start_tracker(rid)
         self.world_t = 0.0
         self.pause_at: float | None = None
+        self.pause_on_plan_time = False
         self.paused = threading.Event()
         self.events: list[dict] = []
+        self.plan_t0: dict[int, float] = {}  # plan id -> world time of its time 0
+        self.mission: MissionState | None = None
         self.watch = open_transport(self._watch_options(), "test")
+        self.watch.subscribe(self.keys.plan, PlanMessage, self._on_plan, latched=True)
+        self.watch.subscribe(self.keys.mission, MissionState, self._on_mission, latched=True)
         self.watch.subscribe(self.keys.state(robots[0]), RobotState, self._on_state)
         self.watch.subscribe_raw(self.keys.events, lambda data, key: self.events.append(json.loads(data)))
 
@@ -117,9 +136,23 @@ class Team:
 
         wait_until(listening, WAIT, what="the coordinator to listen")
 
+    def _on_plan(self, plan: PlanMessage, key: str, envelope=None) -> None:
+        self.plan_t0[plan.plan_id] = plan.t0
+
+    def _on_mission(self, mission: MissionState, key: str, envelope=None) -> None:
+        self.mission = mission
+
+    def plan_time(self, t: float) -> float | None:
+        """Time along the plan being executed at world time t (None when none is)."""
+        mission = self.mission
+        if mission is None or mission.mode != "executing" or mission.plan_id not in self.plan_t0:
+            return None
+        return t - self.plan_t0[mission.plan_id]
+
     def _on_state(self, state: RobotState, key: str, envelope=None) -> None:
         self.world_t = max(self.world_t, state.t)
-        if self.pause_at is not None and state.t >= self.pause_at:
+        now = self.plan_time(state.t) if self.pause_on_plan_time else state.t
+        if self.pause_at is not None and now is not None and now >= self.pause_at:
             self.pause_at = None
             self.pause_world()  # at once, on Zenoh's thread: the world runs faster than a poll
             self.paused.set()
@@ -142,9 +175,13 @@ class Team:
             self.trackers[robot].send_signal(signal.SIGCONT)
 
     def fail_tracker_at(self, t: float, robot: str) -> tuple[int, str]:
-        """Kill `robot`'s tracker (SIGKILL) at world time t, the world paused meanwhile so
-        the moment is exact; let the coordinator notice and the mission run to its end."""
-        self.pause_world_at(t)
+        """Kill `robot`'s tracker (SIGKILL) at time t along the plan being executed, the
+        world paused meanwhile so the moment is exact; let the coordinator notice and the
+        mission run to its end. Plan time, not world time: a loaded machine can make the
+        coordinator hold the team and resume (CI met it), which shifts the plan against
+        world time by seconds, and where a robot stands then decides whether braking
+        straight on from there touches a wall."""
+        self.pause_world_at(t, plan_time=True)
         self.trackers[robot].send_signal(signal.SIGKILL)
         self.wait_trigger()
         self.resume_world()
@@ -153,8 +190,10 @@ class Team:
     def wait_world_time(self, t: float) -> None:
         self._wait(lambda: self.world_t >= t, f"world time {t} s")
 
-    def pause_world_at(self, t: float) -> None:
-        """Stop the world process (SIGSTOP) as soon as a state of world time t is seen."""
+    def pause_world_at(self, t: float, *, plan_time: bool = False) -> None:
+        """Stop the world process (SIGSTOP) as soon as a state of world time t is seen
+        (with `plan_time`: of time t along the plan being executed)."""
+        self.pause_on_plan_time = plan_time
         self.pause_at = t
         self._wait(self.paused.is_set, f"world time {t} s")
 
@@ -392,7 +431,7 @@ def test_a_killed_tracker_leaves_a_three_robot_team_that_replans_and_arrives(tea
     team = team_of(open_room)
     code, out = team.fail_tracker_at(3.0, "r2")
     assert code == 0, out + team.log()
-    assert "replanned at" in out and "robot r2 failed -> plan 2 (3 robots, triangle)" in out
+    assert "replanned at" in out and replanned(out, "robot r2 failed", "(3 robots, triangle)")
     # the others held clear of where r2 braked to rest, not predicting it to move on
     for robot in ("r1", "r3", "r4"):
         said = (team.tmp / f"tracker-{robot}.log").read_text()
@@ -408,7 +447,7 @@ def test_a_killed_tracker_leaves_a_three_robot_team_that_replans_and_arrives(tea
     assert set(snapshot.payload.poses) == set(ROBOTS)
     assert snapshot.payload.remaining_path.length < 12.5
     plan = new_plan.payload
-    assert plan.plan_id == 2 and plan.robots == ("r1", "r3", "r4") and plan.trigger == trigger.payload
+    assert plan.robots == ("r1", "r3", "r4") and plan.trigger == trigger.payload
     assert plan.problem.team.formation.name == "triangle"
     failed = plan.problem.obstacle("failed-r2")
     assert np.allclose(failed.center, snapshot.payload.poses["r2"][:2])
@@ -438,12 +477,12 @@ def test_a_tracker_killed_while_the_coordinator_stood_still_is_noticed_while_the
     team.resume_world()
     code, out = team.finish()
     assert code == 0, out + team.log()
-    assert "robot r2 failed -> plan 2" in out and "this process stood still" in team.log()
+    assert replanned(out, "robot r2 failed") and "this process stood still" in team.log()
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("name, t", [("challenge-square", 5.2), ("challenge-square", 16.8),
-                                     ("corridor-0.7-square", 1.6), ("corridor-0.7-square", 8.4)])
+@pytest.mark.parametrize("name, t", [("challenge-square", 4.7), ("challenge-square", 16.3),
+                                     ("corridor-0.7-square", 1.1), ("corridor-0.7-square", 7.9)])
 def test_a_tracker_killed_along_a_built_in_scenario_leaves_survivors_that_arrive(team_of, name, t):
     """Over Zenoh, as in process (tests/test_failures.py, benchmarks/bench_failures.py): r2
     dies split round the block, past the 1.2 m corridor, before and past the 0.7 m one;
@@ -451,7 +490,7 @@ def test_a_tracker_killed_along_a_built_in_scenario_leaves_survivors_that_arrive
     team = team_of(name)
     code, out = team.fail_tracker_at(t, "r2")
     assert code == 0, out + team.log()
-    assert "robot r2 failed -> plan 2 (3 robots" in out
+    assert replanned(out, "robot r2 failed", "(3 robots"), out + team.log()
     run = read(team.recording)
     snapshot = run.of_kind("snapshot")[0]
     data = json.loads(team.trajectory.read_text())
@@ -478,7 +517,7 @@ def test_a_hung_tracker_is_dropped_after_its_lease(team_of, open_room):
     team = team_of(open_room)
     code, out = team.hang_tracker_at(3.0, "r3")
     assert code == 0, out + team.log()
-    assert "robot r3 failed -> plan 2 (3 robots" in out
+    assert replanned(out, "robot r3 failed", "(3 robots")
     run = read(team.recording)
     assert plans(run)[-1].robots == ("r1", "r2", "r4")
 
@@ -495,7 +534,7 @@ def test_a_tracker_alive_but_silent_is_taken_for_failed_before_its_lease(team_of
     assert code == 0, out + team.log()
     assert "the tracker of r3 is alive but has not answered its robot" in out + team.log()
     assert "not waiting for it" in (team.tmp / "sim.log").read_text()
-    assert "robot r3 failed -> plan 2 (3 robots" in out
+    assert replanned(out, "robot r3 failed", "(3 robots")
     run = read(team.recording)
     assert plans(run)[-1].robots == ("r1", "r2", "r4")
 
@@ -508,7 +547,7 @@ def test_a_robot_that_joins_meets_the_team_then_counts(team_of, open_room):
     team.resume_world()
     code, out = team.finish()
     assert code == 0, out + team.log()
-    assert "robot r5 joined -> plan 3 (5 robots, wedge)" in out
+    assert replanned(out, "robot r5 joined", "(5 robots, wedge)")
     run = read(team.recording)
     trigger = run.of_kind("trigger")[0]
     assert (trigger.payload.kind, trigger.payload.robot) == ("robot_joined", "r5")
@@ -550,7 +589,7 @@ def test_a_new_goal_replans_in_full_from_where_the_team_stopped(team_of, open_ro
     team.resume_world()
     answer, _ = ask.communicate(timeout=WAIT)
     assert ask.returncode == 0, answer + (team.tmp / "goal.err").read_text()
-    assert answer.startswith("plan 2 (team)") and "new goal (12.0, 5.5)" in answer
+    assert re.match(r"plan \d+ \(team\)", answer) and "new goal (12.0, 5.5)" in answer
     code, out = team.finish()
     assert code == 0, out + team.log()
     run = read(team.recording)
