@@ -101,9 +101,24 @@ def generate(request: WaypointRequest, ctx: StageContext) -> WaypointPlan:
         candidates.append(WaypointPlan.from_array(
             ids, x, groups, attempt=request.attempt,
             note=("attempt 2: A as given" if plain else note) + "; streams"))
+    if _refine_again(request):
+        candidates.append(attrs.evolve(request.best, attempt=request.attempt,
+                                       note=f"attempt {request.attempt}: Π* refined again"))
     if len(candidates) == 1:
         return candidates[0]
     return _better(candidates, request)
+
+
+def _refine_again(request: WaypointRequest) -> bool:
+    """Whether Π* is worth offering as it stands, for the refiner to take from there: it is
+    nearly feasible (local-fix) and came from the last attempt, so its trust region was
+    centred on the candidate before it; a large team's refined plan often ends a few
+    millimetres short, and a fresh trust region clears it where a new layout starts
+    over. Offered once per improvement: when it did not improve, Π* is older and not
+    offered again."""
+    return (request.best is not None and bool(request.feedback) and
+            request.feedback[-1].mode == "local-fix" and
+            request.best.attempt == request.attempt - 1)
 
 
 def rigid_fits(adaptations: list[Adaptation]) -> bool:
