@@ -28,7 +28,9 @@ Retries (Algorithm 1): the feedback buffer H says where earlier attempts had blo
 violations. Each adaptation covering one is escalated (longer lead-in and recovery, a
 narrower target, the next mode on the ladder scale -> compress -> line, columns taking
 compress's rung, a wider line); violations outside every adaptation get a local patch. In full-replan mode every
-adaptation is escalated; in local-fix mode only the ones that failed.
+adaptation is escalated; in local-fix mode only the ones that failed, and a Π* from the
+last attempt competes as it stands, for the refiner to take on from a trust region
+centred on Π* itself.
 """
 
 from __future__ import annotations
@@ -101,7 +103,7 @@ def generate(request: WaypointRequest, ctx: StageContext) -> WaypointPlan:
         candidates.append(WaypointPlan.from_array(
             ids, x, groups, attempt=request.attempt,
             note=("attempt 2: A as given" if plain else note) + "; streams"))
-    if _refine_again(request):
+    if ctx.params.planning.refine and _refine_again(request):
         candidates.append(attrs.evolve(request.best, attempt=request.attempt,
                                        note=f"attempt {request.attempt}: Π* refined again"))
     if len(candidates) == 1:
@@ -115,7 +117,7 @@ def _refine_again(request: WaypointRequest) -> bool:
     centred on the candidate before it; a large team's refined plan often ends a few
     millimetres short, and a fresh trust region clears it where a new layout starts
     over. Offered once per improvement: when it did not improve, Π* is older and not
-    offered again."""
+    offered again (nor without the refiner, which alone could make anything of it)."""
     return (request.best is not None and bool(request.feedback) and
             request.feedback[-1].mode == "local-fix" and
             request.best.attempt == request.attempt - 1)

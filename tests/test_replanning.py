@@ -170,6 +170,40 @@ def test_a_file_stopped_round_a_walls_end_replans_round_it_in_the_order_it_stand
     assert slots[ids.index("r7"), 0] == pytest.approx(slots[:, 0].min())
 
 
+#: The same comb's file at 75 % of its run, through wall4's opening, when r5 fails.
+STOPPED_IN_THE_LAST_OPENING = {
+    "r1": (18.348, 0.913, 0.874), "r2": (17.383, 0.672, 0.044), "r3": (16.863, 1.523, -1.22),
+    "r4": (16.613, 2.25, -1.212), "r5": (16.366, 2.899, -1.207), "r6": (16.069, 3.688, -1.184),
+    "r7": (14.918, 5.029, -0.864), "r8": (15.542, 4.43, -0.852), "r9": (15.433, 3.799, -1.164),
+    "r10": (15.701, 3.173, -1.15), "r11": (15.875, 2.648, -1.208), "r12": (16.277, 1.598, -1.205),
+}
+
+
+@pytest.mark.slow
+def test_a_replan_left_just_short_by_the_refiner_is_refined_again_from_where_it_ended():
+    """The first refined replan (benchmarks/bench_failures.py, held-out comb, r5 at 75 %)
+    keeps r7 0.228 m from the failed r5, short of r + δ = 0.25 m: the refiner's trust
+    region lies round the first candidate, far from the clear plan. The retry offers Π*
+    as it stands, the refiner takes it on from a trust region round Π*, and it clears."""
+    from test_validator import shapely_violations
+
+    problem = scenario.load(Path(__file__).parent / "scenarios" / "comb-12.toml")
+    result = Planner(problem, REGISTRY.select({}), EventBus(lambda e: None)).run()
+    snapshot = take_snapshot(Trigger("robot_failed", robot="r5"), 55.1,
+                             STOPPED_IN_THE_LAST_OPENING, result.path, result.timed)
+    (candidate, path), *_ = replanning_problems(problem, snapshot)
+    events = []
+    replanned = Planner(candidate, REGISTRY.select({}), EventBus(events.append), path=path).run()
+    assert replanned.admissible
+    verdicts = [e.payload for e in events if e.kind == "verdict"]
+    candidates = [e.payload for e in events if e.kind == "candidate"]
+    assert not verdicts[1].admissible  # attempt 1, refined
+    assert candidates[1].note == "attempt 2: Π* refined again"
+    assert candidates[1].array.tolist() == events[[e.kind for e in events].index("refined")
+                                                  ].payload.plan.array.tolist()
+    assert shapely_violations(candidate, replanned.final.plan.array) == []
+
+
 @pytest.mark.parametrize("formation, size, count", [("square", 1.5, 12), ("grid", 2.0, 24),
                                                    ("circle", 1.5, 8)])
 def test_survivors_get_a_template_whose_neighbours_keep_the_separation(formation, size, count):
