@@ -108,6 +108,25 @@ def test_a_plan_that_stops_short_of_the_goal_deadlocks():
     assert "no progress" in result.message
 
 
+def test_a_plan_whose_centroid_stands_while_the_robots_move_is_not_a_deadlock():
+    """The pair turns once round its centroid for 8 s (as a large team fanning out into
+    its goal slots moves its centroid centimetres in seconds), then drives to the goal:
+    the deadlock clock (2 s here) waits for progress the plan itself makes."""
+    problem = problem_from(TWO_ROBOTS, sim={"deadlock_time": 2.0})
+    turn = np.linspace(0.0, 8.0, 41)
+    phi = 2 * np.pi * (3 * (turn / 8) ** 2 - 2 * (turn / 8) ** 3)  # smoothstep, from rest to rest
+    arm = 0.5 * np.column_stack([-np.sin(phi), np.cos(phi)])
+    s = np.linspace(0.0, 14.0, 71)[1:]
+    drive = np.column_stack([3.0 + s, np.full_like(s, 5.0)])
+    centre = np.vstack([np.tile([3.0, 5.0], (len(turn), 1)), drive])
+    times = np.concatenate([turn, 8.0 + trapezoid_times(np.concatenate([[0.0], s]), 1.1, 1.0)[1:]])
+    offset = np.vstack([arm, np.tile([0.0, 0.5], (len(s), 1))])
+    paths = {"r1": centre + offset, "r2": centre - offset}
+    result = simulate(problem, timed_plan_of(problem, paths, times), make_tracker).result
+    assert result.outcome == "success", result.message
+    assert result.duration > 8.0 + 2.0
+
+
 def test_the_time_limit_ends_a_long_episode():
     problem = problem_from(ONE_ROBOT, sim={"time_limit": 3.0})
     timed = timed_plan_along(problem, [(2.0, 15.0), (28.0, 15.0)])

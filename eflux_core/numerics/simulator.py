@@ -11,7 +11,8 @@ An episode ends, and says which:
   Θ.sim.slot_tolerance of its slot of the nominal formation at the goal, without contact;
 - contact: at the first contact (unless Θ.sim.stop_on_contact is off);
 - deadlock: the centroid made no progress (Θ.sim.progress_step) along the planned
-  centroid trajectory for Θ.sim.deadlock_time;
+  centroid trajectory for Θ.sim.deadlock_time, counted from when the plan itself had
+  made that progress;
 - time_limit: Θ.sim.time_limit elapsed;
 - stopped: the time the caller set (`until`) came, as when a robot fails and the team
   must stop to replan (`eflux_runtime.inprocess.failures`).
@@ -102,20 +103,40 @@ class Episode:
 
 @define
 class CentroidProgress:
-    """Deadlock watch: the centroid's best advance along the planned centroid path."""
+    """Deadlock watch: the centroid's best advance along the planned centroid path. The
+    clock runs from the last advance of a progress step, or from when the plan itself
+    had gone a step past that, whichever is later: a plan whose centroid all but stands
+    (32 robots fanning out of their files into a grid advance it centimetres in
+    seconds) is followed, not stuck."""
 
     path: CentroidPath
     step: float
     best: float = 0.0
     anchor: float = 0.0
     anchor_time: float = 0.0
+    #: (times, the plan's own progress along `path` by then, nondecreasing)
+    expected: tuple[np.ndarray, np.ndarray] | None = None
+
+    @classmethod
+    def along(cls, timed: TimedPlan, goal: np.ndarray, step: float,
+              t0: float = 0.0) -> CentroidProgress:
+        """The watch over a synchronized plan whose time 0 is `t0`."""
+        path = plan_centroid_path(timed, goal)
+        reference = centroid_reference(timed)
+        planned = np.maximum.accumulate(path.project(reference.positions))
+        return cls(path, step, anchor_time=t0, expected=(reference.times + t0, planned))
 
     def update(self, t: float, centroid: np.ndarray) -> float:
-        """Seconds since the last progress."""
+        """Seconds since the last progress the plan itself had made by then."""
         self.best = max(self.best, float(self.path.project(centroid)))
         if self.best - self.anchor >= self.step:
             self.anchor, self.anchor_time = self.best, t
-        return t - self.anchor_time
+        since = self.anchor_time
+        if self.expected is not None:
+            times, planned = self.expected
+            due = int(np.searchsorted(planned, self.anchor + self.step - 1e-9))
+            since = max(since, float(times[min(due, len(times) - 1)]))
+        return max(t - since, 0.0)
 
 
 # ---- judgements shared by every executor (this simulator, the Zenoh world and coordinator) -----
@@ -261,8 +282,7 @@ class Simulator:
         formation = self._formation()
         slots = goal_slots(formation, self.timed.plan.array[-1], problem.task.goal)
         goal = np.asarray(problem.task.goal, dtype=float)
-        centroid_path = self._centroid_path(goal)
-        progress = CentroidProgress(centroid_path, sim.progress_step, anchor_time=self.t0)
+        progress = CentroidProgress.along(self.timed, goal, sim.progress_step, t0=self.t0)
         limits = np.array([problem.params.limits.v_max, problem.params.limits.omega_max])
 
         times, samples, commands = [], [], []
@@ -392,9 +412,6 @@ class Simulator:
 
     def _formation(self) -> Formation:
         return plan_formation(self.problem, self.robots)
-
-    def _centroid_path(self, goal: np.ndarray) -> CentroidPath:
-        return plan_centroid_path(self.timed, goal)
 
     def _emit(self, kind: str, payload: Any) -> None:
         if self.emit is not None:

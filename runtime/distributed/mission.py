@@ -23,7 +23,6 @@ from eflux_core.numerics.simulator import (
     CentroidProgress,
     episode_result,
     goal_slots,
-    plan_centroid_path,
     plan_formation,
 )
 from eflux_runtime.distributed.messages import PlanMessage, RobotCommand
@@ -80,11 +79,10 @@ class TeamPlan:
         goal = np.asarray(problem.task.goal, dtype=float)
         formation = plan_formation(problem, timed.plan.robots)
         slots = goal_slots(formation, timed.plan.array[-1], problem.task.goal)
-        centroid_path = plan_centroid_path(timed, goal)
+        progress = CentroidProgress.along(timed, goal, problem.params.sim.progress_step)
         return cls(message=message, start=message.t0 if t0 is None else t0,
-                   path=path or centroid_path, formation=formation,
-                   slots=slots, goal=goal,
-                   progress=CentroidProgress(centroid_path, problem.params.sim.progress_step))
+                   path=path or progress.path, formation=formation,
+                   slots=slots, goal=goal, progress=progress)
 
 
 @frozen
