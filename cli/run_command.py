@@ -57,7 +57,7 @@ def run(args) -> int:
         if live is not None:
             live.close()
     if done.episode is not None and args.trajectory_json:
-        write_trajectory_json(args.trajectory_json, problem, done.episode, done.metrics)
+        write_trajectory_json(args.trajectory_json, problem, done)
     print_run(problem, done, args)
     return done.exit_code
 
@@ -96,23 +96,26 @@ def print_run(problem, done, args) -> None:
                    f"{done.message}. The recording shows where; `eflux render` draws it.")
 
 
-def write_trajectory_json(path, problem, episode, metrics) -> None:
+def write_trajectory_json(path, problem, done) -> None:
+    """The executed trajectories of every stretch of `done` (a run with failures has
+    several; `runs.stitched`), the nominal offsets of the formation it ended in and the
+    metrics; the outcome is the last stretch's."""
     import numpy as np
 
     from eflux_core.kernel.codec import to_data
     from eflux_core.model.execution import TrajectoryFile
+    from eflux_runtime.inprocess.runs import stitched
 
-    formation = problem.team.formation
-    offsets = dict(zip(formation.robot_ids, formation.array.tolist()))
-    samples = np.concatenate([np.repeat(episode.times[:, None, None], len(episode.robots), 1),
-                              episode.poses], axis=2)  # (T, N, 4): t, x, y, θ
+    times, robots, poses = stitched(done.stretches)
+    samples = np.concatenate([np.repeat(times[:, None, None], len(robots), 1), poses], axis=2)
+    formation = done.formation or problem.team.formation
+    last = done.stretches[-1]
     data = to_data(TrajectoryFile(
-        scenario=problem.name, success=episode.result.success, outcome=episode.result.outcome,
-        dt=episode.dt,
-        robots={rid: [tuple(row) for row in samples[:, i].tolist()]
-                for i, rid in enumerate(episode.robots)},
-        nominal_offsets={rid: tuple(offsets[rid]) for rid in episode.robots},
-        metrics={k: float(v) for k, v in metrics.items()}))
+        scenario=problem.name, success=last.result.success, outcome=last.result.outcome,
+        dt=last.dt, robots={rid: [tuple(row) for row in samples[:, i].tolist()]
+                            for i, rid in enumerate(robots)},
+        nominal_offsets=dict(zip(formation.robot_ids, map(tuple, formation.array.tolist()))),
+        metrics={k: float(v) for k, v in done.metrics.items()}))
     common.write_json(path, data)
 
 

@@ -5,6 +5,8 @@ saying why no admissible motion exists."""
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 
@@ -13,7 +15,9 @@ from eflux_core.kernel.contracts import StageContext
 from eflux_core.kernel.events import EventBus
 from eflux_core.kernel.pipeline import Planner
 from eflux_core.numerics.geometry import World
+from eflux_recordings.reader import read
 from eflux_runtime.inprocess.failures import (
+    HOLD,
     Failure,
     execute_with_failures,
     parse_failure,
@@ -170,12 +174,24 @@ def test_failure_specs_are_parsed_or_refused_with_an_example():
 
 def test_eflux_run_fail_replans_records_and_draws_the_survivors(tmp_path):
     from conftest import run_eflux
+    from test_distributed import check_trajectories
 
-    run = tmp_path / "fail.mcap"
-    result = run_eflux("run", "challenge-square", "--fail", "r2@6.6", "-o", run, cwd=tmp_path)
+    run, trajectory = tmp_path / "fail.mcap", tmp_path / "fail.json"
+    result = run_eflux("run", "challenge-square", "--fail", "r2@6.6", "-o", run,
+                       "--trajectory-json", trajectory, cwd=tmp_path)
     assert result.returncode == 0, result.stderr
     assert "r2 fails at t=6.6 s" in result.stderr and "3 robots in a triangle" in result.stderr
     assert "episode: success" in result.stdout
+    # the file holds the whole run, as the Zenoh coordinator's does: r2 stands where it
+    # braked to rest in the hold, the survivors end in their triangle at the goal
+    data = json.loads(trajectory.read_text())
+    rest = read(run).of_kind("snapshot")[0].payload.poses["r2"][:2]
+    r2 = np.array(data["robots"]["r2"])
+    moving = np.flatnonzero(np.linalg.norm(r2[:, 1:3] - rest, axis=1) > 1e-6)
+    stopped_at = r2[moving[-1] + 1, 0]
+    assert 6.6 < stopped_at < 6.6 + HOLD and r2[-1, 0] > stopped_at + 10.0
+    check_trajectories(data, scenario.load("challenge-square"), final_team=("r1", "r3", "r4"),
+                       stopped={"r2": (stopped_at, rest)})
     audit = run_eflux("audit", run, cwd=tmp_path)
     assert audit.returncode == 0 and "clean" in audit.stdout, audit.stdout + audit.stderr
     picture = run_eflux("render", run, "-o", tmp_path / "fail.png", cwd=tmp_path)

@@ -13,6 +13,7 @@ from collections.abc import Callable, Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 from attrs import define, field
 
 from eflux_core.kernel.contracts import Selection, StageContext, TrackerRequest
@@ -24,7 +25,8 @@ from eflux_core.kernel.registry import Registry
 from eflux_core.kernel.session import Run, run_metadata
 from eflux_core.model.execution import NavigationOutcome
 from eflux_core.model.plan import TimedPlan
-from eflux_core.model.problem import Problem
+from eflux_core.model.problem import Formation, Problem
+from eflux_core.numerics.metrics import solve_time_stats
 from eflux_core.numerics.simulator import Episode
 from eflux_runtime.inprocess.failures import Failure
 from eflux_runtime.inprocess.navigation import navigation_context, run_episode, run_navigator
@@ -71,6 +73,11 @@ class ExecutedRun:
     recording: Path | None = None
     navigation: NavigationOutcome | None = None
     trajectory: TimedPlan | None = None  # what the robots were asked to follow
+    #: every stretch executed, in order: the episode alone, or with failures the plan up
+    #: to each failure, the hold after it and the replanned plan from there
+    stretches: tuple[Episode, ...] = ()
+    #: the formation the run ended in (the survivors' after failures)
+    formation: Formation | None = None
 
     @property
     def success(self) -> bool:
@@ -173,7 +180,44 @@ def run_problem(registry: Registry, problem: Problem, stages: Selection, *,
         trajectory = session.bus.last("trajectory")
     return ExecutedRun(problem, stages, session.run_id, run.planning, run.episode, run.metrics,
                        run.wall, run.outcome, run.exit_code, run.message, recording,
-                       run.navigation, trajectory.payload if trajectory is not None else None)
+                       run.navigation, trajectory.payload if trajectory is not None else None,
+                       run.stretches or ((run.episode,) if run.episode is not None else ()),
+                       run.formation or problem.team.formation)
+
+
+def stitched(stretches: Sequence[Episode]) -> tuple[np.ndarray, tuple[str, ...], np.ndarray]:
+    """Every stretch's samples as one episode: times (T,), the robots of all of them, and
+    poses (T, N, 3). A robot that drops out (a failed one, after the hold that brings it
+    to rest) stands where it stopped from then on, as in the Zenoh coordinator's file."""
+    robots = tuple(dict.fromkeys(r for e in stretches for r in e.robots))
+    times, rows = [], []
+    for episode in stretches:
+        new = episode.times > (times[-1][-1] + 1e-9 if times else -np.inf)
+        block = np.full((int(new.sum()), len(robots), 3), np.nan)
+        block[:, [robots.index(r) for r in episode.robots]] = episode.poses[new]
+        times.append(episode.times[new])
+        rows.append(block)
+    t, poses = np.concatenate(times), np.concatenate(rows)
+    known = ~np.isnan(poses[..., 0])                                      # (T, N)
+    last = np.maximum.accumulate(np.where(known, np.arange(len(t))[:, None], 0), axis=0)
+    return t, robots, np.take_along_axis(poses, last[..., None], axis=0)
+
+
+def whole_run_metrics(stretches: Sequence[Episode]) -> dict[str, float]:
+    """The last stretch's metrics (e_sim, T_tr: the formation and the arrival that count)
+    with what adds up or bottoms out over the whole run taken over every stretch: the
+    path length, contacts, the closest approaches, the MPC's steps and solve times."""
+    last = dict(stretches[-1].result.metrics)
+    every = [e.result.metrics for e in stretches]
+    for key in ("L_total", "contacts", "fallbacks", "robot_steps"):
+        if key in last:
+            last[key] = float(sum(m.get(key, 0.0) for m in every))
+    for key in ("min_clearance", "min_separation"):
+        if key in last:
+            last[key] = float(min(m.get(key, np.inf) for m in every))
+    solves = np.array([c.solve_time for e in stretches for step in e.commands for c in step])
+    last.update(solve_time_stats(solves))
+    return last
 
 
 @define
@@ -187,6 +231,8 @@ class _Ended:
     exit_code: int
     message: str
     navigation: NavigationOutcome | None = None
+    stretches: tuple[Episode, ...] = ()
+    formation: Formation | None = None
 
 
 def _plan_and_execute(problem: Problem, stages: Selection, session: Run,
@@ -242,10 +288,12 @@ def _execute_failing(planner: Planner, session: Run, failures: Sequence[Failure]
                                 failures, trackers, say=say, emit=session.bus.emit)
     wall = time.perf_counter() - start
     episode = run.episodes[-1] if run.episodes else None
-    metrics = {**result.metrics(), **(episode.result.metrics if episode is not None else {}),
+    metrics = {**result.metrics(), **(whole_run_metrics(run.episodes) if run.episodes else {}),
                "replans": float(len(run.replans))}
     return _Ended(result, episode, metrics, {**result.stage_times, "tracking": wall}, wall,
-                  run.outcome, 0 if run.success else 1, "" if run.success else run.message)
+                  run.outcome, 0 if run.success else 1, "" if run.success else run.message,
+                  stretches=tuple(run.episodes),
+                  formation=run.problem.team.formation if run.problem is not None else None)
 
 
 def _navigate(problem: Problem, stages: Selection, session: Run, on_progress: Progress | None,
