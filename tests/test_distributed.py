@@ -432,10 +432,12 @@ def test_a_killed_tracker_leaves_a_three_robot_team_that_replans_and_arrives(tea
     code, out = team.fail_tracker_at(3.0, "r2")
     assert code == 0, out + team.log()
     assert "replanned at" in out and replanned(out, "robot r2 failed", "(3 robots, triangle)")
-    # the others held clear of where r2 braked to rest, not predicting it to move on
+    # each of the others either steered round where r2 braked to rest or found that it
+    # stops clear of it anyway, and did not predict r2 to move on with the team
     for robot in ("r1", "r3", "r4"):
         said = (team.tmp / f"tracker-{robot}.log").read_text()
-        assert "keeping clear of where r2 brakes to rest while it holds" in said
+        assert ("keeping clear of where r2 brakes to rest while it holds" in said) != \
+            (f"tracker {robot}: it stops clear of where r2 brakes to rest" in said), said
     run = read(team.recording)
     trigger = run.of_kind("trigger")[0]
     assert (trigger.payload.kind, trigger.payload.robot) == ("robot_failed", "r2")

@@ -219,16 +219,7 @@ def test_a_failure_in_a_twelve_robot_field_brakes_each_survivor_as_hard_as_it_ca
     survivor now brakes as hard as a_max allows. r2 stops inside r1's margin, not
     touching it, and is not taken for cut off; the eleven survivors, too many for the
     1.5 m square's perimeter, get a larger one, and reach the goal."""
-    from conftest import SCENARIOS
-
-    problem = scenario.load(SCENARIOS / "field-12.toml")
-    stages = registry.select({})
-    bus = EventBus(lambda e: None)
-    result = Planner(problem, stages, bus).run()
-    assert result.admissible
-    trackers = trackers_of(stages, lambda p: StageContext.for_stage(p, stages, bus, "tracking"))
-    failure = Failure("r1", round(0.25 * result.timed.duration, 3))
-    run = execute_with_failures(problem, stages, bus, result, [failure], trackers)
+    problem, run = fail_in_the_field(registry, 0.25)
     hold = run.episodes[1]
     ids = list(hold.robots)
     gap = np.linalg.norm(hold.poses[:, ids.index("r1"), :2] - hold.poses[:, ids.index("r2"), :2],
@@ -237,3 +228,28 @@ def test_a_failure_in_a_twelve_robot_field_brakes_each_survivor_as_hard_as_it_ca
     assert gap.min() > 2 * problem.team.robot_radius
     assert_survivors_at_the_goal(problem, run, "r1")
     assert run.problem.team.formation.size > problem.team.formation.size
+
+
+def test_a_file_braking_behind_a_failed_robot_in_the_field_keeps_its_file(registry):
+    """r1 fails at 92 %, at the head of its file at 2 m/s with r2 0.6 m behind: both
+    brake as hard as a_max allows, so r2 never closes in. Steering round the lane r1
+    brakes in, r2 swerved into the next file and the push went on until r5 touched r6;
+    r2 stops clear of r1 anyway, so it keeps its file (`reference.clear_of_braking`)."""
+    problem, run = fail_in_the_field(registry, 0.92)
+    assert not run.episodes[1].result.contacts
+    assert_survivors_at_the_goal(problem, run, "r1")
+
+
+def fail_in_the_field(registry, fraction: float):
+    """The twelve robots of tests/scenarios/field-12.toml with r1 failing at `fraction` of
+    the plan, executed in process."""
+    from conftest import SCENARIOS
+
+    problem = scenario.load(SCENARIOS / "field-12.toml")
+    stages = registry.select({})
+    bus = EventBus(lambda e: None)
+    result = Planner(problem, stages, bus).run()
+    assert result.admissible
+    trackers = trackers_of(stages, lambda p: StageContext.for_stage(p, stages, bus, "tracking"))
+    failure = Failure("r1", round(fraction * result.timed.duration, 3))
+    return problem, execute_with_failures(problem, stages, bus, result, [failure], trackers)

@@ -166,6 +166,18 @@ class RobotControl:
             self.say(f"tracker {self.robot}: keeping clear of "
                      f"{', '.join(o.id for o in obstacles)} while it holds")
 
+    def clear_of_braking(self, failed: RobotState, a_max: float, gap: float) -> bool:
+        """Whether this robot, slowed to a stop on its reference from the failed robot's
+        latest state on, keeps `gap` from it braking straight on from there
+        (`reference.clear_of_braking`): then it need not steer round where it stops."""
+        if self.reference is None or self.own is None:
+            return False
+        from eflux_core.numerics.reference import Reference, clear_of_braking
+
+        own = Reference.from_stations(self.reference.times, self.reference.positions)
+        return clear_of_braking(own, failed.t - self.reference.t0, self.own.v, failed.pose,
+                                failed.v, a_max, gap)
+
     def halt(self, note: str) -> None:
         """Hold until a newer plan (the process's own decision)."""
         if self.plan is not None and self.halted_at != self.plan_id:

@@ -244,18 +244,22 @@ class TrackerProcess:
             plan = control.plan
             if plan is not None and robot in plan.robots and robot not in self.controls and \
                     (robot, session) in control.members:
-                control.avoid(self._braking_lane(robot, plan.problem))
+                self._keep_clear(control, robot, plan.problem)
                 control.halt(f"the tracker of {robot} disappeared")
 
-    def _braking_lane(self, robot: str, problem) -> list:
-        """Where a robot whose tracker went comes to rest, braking straight on from its
-        latest state (`reference.braking_lane`), for the trackers that hold round it."""
+    def _keep_clear(self, control: RobotControl, robot: str, problem) -> None:
+        """Have `control`'s robot steer round where a robot whose tracker went comes to
+        rest, braking straight on from its latest state (`reference.braking_lane`),
+        unless it stops clear of it anyway (`RobotControl.clear_of_braking`)."""
         latest = self.states.get(robot)
         if latest is None:
-            return []
-        state = latest[0]
-        return [braking_lane(state.pose, abs(state.v), problem.params.limits.a_max,
-                             problem.team.robot_radius, f"where {robot} brakes to rest")]
+            return
+        state, a_max = latest[0], problem.params.limits.a_max
+        if control.clear_of_braking(state, a_max, problem.team.separation):
+            self.say(f"tracker {control.robot}: it stops clear of where {robot} brakes to rest")
+            return
+        control.avoid([braking_lane(state.pose, abs(state.v), a_max, problem.team.robot_radius,
+                                    f"where {robot} brakes to rest")])
 
     def check_lease(self) -> None:
         """Hold every robot when the coordinator followed has said nothing for a lease;

@@ -31,6 +31,7 @@ from eflux_core.numerics.reference import (
     braked,
     braking_lane,
     braking_time,
+    clear_of_braking,
     robot_references,
 )
 from eflux_core.numerics.replanning import (
@@ -162,8 +163,10 @@ def _stop(problem: Problem, timed: TimedPlan, trackers: dict, episode: Episode,
     straight on, because nothing commands it any more; the others on their own
     references slowed to a stop along the plan (`reference.braked`, as the distributed
     trackers hold), each as hard as a_max allows (`reference.braking_time`), so they keep
-    their validated paths while they brake and none closes in on the failed robot.
-    Their poses when they stand, and the hold."""
+    their validated paths while they brake and none closes in on the failed robot; a
+    survivor that would not stop clear of it steers round the lane it brakes in
+    (`reference.clear_of_braking`, `reference.braking_lane`). Their poses when they
+    stand, and the hold."""
     robots = list(episode.robots)
     last = episode.poses[-1]
     speed = _speeds(episode)
@@ -180,9 +183,12 @@ def _stop(problem: Problem, timed: TimedPlan, trackers: dict, episode: Episode,
     failed = robots.index(failure.robot)
     lane = braking_lane(last[failed], float(speed[failed]), limits.a_max,
                         problem.team.robot_radius, f"where {failure.robot} brakes to rest")
-    for r in survivors:  # they steer round where the failed robot comes to rest
+    for r in survivors:  # round where the failed robot comes to rest, unless they stop clear
         avoid = getattr(trackers[r], "avoid", None)
-        if avoid is not None:
+        clear = clear_of_braking(references[r], t - t0, float(speed[robots.index(r)]),
+                                 last[failed], float(speed[failed]), limits.a_max,
+                                 problem.team.separation)
+        if avoid is not None and not clear:
             avoid([lane])
     holders: dict = {r: HeldTracker(trackers[r], braked(references[r], t - t0, braking[r]), t0)
                      for r in survivors}
