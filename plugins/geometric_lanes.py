@@ -240,6 +240,9 @@ def _into_slot(u: np.ndarray, points: np.ndarray, goal: np.ndarray, end: float,
     forward = np.array([math.cos(h), math.sin(h)])
     column = goal - np.maximum(end - u, 0.0)[:, None] * forward
     lane, _ = frame.world.segment_clearance(points[:-1], points[1:], clearance + 0.1)
+    # a slot itself short of r + δ (a relaxed shape's corner at the boundary) lets its
+    # way in come as close
+    need = min(clearance, float(frame.world.clearance(goal[None], clearance + 0.1)[0][0]) - 1e-6)
     for approach in (behind + HOLD_PAD, 0.5 * (behind + HOLD_PAD), 0.0):
         begin = end - approach - START_EASE
         ease = smoothstep((u - begin) / START_EASE)[:, None]
@@ -250,7 +253,7 @@ def _into_slot(u: np.ndarray, points: np.ndarray, goal: np.ndarray, end: float,
         clear, _ = frame.world.segment_clearance(along[first:-1], along[first + 1:],
                                                  clearance + 0.1)
         # only the way in's own fault counts: a lane short of room anyway is the refiner's
-        if not ((clear < clearance) & (clear < lane[first:] - 1e-6)).any():
+        if not ((clear < need) & (clear < lane[first:] - 1e-6)).any():
             return u, along
     ramp = min(START_EASE, max(end - float(u[0]), 1e-9))
     ease = smoothstep((end - u) / ramp)[:, None]

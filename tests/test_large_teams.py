@@ -94,3 +94,17 @@ def test_thirty_two_robots_facing_their_goal_pour_into_files_that_leave_sideways
     result = eflux("plan", file, "-o", run)
     assert result.returncode == 0, result.stdout + result.stderr
     check_plan(read(run), problem)
+
+
+def test_thirty_two_robots_fan_out_of_the_last_opening_into_a_grid_at_the_boundary(eflux,
+                                                                                  tmp_path):
+    """Each robot comes into its goal slot along its column; a way in that comes too close
+    to an obstacle is not taken. The grid's corner slot itself lies 1 mm inside r + δ of
+    the boundary. Every way into it was refused, so the robot eased straight in across
+    its neighbour's slot. It waited there for good: 19 robots never arrived, and the plan
+    closed on the goal through the wall. A way in may now come as close as its slot is."""
+    file = Path(__file__).parent / "scenarios" / "serpentine-32.toml"
+    run = tmp_path / "plan.mcap"
+    result = eflux("plan", file, "-o", run)
+    assert result.returncode == 0, result.stdout + result.stderr
+    check_plan(read(run), scenario.load(file))
