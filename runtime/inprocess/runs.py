@@ -190,13 +190,14 @@ def stitched(stretches: Sequence[Episode]) -> tuple[np.ndarray, tuple[str, ...],
     poses (T, N, 3). A robot that drops out (a failed one, after the hold that brings it
     to rest) stands where it stopped from then on, as in the Zenoh coordinator's file."""
     robots = tuple(dict.fromkeys(r for e in stretches for r in e.robots))
-    times, rows = [], []
+    times, rows, until = [], [], -np.inf
     for episode in stretches:
-        new = episode.times > (times[-1][-1] + 1e-9 if times else -np.inf)
+        new = episode.times > until + 1e-9  # a stretch begins where the last one ended
         block = np.full((int(new.sum()), len(robots), 3), np.nan)
         block[:, [robots.index(r) for r in episode.robots]] = episode.poses[new]
         times.append(episode.times[new])
         rows.append(block)
+        until = max(until, float(episode.times[-1])) if len(episode.times) else until
     t, poses = np.concatenate(times), np.concatenate(rows)
     known = ~np.isnan(poses[..., 0])                                      # (T, N)
     last = np.maximum.accumulate(np.where(known, np.arange(len(t))[:, None], 0), axis=0)
