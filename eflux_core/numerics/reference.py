@@ -203,19 +203,24 @@ def centroid_reference(timed: TimedPlan) -> Reference:
 def clear_of_braking(reference: Reference, at: float, speed: float, pose, failed_speed: float,
                      a_max: float, gap: float, step: float = 0.05) -> bool:
     """Whether a robot on `reference`, moving at `speed` at time `at` and slowed to a stop
-    along it as gently as a_max forces (so no sooner than it really can), keeps `gap` from
-    a failed robot braking straight on from `pose` at `failed_speed` all the while. A
-    robot close behind a failed one that brakes as hard as it does, in its file, never
-    closes in: where the failed robot comes to rest is no obstacle for it (steering round
-    that lane instead pushed it into its neighbours)."""
-    slow = braked(reference, at, max(abs(speed) / a_max, MIN_BRAKING))
+    along it, keeps `gap` from a failed robot braking straight on from `pose` at
+    `failed_speed` all the while: slowed as its hold slows it (`braking_time`) and as
+    gently as a_max forces, since it may lag that reference (behind the failed robot the
+    gentle stop comes closer, ahead of it the hard one). A robot close behind a failed one
+    that brakes as hard as it does, in its file, never closes in: where the failed robot
+    comes to rest is no obstacle for it (steering round that lane instead pushed it into
+    its neighbours)."""
     stop = abs(failed_speed) / a_max
-    t = np.arange(at, max(float(slow.times[-1]), at + stop) + step, step)
-    tau = np.minimum(t - at, stop)
-    run = abs(failed_speed) * tau - 0.5 * a_max * tau ** 2
     heading = math.copysign(1.0, failed_speed) * np.array([math.cos(pose[2]), math.sin(pose[2])])
-    where = np.asarray(pose[:2], dtype=float) + run[:, None] * heading
-    return bool(np.linalg.norm(slow.position(t) - where, axis=1).min() >= gap)
+    for duration in (braking_time(speed, a_max), max(abs(speed) / a_max, MIN_BRAKING)):
+        slow = braked(reference, at, duration)
+        t = np.arange(at, max(float(slow.times[-1]), at + stop) + step, step)
+        tau = np.minimum(t - at, stop)
+        run = abs(failed_speed) * tau - 0.5 * a_max * tau ** 2
+        where = np.asarray(pose[:2], dtype=float) + run[:, None] * heading
+        if np.linalg.norm(slow.position(t) - where, axis=1).min() < gap:
+            return False
+    return True
 
 
 def braking_lane(pose, speed: float, a_max: float, radius: float, name: str) -> Obstacle:
