@@ -33,6 +33,9 @@ CANDIDATES = 7         # advances tried per robot and station, the longest first
 MIN_MOVE = 1e-3        # m: a station where no robot moves farther than this is dropped
 PATIENCE = 8           # stations a robot waits where it keeps the separation before it
                        # passes one that stands in its way at the lesser gap
+#: m an impatient robot may move on short of the lesser gap, rather than wait for good
+#: where its way passes that close to one that has arrived
+SHORTFALL = 0.03
 ARRIVED = 1e-6         # m short of its path's end a robot has arrived (an approach that
                        # may come no closer than it is creeps towards the end for ever)
 
@@ -214,12 +217,15 @@ def _advance(path: RobotPath, u: float, hi: float, here: np.ndarray, x: np.ndarr
     closest = float(np.einsum("dk,dk->d", now, now).min())
     # a pair already closer than the lesser gap (robots exactly 2(r+δ) apart at the
     # start) may move on as long as it comes no closer than it is
+    lesser = min(gaps[1], closest - 1e-12)
+    needs = [gaps[0], lesser]
+    if not patient:  # a few centimetres short is the refiner's to mend; waiting for good is not
+        needs.append(min(lesser, (np.sqrt(gaps[1]) - SHORTFALL) ** 2))
     moving = len(candidates) - (0 if patient else 1)  # the last candidate is to stay
-    for need in (gaps[0], min(gaps[1], closest - 1e-12)):
+    for need in needs:
         ok = np.flatnonzero(gap[:moving] >= need)
         if ok.size:
             return float(candidates[ok[0]])
-        moving = len(candidates)
     return float(candidates[int(np.argmax(gap))])
 
 
