@@ -42,3 +42,17 @@ def test_a_robot_still_waits_while_the_one_ahead_is_on_its_way():
     plan = schedule([first, second], [0, 1], step=0.2, separation=0.55, least=0.5)
     assert plan.arrived.all()
     assert closest_pair(plan.positions) >= 0.55 - 1e-9
+
+
+def test_a_robot_whose_way_passes_just_inside_the_lesser_gap_moves_on_and_arrives():
+    """maze-32-4: one robot's way to its slot passed 0.487 m from a neighbour already in
+    its own, 1.3 cm inside the least gap. It waited there for good, and four others
+    behind it. Past its patience it now passes a few centimetres short (the refiner
+    mends that), never closer than least - SHORTFALL."""
+    from eflux_core.numerics.streams import SHORTFALL
+
+    first = straight((-3.0, 0.0), (0.0, 0.0))
+    second = straight((-6.0, 0.487), (2.0, 0.487))
+    plan = schedule([first, second], [0, 1], step=0.2, separation=0.55, least=0.5)
+    assert plan.arrived.all()
+    assert 0.5 - SHORTFALL <= closest_pair(plan.positions) < 0.5
