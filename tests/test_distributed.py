@@ -333,6 +333,16 @@ def check_trajectories(data: dict, problem, *, final_team, goal=None, stopped: d
         assert np.allclose(robots[rid][after, 1:3], where[1], atol=1e-6), rid
 
 
+def stood(recording, snapshot, robot: str) -> tuple[float, np.ndarray]:
+    """(file time, position) from which `robot` stands where the snapshot has it. File times
+    count from plan 1's start; the snapshot's time is the plan in force's own, which a
+    `resume` plan (a loaded machine held the team) shifts against plan 1 (CI met it)."""
+    published = [e.payload for e in recording.of_kind("plan_published") if e.seq < snapshot.seq]
+    in_force = [p for p in published if p.kind in ("team", "resume")][-1]
+    return (snapshot.payload.t + in_force.t0 - published[0].t0,
+            np.asarray(snapshot.payload.poses[robot][:2]))
+
+
 def kinds(recording) -> list[str]:
     return [e.kind for e in recording.events]
 
@@ -457,9 +467,8 @@ def test_a_killed_tracker_leaves_a_three_robot_team_that_replans_and_arrives(tea
     assert np.allclose(first, [snapshot.payload.poses[r][:2] for r in plan.robots], atol=1e-6)
     data = json.loads(team.trajectory.read_text())
     problem = scenario.load(open_room)
-    # file times count from plan 1's start, like the snapshot's time: r2 stays where it stopped
     check_trajectories(data, problem, final_team=("r1", "r3", "r4"),
-                       stopped={"r2": (snapshot.payload.t, snapshot.payload.poses["r2"][:2])})
+                       stopped={"r2": stood(run, snapshot, "r2")})
     assert run.last("run_finished").payload.outcome == "success"
 
 
@@ -497,7 +506,7 @@ def test_a_tracker_killed_along_a_built_in_scenario_leaves_survivors_that_arrive
     snapshot = run.of_kind("snapshot")[0]
     data = json.loads(team.trajectory.read_text())
     check_trajectories(data, scenario.load(name), final_team=("r1", "r3", "r4"),
-                       stopped={"r2": (snapshot.payload.t, snapshot.payload.poses["r2"][:2])})
+                       stopped={"r2": stood(run, snapshot, "r2")})
     assert run.last("run_finished").payload.outcome == "success"
 
 
