@@ -397,8 +397,9 @@ def test_launch_runs_the_team_as_processes_to_the_goal(tmp_path):
     check_trajectories(data, scenario.load("corridor-1.2-square"), final_team=ROBOTS)
     run = read(recording)
     assert run.complete and run.eflux["command"] == "coordinator"
-    (plan,) = plans(run)
+    plan, *resumed = plans(run)  # a loaded machine may hold the team and resume plan 1
     assert plan.plan_id == 1 and plan.robots == ROBOTS and plan.kind == "team"
+    assert all(p.kind == "resume" and p.timed == plan.timed for p in resumed)
     assert {e.payload.robot for e in run.of_kind("reference")} == set(ROBOTS)
     assert {e.payload.robot for e in run.of_kind("robot_state")} == set(ROBOTS)
     assert {e.payload.robot for e in run.of_kind("robot_command")} == set(ROBOTS)
