@@ -215,6 +215,25 @@ def test_a_tracker_holds_when_its_coordinator_falls_silent_or_a_teammate_goes(tr
     assert node.controls["r2"].command(state, "w.0", {}, node.mission).status == "hold"
 
 
+def test_a_teammate_that_goes_reporting_an_absurd_speed_holds_the_others_in_bounds(transport):
+    """A driver's state beyond v_max (here 1e12 m/s, and the robot's own too) sized the
+    braking check's and the hold's samples by it: 2e13 of them. The speeds are held to
+    v_max first, so the others hold as usual."""
+    node = process(transport)
+    node.handle(("coordinator", "c1", True))
+    node.handle(("member", "r3", "s3", True))
+    for item in plan_items(message(1), COORDINATOR):
+        node.handle(item)
+    node.handle(("mission", MissionState(team="unit", plan_id=1, mode="executing", t=0.0),
+                 COORDINATOR, "eflux/unit/mission"))
+    node.handle(("state", RobotState(robot="r3", t=0.5, pose=(*START[2], 0.0), v=1e12), "w.0"))
+    state = RobotState(robot="r1", t=0.5, pose=(*START[0], 0.0), v=1e12)
+    node.handle(("state", state, "w.0"))
+    node.handle(("member", "r3", "s3", False))
+    command = node.controls["r1"].command(state, "w.0", node.states, node.mission)
+    assert command.status == "hold" and abs(command.v) <= LIMITS.v_max
+
+
 @settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow,
                                                                  HealthCheck.function_scoped_fixture])
 @given(states=st.lists(st.tuples(st.sampled_from(["r1", "r2", "r3", "x"]),

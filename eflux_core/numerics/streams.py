@@ -194,8 +194,8 @@ def _advance(path: RobotPath, u: float, hi: float, here: np.ndarray, x: np.ndarr
              fastest: float, patient: bool = True) -> float:
     """The farthest of the candidate advances in [u, hi] that keeps the separation from
     every robot already scheduled (else the lesser gap); where none does, the one that
-    comes least close. A robot no longer `patient` moves on with the lesser gap rather
-    than wait where it keeps the separation."""
+    comes least close. A robot no longer `patient` moves on with the lesser gap, or up to
+    SHORTFALL short of it, rather than wait where it keeps the separation."""
     if not others.size:
         return hi
     candidates = np.linspace(hi, u, CANDIDATES) if hi > u + 1e-9 else np.array([u])

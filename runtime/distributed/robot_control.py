@@ -51,6 +51,12 @@ def brake(v: float, a_max: float, dt: float) -> float:
     return math.copysign(max(abs(v) - a_max * dt, 0.0), v)
 
 
+def reported_speed(v: float, limits) -> float:
+    """A reported speed held within ±v_max: a driver's figure beyond it is no speed the
+    robot can have, and a braking time or lane sized from it would be unbounded."""
+    return min(max(v, -limits.v_max), limits.v_max)
+
+
 def within_limits(v: float, omega: float, measured_v: float, limits, dt: float
                   ) -> tuple[float, float, bool]:
     """(v, ω) clipped to what the robot can do in one period from its measured speed,
@@ -166,7 +172,7 @@ class RobotControl:
             self.say(f"tracker {self.robot}: keeping clear of "
                      f"{', '.join(o.id for o in obstacles)} while it holds")
 
-    def clear_of_braking(self, failed: RobotState, a_max: float, gap: float) -> bool:
+    def clear_of_braking(self, failed: RobotState, gap: float) -> bool:
         """Whether this robot, slowed to a stop on its reference from the failed robot's
         latest state on, keeps `gap` from it braking straight on from there
         (`reference.clear_of_braking`): then it need not steer round where it stops."""
@@ -174,9 +180,11 @@ class RobotControl:
             return False
         from eflux_core.numerics.reference import Reference, clear_of_braking
 
+        limits = self.params.limits
         own = Reference.from_stations(self.reference.times, self.reference.positions)
-        return clear_of_braking(own, failed.t - self.reference.t0, self.own.v, failed.pose,
-                                failed.v, a_max, gap)
+        return clear_of_braking(own, failed.t - self.reference.t0,
+                                reported_speed(self.own.v, limits), failed.pose,
+                                reported_speed(failed.v, limits), limits.a_max, gap)
 
     def halt(self, note: str) -> None:
         """Hold until a newer plan (the process's own decision)."""
@@ -294,7 +302,7 @@ class RobotControl:
 
         limits = self.params.limits
         own = Reference.from_stations(self.reference.times, self.reference.positions)
-        speed = self.own.v if self.own is not None else limits.v_max
+        speed = reported_speed(self.own.v, limits) if self.own is not None else limits.v_max
         slowed = braked(own, self.hold_began - self.reference.t0,
                         braking_time(speed, limits.a_max))
         self.tracker.set_reference(slowed.times, slowed.positions)

@@ -40,7 +40,7 @@ from eflux_runtime.distributed.messages import (
     RobotState,
 )
 from eflux_runtime.distributed.priority import release_heap, settle_heap
-from eflux_runtime.distributed.robot_control import SILENT, RobotControl
+from eflux_runtime.distributed.robot_control import SILENT, RobotControl, reported_speed
 from eflux_runtime.distributed.signing import Refused, SecurityLog, said_and_published
 from eflux_runtime.distributed.transport import Transport, probe
 from eflux_runtime.distributed.world_link import EfluxWorldLink, WorldLink
@@ -254,12 +254,12 @@ class TrackerProcess:
         latest = self.states.get(robot)
         if latest is None:
             return
-        state, a_max = latest[0], problem.params.limits.a_max
-        if control.clear_of_braking(state, a_max, problem.team.separation):
+        state, limits = latest[0], problem.params.limits
+        if control.clear_of_braking(state, problem.team.separation):
             self.say(f"tracker {control.robot}: it stops clear of where {robot} brakes to rest")
             return
-        control.avoid([braking_lane(state.pose, abs(state.v), a_max, problem.team.robot_radius,
-                                    f"where {robot} brakes to rest")])
+        control.avoid([braking_lane(state.pose, abs(reported_speed(state.v, limits)), limits.a_max,
+                                    problem.team.robot_radius, f"where {robot} brakes to rest")])
 
     def check_lease(self) -> None:
         """Hold every robot when the coordinator followed has said nothing for a lease;
