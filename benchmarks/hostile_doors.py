@@ -14,7 +14,6 @@ case is clean.
 
 from __future__ import annotations
 
-import argparse
 import os
 import random
 import resource
@@ -30,7 +29,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).parent / "hostile"))
 sys.path.insert(0, str(Path(__file__).parent))
 import doors  # noqa: E402
-from hostile_inputs import problems  # noqa: E402
+from hostile_inputs import hostile_parser, problems  # noqa: E402
 
 SERVING = ("coordinator", "sim", "tracker", "launch")
 
@@ -73,15 +72,11 @@ def verdict(door: str, result: dict, peak_mb: float) -> list[str]:
 
 
 def main() -> int:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--memory-gb", type=float, default=6.0)
-    parser.add_argument("--timeout", type=float, default=120.0)
-    parser.add_argument("--jobs", type=int, default=2)
+    parser = hostile_parser(__doc__, timeout=120.0)
     parser.add_argument("--seed", type=int, default=1)
     parser.add_argument("--sample", type=int, help="only this many cases, drawn at random")
     parser.add_argument("--peak-mb", type=float, default=1500.0)
     parser.add_argument("-k", help="only cases whose door or name contains this")
-    parser.add_argument("--keep", type=Path, help="write the inputs here and keep them")
     parser.add_argument("--eflux", default=str(Path(sys.executable).parent / "eflux"),
                         help="the eflux to run (e.g. another checkout's, for a baseline)")
     args = parser.parse_args()

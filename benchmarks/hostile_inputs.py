@@ -52,12 +52,20 @@ def problems(result: dict) -> list[str]:
     return found
 
 
+def hostile_parser(doc: str, timeout: float) -> argparse.ArgumentParser:
+    """The options every hostile harness takes: the memory cap, the time limit, the jobs."""
+    parser = argparse.ArgumentParser(description=doc.split("\n\n")[0])
+    parser.add_argument("--memory-gb", type=float, default=6.0,
+                        help="address-space cap of each command (default 6)")
+    parser.add_argument("--timeout", type=float, default=timeout,
+                        help=f"time limit of each command in seconds (default {timeout:g})")
+    parser.add_argument("--jobs", type=int, default=2, help="commands run at once (default 2)")
+    parser.add_argument("--keep", type=Path, help="write the inputs here and keep them")
+    return parser
+
+
 def main() -> int:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--memory-gb", type=float, default=6.0)
-    parser.add_argument("--timeout", type=float, default=180.0)
-    parser.add_argument("--jobs", type=int, default=2)
-    parser.add_argument("--keep", type=Path, help="write the corpus here and keep it")
+    parser = hostile_parser(__doc__, timeout=180.0)
     parser.add_argument("-k", help="only files whose name contains this")
     args = parser.parse_args()
     root = args.keep or Path(tempfile.mkdtemp(prefix="eflux-hostile-"))

@@ -54,17 +54,24 @@ def add_team_network_arguments(parser: argparse.ArgumentParser) -> None:
     add_network_arguments(parser)
 
 
+def add_endpoint_arguments(group, *, prefix: str = "", connect_help: str, listen_help: str,
+                           config_help: str) -> None:
+    """--connect, --listen and --zenoh-config (with a prefix such as 'ros2-')."""
+    group.add_argument(f"--{prefix}connect", action="append", default=[], metavar="ENDPOINT",
+                       help=connect_help)
+    group.add_argument(f"--{prefix}listen", action="append", default=[], metavar="ENDPOINT",
+                       help=listen_help)
+    group.add_argument(f"--{prefix}zenoh-config", metavar="FILE", help=config_help)
+
+
 def add_network_arguments(parser: argparse.ArgumentParser) -> None:
-    group = parser.add_argument_group("network (Zenoh)")
-    group.add_argument("--connect", action="append", default=[], metavar="ENDPOINT",
-                       help="connect to this Zenoh endpoint, e.g. tcp/127.0.0.1:7447 "
-                            "(repeatable)")
-    group.add_argument("--listen", action="append", default=[], metavar="ENDPOINT",
-                       help="listen on this Zenoh endpoint, e.g. tcp/0.0.0.0:7447 (repeatable)")
-    group.add_argument("--zenoh-config", metavar="FILE",
-                       help="a Zenoh JSON5 config file (mode, authentication, access control, "
-                            "TLS); replaces the one-machine defaults, --connect/--listen still "
-                            "override its endpoints")
+    add_endpoint_arguments(
+        parser.add_argument_group("network (Zenoh)"),
+        connect_help="connect to this Zenoh endpoint, e.g. tcp/127.0.0.1:7447 (repeatable)",
+        listen_help="listen on this Zenoh endpoint, e.g. tcp/0.0.0.0:7447 (repeatable)",
+        config_help="a Zenoh JSON5 config file (mode, authentication, access control, TLS); "
+                    "replaces the one-machine defaults, --connect/--listen still override its "
+                    "endpoints")
 
 
 def network_options(args, *, lease: float | None = None):

@@ -6,7 +6,7 @@ from __future__ import annotations
 import argparse
 
 from eflux_cli import bounds
-from eflux_cli.network import NETWORK_HELP
+from eflux_cli.network import NETWORK_HELP, add_endpoint_arguments
 
 ROS2_HELP = """\
 ROS 2 world:
@@ -48,13 +48,12 @@ def add_ros2_arguments(parser: argparse.ArgumentParser, *, flag: bool = True) ->
     group.add_argument("--ros2-lease", type=bounds.wait("--ros2-lease"), default=1.0, metavar="S",
                        help="a robot whose poses stop for this long is treated as failed "
                             "(default 1 s)")
-    group.add_argument("--ros2-connect", action="append", default=[], metavar="ENDPOINT",
-                       help="reach the robots on this Zenoh endpoint, e.g. a bridge's "
-                            "tcp/192.168.1.21:7447 (repeatable)")
-    group.add_argument("--ros2-listen", action="append", default=[], metavar="ENDPOINT",
-                       help="let the robots' bridges connect here (repeatable)")
-    group.add_argument("--ros2-zenoh-config", metavar="FILE",
-                       help="a Zenoh JSON5 config for the session to the robots")
+    add_endpoint_arguments(
+        group, prefix="ros2-",
+        connect_help="reach the robots on this Zenoh endpoint, e.g. a bridge's "
+                     "tcp/192.168.1.21:7447 (repeatable)",
+        listen_help="let the robots' bridges connect here (repeatable)",
+        config_help="a Zenoh JSON5 config for the session to the robots")
 
 
 def ros2_topics(args):

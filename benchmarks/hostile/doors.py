@@ -23,7 +23,7 @@ from collections.abc import Iterator
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).parent))
-from make_corpus import BASE  # noqa: E402
+from make_corpus import BASE, team_and_task  # noqa: E402
 
 NUMBERS = ["nan", "inf", "-inf", "1e300", "-1e300", "-1", "0", "1e9", "2**64", "1e-300",
            "18446744073709551616", "340282366920938463463374607431768211456", "'x'", "true",
@@ -90,19 +90,8 @@ def ros_yaml(image: str, **over: str) -> str:
 
 
 def map_scenario(root: Path, name: str, map_file: str, extra_ws: str = "") -> Path:
-    text = f'''name = "{name}"
-[workspace]
-map = "{map_file}"
-{extra_ws}
-[team]
-robot_radius = 0.15
-safety_margin = 0.1
-formation = "square"
-size = 1.0
-[task]
-start = [2.0, 2.0]
-goal = [8.0, 8.0]
-'''
+    text = (f'name = "{name}"\n[workspace]\nmap = "{map_file}"\n{extra_ws}\n'
+            + team_and_task(size=1.0, start="[2.0, 2.0]", goal="[8.0, 8.0]"))
     path = root / f"{name}.toml"
     path.write_text(text)
     return path

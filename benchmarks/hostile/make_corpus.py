@@ -19,6 +19,13 @@ import random
 import sys
 from pathlib import Path
 
+
+def team_and_task(size: float = 1.5, start: str = "[2.5, 4.0]", goal: str = "[15.0, 4.0]") -> str:
+    """The [team] and [task] tables every hostile scenario shares."""
+    return (f"[team]\nrobot_radius = 0.15\nsafety_margin = 0.1\nformation = \"square\"\n"
+            f"size = {size}\n\n[task]\nstart = {start}\ngoal = {goal}\n")
+
+
 BASE = """\
 name = "{name}"
 description = "hostile case"
@@ -30,16 +37,7 @@ size = [20.0, 8.0]
 id = "box"
 rectangle = {{ center = [10.0, 7.2], size = [2.0, 1.0] }}
 
-[team]
-robot_radius = 0.15
-safety_margin = 0.1
-formation = "square"
-size = 1.5
-
-[task]
-start = [2.5, 4.0]
-goal = [15.0, 4.0]
-"""
+""" + team_and_task().replace("{", "{{").replace("}", "}}")
 
 
 def base(name: str, **replace: str) -> str:
