@@ -5,11 +5,14 @@ on a bounded queue. A thread of its own turns the events into the recording's ch
 with the recording's own builders (the Foxglove scene, the ROS 2 motion, the JSON events),
 and logs the bytes to a foxglove-sdk WebSocket server (`foxglove.start_server`, subprotocol
 `foxglove.sdk.v1`) on a context of its own. So the live view carries the same topics,
-schemas and messages as the file, each once: a client receives what is logged after it
-subscribed to a channel, and, sent to it alone (`sink_id`), what the channel carried
-before (the last HISTORY messages of each), so a client that connects late, or whose
-subscription came after a channel's first messages, still gets every message once. The
-server tells clients the run's time (`Capability.Time`) as the scene advances. When the
+schemas and messages as the file, each once. Every message goes to each subscribed client
+alone (`sink_id`), from the serving thread, in one order with the subscriptions: the SDK's
+subscribe callback only queues the subscription; the serving thread then sends the client
+what the channel carried before (the last HISTORY messages of each) and, from then on,
+each new message. A message is never both sent live and resent, and a client that connects
+late, or whose subscription came after a channel's first messages, still gets every
+message once. The server tells clients the run's time (`Capability.Time`) as the scene
+advances. When the
 run ends, the server lingers LINGER seconds before it stops (the SDK drops what is still
 queued), so `run_finished` reaches the clients. The SDK's own log lines (a client refused, a
 handshake failed) go to the `eflux.live` logger at debug level (`-vv`), not to the
@@ -92,10 +95,10 @@ class LiveView:
         self._topics: dict[int, str] = {}  # channel id -> topic (ids change on re-advertising)
         #: topic -> (count logged, the last HISTORY (index, data, log time))
         self._history: dict[str, tuple[int, deque]] = {}
-        #: (client, topic) -> from which message on the client has what the topic carried
-        #: (set when it subscribes; kept over a re-advertisement)
-        self._subscribed: dict[tuple[int, str], int] = {}
-        self._lock = threading.Lock()  # the SDK's callbacks against the logging
+        #: (client, topic) -> the index of the next message of the topic the client needs
+        #: (kept over a re-advertisement, so nothing is sent twice)
+        self._next: dict[tuple[int, str], int] = {}
+        self._live: dict[str, set[int]] = {}  # topic -> the clients sent its new messages
         self._time = 0
         self._broadcast = -1
         self.dropped = 0
@@ -181,11 +184,12 @@ class LiveView:
                 schema = event_channel_schema(schema)
             self._schemas[topic] = schema
             channel = self._advertise(topic)
-        with self._lock:
-            channel.log(data, log_time=log_time_ns)
-            count, kept = self._history.setdefault(topic, (0, deque(maxlen=HISTORY)))
-            kept.append((count, data, log_time_ns))
-            self._history[topic] = (count + 1, kept)
+        count, kept = self._history.setdefault(topic, (0, deque(maxlen=HISTORY)))
+        kept.append((count, data, log_time_ns))
+        self._history[topic] = (count + 1, kept)
+        for client in self._live.get(topic, ()):
+            channel.log(data, log_time=log_time_ns, sink_id=client)
+            self._next[(client, topic)] = count + 1
         self._time = max(self._time, log_time_ns)
 
     def _advertise(self, topic: str):
@@ -203,17 +207,11 @@ class LiveView:
     # ---- the SDK's callbacks (its threads) and what they ask the serving thread ------------
 
     def subscribed(self, client_id: int, channel_id: int) -> None:
-        """A client subscribed: it gets from the serving thread, alone, what the channel
-        carried before and it has not had."""
-        with self._lock:
-            topic = self._topics.get(channel_id)
-            if topic is None:
-                return
-            before = self._history.get(topic, (0, ()))[0]
-            start = self._subscribed.get((client_id, topic), 0)
-            self._subscribed[(client_id, topic)] = before
-        if start < before:
-            self._ask(self._resend, topic, client_id, start, before)
+        """A client subscribed (the SDK's thread): the serving thread takes it from here."""
+        self._ask(self._join, client_id, channel_id)
+
+    def unsubscribed(self, client_id: int, channel_id: int) -> None:
+        self._ask(self._leave, client_id, channel_id)
 
     def refused(self, channel_id: int) -> None:
         """The SDK refused a subscription to a channel it had just advertised (it
@@ -227,21 +225,37 @@ class LiveView:
         except queue.Full:
             log.debug("live view: no room in the queue for %s", item[0].__name__)
 
-    def _resend(self, topic: str, client_id: int, start: int, before: int) -> None:
-        channel = self._channels.get(topic)
-        _, kept = self._history.get(topic, (0, ()))
-        for index, data, log_time in list(kept):
-            if start <= index < before and channel is not None:
-                channel.log(data, log_time=log_time, sink_id=client_id)
-
-    def _readvertise(self, channel_id: int) -> None:
+    def _current(self, channel_id: int) -> str | None:
+        """The topic of a channel that is still advertised under this id."""
         topic = self._topics.get(channel_id)
         if topic is None or self._channels[topic].id() != channel_id:
+            return None
+        return topic
+
+    def _join(self, client_id: int, channel_id: int) -> None:
+        """Send the client what the topic carried that it has not had, then its news."""
+        topic = self._current(channel_id)
+        if topic is None:
+            return
+        channel = self._channels[topic]
+        start = self._next.get((client_id, topic), 0)
+        count, kept = self._history.get(topic, (0, ()))
+        for index, data, log_time in kept:
+            if index >= start:
+                channel.log(data, log_time=log_time, sink_id=client_id)
+        self._next[(client_id, topic)] = count
+        self._live.setdefault(topic, set()).add(client_id)
+
+    def _leave(self, client_id: int, channel_id: int) -> None:
+        topic = self._current(channel_id)
+        if topic is not None:
+            self._live.get(topic, set()).discard(client_id)
+
+    def _readvertise(self, channel_id: int) -> None:
+        topic = self._current(channel_id)
+        if topic is None:
             return  # advertised again already
-        with self._lock:  # subscribers of the old channel keep what they had
-            count = self._history.get(topic, (0, ()))[0]
-            for key in [k for k in self._subscribed if k[1] == topic]:
-                self._subscribed[key] = count
+        self._live.pop(topic, None)  # they subscribe to the new channel and rejoin
         self._channels[topic].close()
         self._advertise(topic)
 
@@ -281,5 +295,8 @@ def _listener(view: LiveView):
     class Listener(ServerListener):
         def on_subscribe(self, client, channel) -> None:
             view.subscribed(client.id, channel.id)
+
+        def on_unsubscribe(self, client, channel) -> None:
+            view.unsubscribed(client.id, channel.id)
 
     return Listener()

@@ -183,9 +183,6 @@ def test_the_help_names_the_live_view_and_imports_no_sdk():
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=False, reason="known race, issue 28: a message sent on a channel "
-                   "while the view advertises it again for a refused subscription can reach "
-                   "the client twice (1 of 837 in one run of several)")
 def test_the_official_protocol_client_receives_the_recording_message_for_message(
         tmp_path, typescript):
     """@foxglove/ws-protocol's client, connected from the start and subscribing to every
