@@ -82,8 +82,11 @@ def test_a_robot_takes_its_own_newer_plans_and_holds_when_told():
     said: list[str] = []
     control = RobotControl("r1", make_tracker, say=said.append)
     control.accept_plan(message(2), frozenset({("r2", "s2")}))
+    # the plan itself gives r1 its reference, the very one the coordinator sends
+    assert control.tracker is not None
+    assert control.reference == robot_reference("unit", 2, 0.0, "r1", TIMED)
     control.accept_reference(robot_reference("unit", 2, 0.0, "r2", TIMED), "unit")  # not r1's
-    assert control.tracker is None and "refused" in said[-1] and "'r2'" in said[-1]
+    assert "refused" in said[-1] and "'r2'" in said[-1]
     control.accept_reference(robot_reference("unit", 2, 0.0, "r1", TIMED), "unit")
     assert control.tracker is not None and control.reference.plan_id == 2
     control.accept_plan(message(1), frozenset())  # older
@@ -113,6 +116,16 @@ def test_a_robot_takes_its_own_newer_plans_and_holds_when_told():
     assert control.command(state, "w.0", {}, None).status == "ok"
     control.forget()
     assert control.command(state, "w.0", {}, None).status == "idle" and control.plan_id == 0
+
+
+def test_a_robot_in_another_world_than_the_plans_clock_waits_for_its_own_reference():
+    """Its world's time 0 is the coordinator's to say (the plan's t0 is its first robot's)."""
+    control = RobotControl("r2", make_tracker, say=lambda text: None)
+    control.accept_plan(message(1, worlds={"r1": "a.0", "r2": "b.0"}), frozenset())
+    assert control.tracker is None
+    assert control.following(None) == "no reference"
+    control.accept_reference(robot_reference("unit", 1, 3.0, "r2", TIMED), "unit")
+    assert control.tracker is not None and control.reference.t0 == 3.0
 
 
 def test_a_plan_of_an_old_world_is_never_followed_in_a_new_one():

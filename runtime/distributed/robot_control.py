@@ -36,6 +36,7 @@ from eflux_runtime.distributed.messages import (
     RobotCommand,
     RobotReference,
     RobotState,
+    robot_reference,
 )
 
 #: Neighbour states older than this (world time) are not passed to the MPC.
@@ -120,12 +121,21 @@ class RobotControl:
         for old in [p for p in self.pending if p < plan.plan_id]:
             del self.pending[old]
         if self.robot in plan.robots:
-            reference = self.pending.pop(plan.plan_id, None)
+            reference = self.pending.pop(plan.plan_id, None) or self.own_reference(plan)
             if reference is not None:
                 self.install(reference)
         else:
             self.say(f"tracker {self.robot}: plan {plan.plan_id} ({plan.kind}) does not move "
                      f"{self.robot}; holding")
+
+    def own_reference(self, plan: PlanMessage) -> RobotReference | None:
+        """The robot's reference computed from the plan itself, as the coordinator computes
+        the one it sends, where the robot shares the plan's clock (the world of its first
+        robot): the robot never stands without a reference while its team executes the
+        plan because that message came late. A robot in another world waits for its own."""
+        if plan.worlds.get(self.robot) != plan.worlds.get(plan.robots[0]):
+            return None
+        return robot_reference(plan.team, plan.plan_id, plan.t0, self.robot, plan.timed)
 
     def accept_reference(self, reference: RobotReference, team: str) -> None:
         if reference.robot != self.robot or reference.team != team:
