@@ -216,7 +216,7 @@ def _launch(args, problem, team: str, endpoint: str, logs: Path, groups, keys: P
             world = ros2_options.passed_on(args) if args.world == "ros2" else []
             for group in groups:
                 children.append(Child(f"tracker {', '.join(group)}", [
-                    "tracker", *joining, *[f"--robot={r}" for r in group],
+                    "tracker", *joining, "--stay", *[f"--robot={r}" for r in group],
                     *[f"--use={u}" for u in args.use if u.startswith("tracking=")],
                     *[f"--option={o}" for o in args.option], *world],
                     logs / f"tracker-{'-'.join(group)}.log", relay_stderr=False))
@@ -290,7 +290,7 @@ def _run_keys(args, team: str) -> tuple[Path, bool]:
 
 
 def _sim_argv(args, joining: list[str]) -> list[str]:
-    argv = ["sim", args.scenario, *joining, *[f"--robot={r}" for r in args.robot]]
+    argv = ["sim", args.scenario, *joining, "--stay", *[f"--robot={r}" for r in args.robot]]
     if args.real_time or args.live is not None:  # a live view is watched in real time
         argv.append("--real-time")
     if args.seed is not None:

@@ -167,3 +167,10 @@ def say(quiet: bool):
             print(f"[{time.monotonic() - started:6.2f}s] {text}", file=sys.stderr, flush=True)
 
     return line
+
+
+def add_stay_argument(parser, what: str) -> None:
+    parser.add_argument("--stay", action="store_true",
+                        help=f"keep {what} up after its coordinator ends the mission and leaves, "
+                             f"for the next one (default: exit 0 then; eflux launch passes it "
+                             f"and stops its processes itself)")

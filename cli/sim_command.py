@@ -49,6 +49,7 @@ def add_to(subparsers) -> None:
                         help="--ros2: how often each robot publishes its pose (default 20 Hz)")
     network.add_network_arguments(parser)
     ros2_options.add_ros2_arguments(parser)
+    network.add_stay_argument(parser, "the simulator")
     parser.set_defaults(func=run)
 
 
@@ -95,7 +96,8 @@ def run(args) -> int:
             transport.security = network.member_security(args, args.team, "world")
             announce(transport, keys, "sim", robots=tuple(poses), endpoints=())
             node = SimulatedWorld(transport, keys, problem, poses, real_time=args.real_time,
-                                  step_timeout=args.step_timeout, lease=args.lease, say=line)
+                                  step_timeout=args.step_timeout, lease=args.lease, say=line,
+                                  end_with_mission=not args.stay)
             node.run(stop)
         finally:
             transport.close()

@@ -39,6 +39,7 @@ def add_to(subparsers) -> None:
     network.add_priority_argument(parser, 20, "realtime: a control loop must not wait behind other work")
     network.add_team_network_arguments(parser)
     ros2_options.add_ros2_arguments(parser)
+    network.add_stay_argument(parser, "the tracker")
     parser.set_defaults(func=run)
 
 
@@ -92,7 +93,8 @@ def run(args) -> int:
                     ros_network, f"{name} (ROS 2)", wait=line, stop=stop)
                 world = ros2_world(transport, ros, keys, robots, topics, args, line)
             node = TrackerProcess(transport, keys, robots, make_tracker, lease=args.lease,
-                                  say=line, world=world, token=world is None)
+                                  say=line, world=world, token=world is None,
+                                  end_with_mission=not args.stay)
             node.run(stop)
         finally:
             if world is not None:

@@ -84,8 +84,9 @@ class Team:
 
     def __init__(self, tmp_path: Path, scenario_file: Path, *, team: str = "test",
                  sim_args=(), coordinator_args=(), robots=ROBOTS, configs: dict | None = None,
-                 world_file: Path | None = None) -> None:
+                 world_file: Path | None = None, stay: bool = True) -> None:
         self.tmp = tmp_path
+        self.stay = ("--stay",) if stay else ()  # as eflux launch starts them
         self.team = team
         self.keys = Keys(team)
         self.keys_dir = team_keys(tmp_path, team)
@@ -103,7 +104,8 @@ class Team:
         self._wait_listening()
         self.sim = eflux_process("sim", world_file or scenario_file, "--team", team,
                                  "--connect", self.endpoint, "--keys", self.keys_dir,
-                                 *self._config("sim"), *sim_args, log=tmp_path / "sim.log")
+                                 *self._config("sim"), *self.stay, *sim_args,
+                                 log=tmp_path / "sim.log")
         for rid in robots:
             self.start_tracker(rid)
         self.world_t = 0.0
@@ -160,7 +162,7 @@ class Team:
     def start_tracker(self, rid: str, *extra: str) -> subprocess.Popen:
         self.trackers[rid] = eflux_process(
             "tracker", "--team", self.team, "--robot", rid, "--connect", self.endpoint,
-            "--keys", self.keys_dir, *extra,
+            "--keys", self.keys_dir, *self.stay, *extra,
             *self._config(f"tracker-{rid}"), log=self.tmp / f"tracker-{rid}.log")
         return self.trackers[rid]
 

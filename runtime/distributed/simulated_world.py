@@ -41,7 +41,7 @@ from eflux_core.model.problem import Problem
 from eflux_core.numerics import metrics
 from eflux_core.numerics.geometry import World
 from eflux_core.numerics.simulator import NEAR, new_contacts, pair_gaps, unicycle_arcs
-from eflux_runtime.distributed.messages import Keys, RobotCommand, RobotState
+from eflux_runtime.distributed.messages import Keys, MissionState, RobotCommand, RobotState
 from eflux_runtime.distributed.robot_control import within_limits
 from eflux_runtime.distributed.signing import SecurityLog, said_and_published
 from eflux_runtime.distributed.transport import Transport
@@ -78,7 +78,8 @@ class SimulatedWorld:
     def __init__(self, transport: Transport, keys: Keys, problem: Problem,
                  poses: Mapping[str, Pose], *, real_time: bool = False,
                  step_timeout: float = 1.0, lease: float = 1.0,
-                 say: Callable[[str], None] = print, report_every: float = 10.0) -> None:
+                 say: Callable[[str], None] = print, report_every: float = 10.0,
+                 end_with_mission: bool = False) -> None:
         self.transport = transport
         self.keys = keys
         self.problem = problem
@@ -111,6 +112,9 @@ class SimulatedWorld:
         self.periods = 0  # robot-periods with a live tracker
         self.missing = 0  # ... of which no command answered in time
         self.misses: dict[str, int] = {}  # robot -> periods in a row it missed its command
+        self.end_with_mission = end_with_mission
+        self.done: dict[str, MissionState] = {}  # coordinator session -> the mission it ended
+        self.ended: MissionState | None = None  # the mission this world ended with
 
     @property
     def t(self) -> float:
@@ -126,6 +130,33 @@ class SimulatedWorld:
         self._contact = self.transport.publisher(k.contact)
         self.transport.subscribe(k.cmd("*"), RobotCommand, self._on_command)
         self.transport.watch(k.alive(), self._on_alive)
+        if self.end_with_mission:
+            self.transport.subscribe(k.mission, MissionState, self._on_mission, latched=True)
+            self.transport.watch(k.node("coordinator"), self._on_coordinator)
+
+    def _on_mission(self, mission: MissionState, key: str, envelope) -> None:
+        if envelope is not None and envelope.sender != "coordinator":
+            return
+        with self.cond:
+            session = envelope.session if envelope is not None else ""
+            if mission.mode == "done":
+                self.done[session] = mission
+            else:
+                self.done.pop(session, None)
+
+    def _on_coordinator(self, key: str, alive: bool) -> None:
+        """The world ends once a coordinator that said its mission is done has left (it
+        says done, brings the team to rest, then goes: the two never cross)."""
+        session = Keys.session_of(key)
+        with self.cond:
+            mission = self.done.pop(session, None) or self.done.pop("", None)
+            if alive or mission is None or self.ended is not None:
+                return
+            self.ended = mission
+            self.cond.notify_all()
+        outcome = f" ({mission.outcome})" if mission.outcome else ""
+        self.say(f"world: the coordinator ended its mission{outcome} and left; exiting "
+                 f"(--stay keeps the simulator up for the next mission)")
 
     def _on_command(self, cmd: RobotCommand, key: str, envelope) -> None:
         if cmd.robot not in self.index or self.keys.robot_of(key) != cmd.robot:
@@ -181,7 +212,7 @@ class SimulatedWorld:
         self.say(f"world of team {self.keys.team}: {len(self.robots)} robots "
                  f"({', '.join(self.robots)}), {clock}, {self.transport.options.describe()}")
         next_report = self.report_every
-        while not stop.is_set():
+        while not stop.is_set() and self.ended is None:
             if not self.real_time and time.monotonic() < self.settle_until:
                 stop.wait(self.settle_until - time.monotonic())
                 continue

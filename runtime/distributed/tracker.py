@@ -62,7 +62,8 @@ class TrackerProcess:
     def __init__(self, transport: Transport, keys: Keys, robots: Iterable[str],
                  make_tracker: Callable[[str, Any], Any], *, world: WorldLink | None = None,
                  lease: float = 1.0, say: Callable[[str], None] = print,
-                 report_every: float = 5.0, token: bool = True) -> None:
+                 report_every: float = 5.0, token: bool = True,
+                 end_with_mission: bool = False) -> None:
         self.transport = transport
         self.keys = keys
         self.robots = tuple(robots)
@@ -80,6 +81,8 @@ class TrackerProcess:
         self.coordinator: str | None = None  # the coordinator session followed
         self.coordinators: set[str] = set()  # live coordinator sessions (tokens)
         self.seen_coordinator = False  # one appeared (and may have finished) before
+        self.end_with_mission = end_with_mission  # exit once the followed one says done and goes
+        self.ended: MissionState | None = None  # the mission this process ended with
         self.waiting: dict[str, tuple[float, dict[str, FromCoordinator]]] = {}  # session -> (since, key -> item)
         self.members: set[tuple[str, str]] = set()  # live tracker tokens (robot, session)
         self.skipped = 0
@@ -110,7 +113,7 @@ class TrackerProcess:
                  f"({self.link.describe()}; {self.world.describe()}); waiting "
                  f"for a plan")
         next_report = time.monotonic() + min(2.0, self.report_every)
-        while not stop.is_set():
+        while not stop.is_set() and self.ended is None:
             try:
                 item = self.inbox.get(timeout=0.05)
             except queue.Empty:
@@ -228,10 +231,23 @@ class TrackerProcess:
         self.coordinators.discard(session)
         self.waiting.pop(session, None)
         if session == self.coordinator:
-            self.say(f"tracker: the coordinator of team {self.keys.team} went away; holding")
+            if self.mission is not None and self.mission.mode == "done":
+                self._mission_over(self.mission)
+            else:
+                self.say(f"tracker: the coordinator of team {self.keys.team} went away; holding")
             self.coordinator, self.mission = None, None
             for control in self.controls.values():
                 control.forget()
+
+    def _mission_over(self, mission: MissionState) -> None:
+        outcome = f" ({mission.outcome})" if mission.outcome else ""
+        if self.end_with_mission:
+            self.ended = mission
+            self.say(f"tracker: the coordinator ended its mission{outcome} and left; exiting "
+                     f"(--stay keeps the tracker up for the next mission)")
+        else:
+            self.say(f"tracker: the coordinator ended its mission{outcome} and left; staying "
+                     f"for the next one")
 
     def on_member(self, robot: str, session: str, alive: bool) -> None:
         if alive:
