@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from conftest import REPO
-from test_distributed import OPEN_ROOM, ROBOTS, WAIT, check_trajectories, plans
+from distributed_harness import OPEN_ROOM, ROBOTS, WAIT, check_trajectories, plans
 from waiting import wait_until
 
 from eflux_core.inputs import scenario

@@ -175,7 +175,7 @@ def test_failure_specs_are_parsed_or_refused_with_an_example():
 
 def test_eflux_run_fail_replans_records_and_draws_the_survivors(tmp_path):
     from conftest import run_eflux
-    from test_distributed import check_trajectories
+    from distributed_harness import check_trajectories
 
     run, trajectory = tmp_path / "fail.mcap", tmp_path / "fail.json"
     result = run_eflux("run", "challenge-square", "--fail", "r2@6.6", "-o", run,

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from test_distributed import check_trajectories
+from distributed_harness import check_trajectories
 from test_validator import shapely_violations
 
 from eflux_core.inputs import scenario

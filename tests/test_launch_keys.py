@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from test_distributed import OPEN_ROOM, WAIT
+from distributed_harness import OPEN_ROOM, WAIT
 
 
 def test_launch_removes_the_keys_it_made_for_the_run(tmp_path, write_scenario):

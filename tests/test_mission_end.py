@@ -8,7 +8,7 @@ from __future__ import annotations
 import signal
 
 import pytest
-from test_distributed import OPEN_ROOM, WAIT, Team
+from distributed_harness import OPEN_ROOM, WAIT, Team
 from waiting import wait_until
 
 pytestmark = pytest.mark.slow
