@@ -184,7 +184,7 @@ def late_subscriber(team: Launch):
 def test_a_second_coordinator_world_or_tracker_for_a_team_is_refused(launch, open_room):
     team = launch(open_room, "--real-time")
     team.wait_line(r"execution \. t=0 s")
-    common = ["--team", team.team, "--connect", team.endpoint]
+    common = ["--team", team.team, "--connect", team.endpoint, "--keys", str(team.keys)]
     tries = {name: subprocess.Popen([sys.executable, "-m", "eflux_cli.main", *argv],
                                     stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                                     cwd=REPO)
