@@ -20,6 +20,11 @@ time-optimal one under, for every robot i with step L_ik on segment k:
   cusp of its path, which a unicycle can only take standing), the team comes to rest at
   that station and waits there φ_ik / (f ω_max) while the robot turns in place;
 
+- failure-safe spacing (the setting `failure_spacing`): where a robot failing there would
+  rest where another's hold cannot stop clear of it, the team slows
+  (`eflux_core/numerics/failure_spacing.py`: checked at the start, middle and end of
+  every segment, the least σ̇ found caps the whole segment);
+
 from rest at the first station to rest at the last; f = the setting `reference_fraction`
 (the tracking margin). One forward pass (accelerate as hard as allowed) and one backward pass
 (brake as late as allowed) over the whole plan, on sub-steps of at most SUB_STEP metres
@@ -30,6 +35,8 @@ The trajectory records σ(t) every PROGRESS_STEP seconds and at every station ti
 
 from __future__ import annotations
 
+from typing import Literal
+
 import numpy as np
 from attrs import frozen
 
@@ -37,6 +44,7 @@ from eflux_core.kernel.contracts import Registration, StageContext, TimingReques
 from eflux_core.kernel.hookspec import hookimpl
 from eflux_core.model.params import param
 from eflux_core.model.plan import TimedPlan, WaypointPlan
+from eflux_core.numerics.failure_spacing import GUARDS, spacing_rates
 from eflux_plugins.synchronized_timing import turn_angles
 
 PLUGIN_ID = "time-optimal"
@@ -56,6 +64,16 @@ class TimeOptimalSettings:
         "margin: what trackers keep to correct errors); the largest at which the MPC ran every "
         "built-in scenario under the benchmark's noise without contact or fallback, body "
         "clearance above δ/2 (benchmarks/bench_timing.py)", minimum=0.01, maximum=1)
+    failure_spacing: Literal["off", "brake", "brake-or-dead"] = param(
+        "brake", "failure-safe spacing: slow the team wherever a robot failing there (braking "
+        "straight on at a_max; or, with brake-or-dead, also stopping dead) would rest where "
+        "another robot's hold, along its plan, cannot stop clear of it "
+        "(eflux_core/numerics/failure_spacing.py; off: the speed limits only)")
+    failure_spacing_share: float = param(
+        0.5, "under failure_spacing, the share of the safety margin 2δ between two robots' "
+        "bodies that a robot's stop keeps from a failed robot's track: 1 keeps the validator's "
+        "separation 2(r + δ) (1.46 x the reference's duration on the built-in scenarios), 0.5 "
+        "keeps 2r + δ (1.09 x; docs/benchmark.md)", minimum=0, maximum=2)
 
 
 @hookimpl
@@ -74,8 +92,12 @@ def parameterize(request: TimingRequest, ctx: StageContext) -> TimedPlan:
     plan = request.plan
     limits = ctx.params.limits
     f = ctx.settings.reference_fraction
+    team = request.problem.team
+    spacing = Spacing(2 * team.robot_radius
+                      + 2 * team.safety_margin * ctx.settings.failure_spacing_share,
+                      limits.a_max, GUARDS[ctx.settings.failure_spacing])
     law = TimingLaw(plan.array, v=f * limits.v_max, omega=f * limits.omega_max,
-                    a=f * limits.a_max)
+                    a=f * limits.a_max, spacing=spacing)
     times = law.station_times()
     timed = WaypointPlan.from_array(plan.robots, plan.array, [s.groups for s in plan.stations],
                                     times=times, attempt=plan.attempt, note=plan.note)
@@ -84,10 +106,23 @@ def parameterize(request: TimingRequest, ctx: StageContext) -> TimedPlan:
                      progress=tuple(map(tuple, law.progress_samples())))
 
 
-class TimingLaw:
-    """σ̇ at the sub-step nodes of a plan's segments, from the forward-backward pass."""
+@frozen
+class Spacing:
+    """The failure-safe spacing a timing keeps: `need` metres between a robot's stop and a
+    robot failing (as `models` say) at a_max, the robots' own limit (not the reference's
+    fraction: a failed robot and a held one brake at the robot's a_max)."""
 
-    def __init__(self, x: np.ndarray, v: float, omega: float, a: float) -> None:
+    need: float
+    a_max: float
+    models: tuple[str, ...] = ("brake",)
+
+
+class TimingLaw:
+    """σ̇ at the sub-step nodes of a plan's segments, from the forward-backward pass, and
+    within the failure-safe spacing if one is given."""
+
+    def __init__(self, x: np.ndarray, v: float, omega: float, a: float,
+                 spacing: Spacing | None = None) -> None:
         self.x = np.asarray(x, dtype=float)
         self.v, self.omega, self.a = v, omega, a
         self.step = np.linalg.norm(np.diff(self.x, axis=0), axis=-1)        # (S-1, N): L_ik
@@ -100,6 +135,8 @@ class TimingLaw:
         self.sigma = np.concatenate([[0.0], self.segment + _within(self.parts)])
         self.reversal = self.reversals()                                      # (S,) rad
         self.rate = self._passes()
+        if spacing is not None and spacing.models:
+            self.rate = self._passes(self._spacing_caps(spacing))
         self.node_times = self._node_times()
         self.dwell = self.reversal / max(self.omega, 1e-12)                   # (S,) s
         self._timeline = self._with_dwells()
@@ -150,12 +187,35 @@ class TimingLaw:
             changing = np.where(change > STILL, np.sqrt(self.a / change), np.inf)
         return np.minimum(turning, changing)
 
-    def _passes(self) -> np.ndarray:
+    def _spacing_caps(self, spacing: Spacing) -> np.ndarray:
+        """(nodes,): the largest σ̇ the failure-safe spacing allows at each node, from its
+        checks at the start, middle and end of every moving segment (each capping the whole
+        segment at the timing's own fastest σ̇ over it or less)."""
+        cap = np.full(len(self.sigma), np.inf)
+        moving = np.flatnonzero(self.moving)
+        if len(moving) == 0 or len(self.rate) < 2:
+            return cap
+        fastest = np.zeros(len(self.lead))
+        np.maximum.at(fastest, self.segment, np.maximum(self.rate[:-1], self.rate[1:]))
+        segment = np.repeat(moving, 3)
+        sigma = segment + np.tile([0.0, 0.5, 1.0], len(moving))
+        rates = spacing_rates(self.x, sigma, segment, fastest[segment], spacing.a_max,
+                              spacing.need, spacing.models)
+        allowed = np.full(len(self.lead), np.inf)
+        np.minimum.at(allowed, segment, rates)
+        per_step = allowed[self.segment]
+        np.minimum.at(cap, np.arange(len(per_step)), per_step)
+        np.minimum.at(cap, np.arange(1, len(per_step) + 1), per_step)
+        return cap
+
+    def _passes(self, limit: np.ndarray | None = None) -> np.ndarray:
         nodes = len(self.sigma)
         if nodes < 2:
             return np.zeros(nodes)
         speed = np.where(self.moving, self.v / np.maximum(self.lead, STILL), 0.0)
         cap = np.concatenate([[0.0], speed[self.segment]])
+        if limit is not None:
+            cap = np.minimum(cap, limit)
         stations = self.station_nodes()
         cap[stations] = np.minimum(cap[stations], self.station_caps())
         # σ̇² may change by 2 σ̈ Δσ per sub-step, σ̈ <= a / L_lead
