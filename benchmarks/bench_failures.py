@@ -45,6 +45,8 @@ def main() -> int:
     parser.add_argument("--kinds", help="--unseen: comma-separated kinds (default: every one)")
     parser.add_argument("--quick", action="store_true", help="--unseen: one moment, no pair")
     parser.add_argument("--workers", type=int, default=2, help="--unseen: processes")
+    parser.add_argument("--option", action="append", default=[], metavar="ID.KEY=VALUE",
+                        help="--unseen: a plugin's setting, e.g. time-optimal.failure_spacing=off")
     args = parser.parse_args()
     if args.unseen:
         import unseen_failures

@@ -20,6 +20,7 @@ from eflux_runtime.bench.unseen import (
     fail_robots,
 )
 from eflux_runtime.plugins import load_registry
+from eflux_runtime.selection import select_with, settings_options
 
 
 def run(args) -> int:
@@ -28,7 +29,12 @@ def run(args) -> int:
     maps = [(kind, seed) for seed in seeds for kind in kinds]
     fractions = QUICK_FRACTIONS if args.quick else FRACTIONS
     load_registry()  # import every module before the pool forks
-    jobs = [(kind, seed, fractions, args.quick) for kind, seed in maps]
+    options: dict[str, dict] = {}
+    for text in args.option:
+        key, _, value = text.partition("=")
+        plugin, _, name = key.partition(".")
+        options.setdefault(plugin, {})[name] = _value(value)
+    jobs = [(kind, seed, fractions, args.quick, options) for kind, seed in maps]
     rows: list[dict] = []
     context = multiprocessing.get_context("fork")
     with context.Pool(args.workers, maxtasksperchild=1) as pool:
@@ -56,9 +62,17 @@ def run(args) -> int:
 
 
 def _one_map(job) -> list[dict]:
-    kind, seed, fractions, quick = job
+    kind, seed, fractions, quick, options = job
     kind_map = map_kinds.generate(kind, seed)
     base = {"map": kind_map.name, "kind": kind, "count": kind_map.count}
-    rows = fail_robots(map_kinds.problem(kind_map), load_registry().select({}), fractions,
-                       pair=not quick)
+    stages = select_with(load_registry(), {}, settings_options(options))
+    rows = fail_robots(map_kinds.problem(kind_map), stages, fractions, pair=not quick)
     return [{**base, **row} for row in rows]
+
+
+def _value(text: str):
+    """A setting's value as --option writes it: a number where it reads as one."""
+    try:
+        return float(text)
+    except ValueError:
+        return text
