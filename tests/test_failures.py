@@ -216,7 +216,8 @@ def test_eflux_run_fail_replans_records_and_draws_the_survivors(tmp_path):
 def test_eflux_run_fail_says_why_when_nothing_can_pass_and_refuses_unknown_robots(tmp_path):
     from conftest import run_eflux
 
-    blocked = run_eflux("run", "corridor-0.7-square", "--fail", "r2@4.7", "--no-record",
+    # 5.1 s: r2 in the corridor (the failure-safe spacing slows the team into its mouth)
+    blocked = run_eflux("run", "corridor-0.7-square", "--fail", "r2@5.1", "--no-record",
                         cwd=tmp_path)
     assert blocked.returncode == 3  # a partial arrival: r3, behind r2, is cut off
     assert "no admissible motion exists" in blocked.stderr and "closes the way" in blocked.stderr
