@@ -93,11 +93,12 @@ def _candidates(x, pos, segment, heading, speed, spread, a_max, need) -> tuple[n
     top = speed.max(axis=1)                                         # (C,) fastest robot
     stop = top * np.maximum(top / a_max, MIN_BRAKING) / 2 + top ** 2 / (2 * a_max)
     strays, tracks = spread
-    cc, a, b = _near_at(pos, need + np.minimum(stop, strays.max(axis=1) + tracks.max(axis=1)))
-    key, p = np.unique(a * pos.shape[1] + b, return_inverse=True)
-    a_, b_ = key // pos.shape[1], key % pos.shape[1]
-    later = np.minimum.accumulate(swept_pair_distances(x, a_, b_)[::-1], axis=0)[::-1]
-    a, b = a_, b_
+    n = pos.shape[1]
+    cc, first, second = _near_at(pos, need + np.minimum(stop, strays.max(axis=1)
+                                                        + tracks.max(axis=1)))
+    key, p = np.unique(first * n + second, return_inverse=True)  # p: the pair of each
+    a, b = key // n, key % n
+    later = np.minimum.accumulate(swept_pair_distances(x, a, b)[::-1], axis=0)[::-1]
     cc, p = np.concatenate([cc, cc]), np.concatenate([p, p])
     half = len(cc) // 2
     lead = np.concatenate([a[p[:half]], b[p[half:]]])
