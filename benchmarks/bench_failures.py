@@ -30,6 +30,7 @@ from eflux_core.kernel.events import EventBus
 from eflux_core.kernel.pipeline import Planner
 from eflux_runtime.inprocess.failures import Failure, execute_with_failures, trackers_of
 from eflux_runtime.plugins import load_registry
+from eflux_runtime.selection import select_with, settings_options
 
 SCENARIOS = ("challenge-square", "corridor-0.7-square")
 CLOSED = "no admissible motion exists"
@@ -46,18 +47,18 @@ def main() -> int:
     parser.add_argument("--quick", action="store_true", help="--unseen: one moment, no pair")
     parser.add_argument("--workers", type=int, default=2, help="--unseen: processes")
     parser.add_argument("--option", action="append", default=[], metavar="ID.KEY=VALUE",
-                        help="--unseen: a plugin's setting, e.g. time-optimal.failure_spacing=off")
+                        help="a plugin's setting, e.g. time-optimal.failure_spacing=off")
     args = parser.parse_args()
-    if args.unseen:
-        import unseen_failures
+    import unseen_failures
 
+    if args.unseen:
         return unseen_failures.run(args)
     registry = load_registry()
     report = Report("replanning after a failure at many moments", args.baseline)
     totals: dict[str, int] = {}
     for name in args.scenario:
         problem = scenario.load(name)
-        stages = registry.select({})
+        stages = select_with(registry, {}, settings_options(unseen_failures.options(args)))
         bus = EventBus(lambda e: None)
         result = Planner(problem, stages, bus).run()
         if not result.admissible or result.timed is None:

@@ -29,12 +29,7 @@ def run(args) -> int:
     maps = [(kind, seed) for seed in seeds for kind in kinds]
     fractions = QUICK_FRACTIONS if args.quick else FRACTIONS
     load_registry()  # import every module before the pool forks
-    options: dict[str, dict] = {}
-    for text in args.option:
-        key, _, value = text.partition("=")
-        plugin, _, name = key.partition(".")
-        options.setdefault(plugin, {})[name] = _value(value)
-    jobs = [(kind, seed, fractions, args.quick, options) for kind, seed in maps]
+    jobs = [(kind, seed, fractions, args.quick, options(args)) for kind, seed in maps]
     rows: list[dict] = []
     context = multiprocessing.get_context("fork")
     with context.Pool(args.workers, maxtasksperchild=1) as pool:
@@ -68,6 +63,16 @@ def _one_map(job) -> list[dict]:
     stages = select_with(load_registry(), {}, settings_options(options))
     rows = fail_robots(map_kinds.problem(kind_map), stages, fractions, pair=not quick)
     return [{**base, **row} for row in rows]
+
+
+def options(args) -> dict[str, dict]:
+    """The plugins' settings --option ID.KEY=VALUE gives, as {id: {key: value}}."""
+    out: dict[str, dict] = {}
+    for text in args.option:
+        key, _, value = text.partition("=")
+        plugin, _, name = key.partition(".")
+        out.setdefault(plugin, {})[name] = _value(value)
+    return out
 
 
 def _value(text: str):
