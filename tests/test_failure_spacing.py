@@ -69,3 +69,11 @@ def test_the_spacing_is_a_setting_with_its_choices():
     assert GUARDS["off"] == ()
     with pytest.raises(ValueError, match="failure_spacing_share"):
         TimeOptimalSettings(failure_spacing_share=-0.1)
+    import eflux
+    from eflux_core.kernel.errors import InputError
+
+    stages = eflux.select("corridor-0.7-square", options={"time-optimal": {"failure_spacing": "off"}})
+    assert stages.settings["time-optimal"].failure_spacing == "off"
+    with pytest.raises(InputError, match="unknown value 'sideways'; known: off, brake"):
+        eflux.select("corridor-0.7-square",
+                     options={"time-optimal": {"failure_spacing": "sideways"}})
