@@ -2,7 +2,7 @@
 
     python benchmarks/bench_timing.py [--trials 3] [-j 2] [--only NAME...]
         [--fractions 0.8 0.9 0.95 1.0] [--no-margin] [-o DIR] [--save F] [--baseline F]
-        [--kinds [KIND ...]] [--seeds N]
+        [--kinds [KIND ...]] [--seeds N] [--option ID.KEY=VALUE ...]
 
 With --kinds, seeded maps of other kinds (`timing_maps.py`: funnel, chicane, L-turn,
 bypasses, field, narrow line; seeds 1..N each, written to DIR/maps) are measured too.
@@ -184,6 +184,9 @@ def main() -> int:
     parser.add_argument("--kinds", nargs="*", choices=timing_maps.KINDS,
                         help="seeded maps of these kinds too (default, without names: all)")
     parser.add_argument("--seeds", type=int, default=2, help="seeds per kind (1..N)")
+    parser.add_argument("--option", action="append", default=[], metavar="ID.KEY=VALUE",
+                        help="a plugin's setting for the time-optimal runs, TOML-valued, e.g. "
+                        "\"time-optimal.failure_spacing='off'\"")
     args = parser.parse_args()
     names = args.only or list(scenario.builtin_names())
     if args.kinds is not None:
@@ -191,7 +194,7 @@ def main() -> int:
                                    range(1, args.seeds + 1))
     registry = load_registry(autoload=False)
     cache = Cache(args.out / "cache")
-    settings = bench.Settings(trials=args.trials)
+    settings = bench.Settings(trials=args.trials, options=tuple(args.option))
     old_settings = bench.Settings(trials=args.trials, uses={"timing": "synchronized"})
     report = Report("traversal time against the single-disc bound", args.baseline)
 
