@@ -201,20 +201,11 @@ class TimingLaw:
         sigma = segment + np.tile([0.0, 0.5, 1.0], len(moving))
         rates = spacing_rates(self.x, sigma, segment, fastest[segment], spacing.a_max,
                               spacing.need, spacing.models)
-        table = np.full((len(self.lead), 3), np.inf)
-        table[moving] = rates.reshape(-1, 3)
-        # inner nodes: linear between the segment's checks; stations: both sides' checks
-        within = self.sigma[1:] - self.segment                       # (0, 1] along its segment
-        row = table[self.segment]
-        half = within < 0.5
-        cap[1:] = np.where(half, row[:, 0] + (row[:, 1] - row[:, 0]) * 2 * within,
-                           row[:, 1] + (row[:, 2] - row[:, 1]) * (2 * within - 1))
-        cap[1:] = np.where(np.isfinite(cap[1:]), cap[1:], np.inf)
-        stations = self.station_nodes()
-        ends = np.full(len(stations), np.inf)
-        ends[:-1] = np.minimum(ends[:-1], table[:, 0])
-        ends[1:] = np.minimum(ends[1:], table[:, 2])
-        cap[stations] = np.minimum(cap[stations], ends)
+        allowed = np.full(len(self.lead), np.inf)
+        np.minimum.at(allowed, segment, rates)
+        per_step = allowed[self.segment]
+        np.minimum.at(cap, np.arange(len(per_step)), per_step)
+        np.minimum.at(cap, np.arange(1, len(per_step) + 1), per_step)
         return cap
 
     def _passes(self, limit: np.ndarray | None = None) -> np.ndarray:
