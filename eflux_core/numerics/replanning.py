@@ -118,6 +118,27 @@ def passed_path(path: CentroidPath, progress: float) -> CentroidPath | None:
                                     clearance=path.clearance)
 
 
+def without_robots(problem: Problem, robots: Sequence[str], poses: dict) -> tuple[Problem, dict]:
+    """The problem and poses with `robots` (failed in the same moment as the trigger's)
+    taken out of the team, in its remaining slots, and standing as obstacles where they
+    stopped."""
+    if not robots:
+        return problem, poses
+    team = resized_team(problem.team, [r for r in problem.team.robot_ids if r not in robots],
+                        keep_slots=True)
+    discs = tuple(Obstacle.from_circle(f"failed-{r}", poses[r][:2], problem.team.robot_radius)
+                  for r in robots)
+    task = problem.task
+    if task.positions is not None:
+        task = attrs.evolve(task, positions={r: p for r, p in task.positions.items()
+                                             if r not in robots})
+    if task.headings is not None:
+        task = attrs.evolve(task, headings={r: h for r, h in task.headings.items()
+                                            if r not in robots})
+    new = attrs.evolve(problem, team=team, obstacles=tuple(problem.obstacles) + discs, task=task)
+    return new, {r: p for r, p in poses.items() if r not in robots}
+
+
 def replanning_problems(problem: Problem, snapshot: Snapshot):
     """The problems to try, best first, each with γ to reuse (None: plan γ anew): a team
     that changes size takes the template for its new count, or, if that cannot be

@@ -33,6 +33,7 @@ from eflux_core.numerics.replanning import (
     replanning_problems,
     resized_team,
     take_snapshot,
+    without_robots,
 )
 from eflux_runtime.distributed.intake import BEHIND, Intake, Mission, Triggers
 from eflux_runtime.distributed.messages import ControlReply, Keys, PlanMessage
@@ -96,6 +97,11 @@ class Replanner:
             return
         base = self.new_world_problem(team.problem) if trigger.kind == "world_restarted" \
             else team.problem
+        together = self.failed_together(trigger, team.robots, poses)
+        if together:  # one tracker process served them all, say: one replan for them all
+            base, poses = without_robots(base, together, poses)
+            self.line(f"coordinator: {', '.join(together)} failed with {trigger.robot}; "
+                      f"they stand as obstacles too")
         left = [r for r in team.robots if r in poses and r != trigger.robot]
         if not left or (trigger.kind == "robot_failed" and len(team.robots) <= 1):
             self.mission.end("no_admissible_plan", f"{trigger.summary()} and no robot of the team is "
@@ -107,7 +113,8 @@ class Replanner:
             return
         if trigger.kind == "robot_failed":
             self.mission.end("no_admissible_plan",
-                     f"no admissible plan for the team without {trigger.robot} from where "
+                     f"no admissible plan for the team without "
+                     f"{', '.join([trigger.robot, *together])} from where "
                      f"it stopped (t={t_plan:.1f} s of plan {team.message.plan_id}); a "
                      f"failure inside a narrow region or between split subgroups may leave "
                      f"no room to re-form")
@@ -117,6 +124,17 @@ class Replanner:
         else:
             self.refuse(asker, f"no admissible plan for {trigger.summary()} from where the "
                                f"team stopped; resuming plan {team.message.plan_id}")
+
+    def failed_together(self, trigger: Trigger, robots: Iterable[str], poses) -> list[str]:
+        """The team's other robots whose tracker has gone too by the time the team stood
+        (their own robot_failed triggers queued behind this one): replanning for the
+        team without the trigger's robot alone would plan for robots nobody drives."""
+        if trigger.kind != "robot_failed":
+            return []
+        queued = {t.robot for t, _ in self.triggers if t.kind == "robot_failed"}
+        live = self.roster.trackers()
+        return [r for r in robots if r != trigger.robot and r in queued and r not in live
+                and r in poses]
 
     def hold(self, involved: set[str]) -> dict[str, tuple[float, float, float]] | None:
         """Stop the team; the stopped poses of the involved robots (None: the mission ended)."""

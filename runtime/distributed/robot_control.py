@@ -94,6 +94,7 @@ class RobotControl:
         self.hold_began: float | None = None  # world time the hold of the plan in force began
         self._braking: tuple[float, Any] | None = None  # (hold began, the slowed reference)
         self.brake_hard = False  # its common stop would close in on a failed teammate
+        self.lanes: list = []  # what the tracker keeps clear of besides the plan's obstacles
         self.stopping: tuple[Any, RobotReference, Any] | None = None  # a forgotten plan's
         self.world: str | None = None
         self.own: RobotState | None = None
@@ -117,7 +118,7 @@ class RobotControl:
         self.plan, self.members = plan, members
         self.params = plan.problem.params
         self.tracker, self.reference = None, None
-        self.hold_began, self._braking, self.stopping = None, None, None
+        self.hold_began, self._braking, self.stopping, self.brake_hard = None, None, None, False
         for old in [p for p in self.pending if p < plan.plan_id]:
             del self.pending[old]
         if self.robot in plan.robots:
@@ -154,7 +155,7 @@ class RobotControl:
 
     def install(self, reference: RobotReference) -> None:
         start = time.perf_counter()
-        self.tracker = self.make_tracker(self.robot, self.plan.problem)
+        self.tracker, self.lanes = self.make_tracker(self.robot, self.plan.problem), []
         self.tracker.set_reference(np.asarray(reference.times), np.asarray(reference.positions))
         self.reference = reference
         self.say(f"tracker {self.robot}: following plan {reference.plan_id} ({self.plan.kind}, "
@@ -179,10 +180,13 @@ class RobotControl:
 
     def avoid(self, obstacles) -> None:
         """Have the tracker keep clear of `obstacles` found during the plan (where a
-        teammate whose tracker went brakes to rest), if it can."""
+        teammate whose tracker went brakes to rest), if it can, besides those found
+        before (two teammates of one tracker process fail together)."""
         avoid = getattr(self.tracker, "avoid", None)
         if obstacles and avoid is not None:
-            avoid(obstacles)
+            new = {o.id for o in obstacles}
+            self.lanes = [o for o in self.lanes if o.id not in new] + list(obstacles)
+            avoid(self.lanes)
             self.say(f"tracker {self.robot}: keeping clear of "
                      f"{', '.join(o.id for o in obstacles)} while it holds")
 

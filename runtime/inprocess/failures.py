@@ -16,7 +16,6 @@ from __future__ import annotations
 import re
 from collections.abc import Callable, Sequence
 
-import attrs
 import numpy as np
 from attrs import define, field, frozen
 
@@ -26,7 +25,7 @@ from eflux_core.kernel.events import EventBus
 from eflux_core.kernel.pipeline import Planner, PlanningResult
 from eflux_core.model.execution import TrackerCommand
 from eflux_core.model.plan import TimedPlan, WaypointPlan
-from eflux_core.model.problem import Obstacle, Problem
+from eflux_core.model.problem import Problem
 from eflux_core.numerics.hold import hold_times
 from eflux_core.numerics.reference import (
     Reference,
@@ -41,8 +40,8 @@ from eflux_core.numerics.replanning import (
     no_way_through,
     replanning_problem,
     replanning_problems,
-    resized_team,
     take_snapshot,
+    without_robots,
 )
 from eflux_core.numerics.simulator import Episode, Simulator
 
@@ -168,7 +167,7 @@ def execute_with_failures(problem: Problem, stages: Selection, bus: EventBus,
         if hold.result.outcome not in ("stopped", "success"):
             run.outcome, run.message = hold.result.outcome, hold.result.message
             return run
-        problem, stopped = _without(problem, [f.robot for f in group[1:]], stopped)
+        problem, stopped = without_robots(problem, [f.robot for f in group[1:]], stopped)
         trigger = Trigger("robot_failed", robot=failure.robot)
         snapshot = take_snapshot(trigger, until - t0, stopped, path, timed)
         stuck = _cut_off(problem, snapshot)
@@ -177,7 +176,7 @@ def execute_with_failures(problem: Problem, stages: Selection, bus: EventBus,
             run.cut_off.update(dict.fromkeys(stuck, why))
             say(f"{'failure':>10} . {', '.join(stuck)} cannot reach the goal and hold where "
                 f"{'it stands' if len(stuck) == 1 else 'they stand'}; the others go on")
-            problem, stopped = _without(problem, stuck, stopped)
+            problem, stopped = without_robots(problem, stuck, stopped)
             snapshot = take_snapshot(trigger, until - t0, stopped, path, timed)
         if emit is not None:
             emit("trigger", trigger)
@@ -250,26 +249,6 @@ def _stop(problem: Problem, timed: TimedPlan, trackers: dict, episode: Episode,
                      until=t + hold_time, t0=t, failed=frozenset(failed)).run()
     poses = {r: tuple(float(v) for v in hold.poses[-1][i]) for i, r in enumerate(robots)}
     return poses, hold
-
-
-def _without(problem: Problem, robots: Sequence[str], poses: dict) -> tuple[Problem, dict]:
-    """The problem and poses with `robots` (failed together with the trigger's) taken
-    out of the team and standing as obstacles where they stopped."""
-    if not robots:
-        return problem, poses
-    team = resized_team(problem.team, [r for r in problem.team.robot_ids if r not in robots],
-                        keep_slots=True)
-    discs = tuple(Obstacle.from_circle(f"failed-{r}", poses[r][:2], problem.team.robot_radius)
-                  for r in robots)
-    task = problem.task
-    if task.positions is not None:
-        task = attrs.evolve(task, positions={r: p for r, p in task.positions.items()
-                                             if r not in robots})
-    if task.headings is not None:
-        task = attrs.evolve(task, headings={r: h for r, h in task.headings.items()
-                                            if r not in robots})
-    new = attrs.evolve(problem, team=team, obstacles=tuple(problem.obstacles) + discs, task=task)
-    return new, {r: p for r, p in poses.items() if r not in robots}
 
 
 def _cut_off(problem: Problem, snapshot) -> list[str]:

@@ -1,0 +1,350 @@
+"""Robot failures over Zenoh with real processes, on seeded maps of named kinds.
+
+    python benchmarks/bench_failures_zenoh.py [--kinds funnel,chicane] [--seeds 1] [--quick]
+        [--timeout 240] [--save F.json] [--baseline F.json]
+
+For each map (`eflux_core.inputs.map_kinds`, teams of 4 to 8): the scenario is written to
+a temporary folder and run with `eflux launch FILE --real-time --trackers K` as a real
+subprocess, watched by a Zenoh session of the benchmark's own. When the plan being
+executed reaches a chosen fraction (25, 55 or 85 %) of its duration, one tracker process
+is killed with SIGKILL: with K equal to the team's size it serves one robot, with fewer
+it serves two or three, which then fail in the same instant. Each run is classified as
+the in-process benchmark does (`eflux_runtime.bench.unseen`: arrived, partial, rightly
+closed, contact, failed robot's contact, replan failed), judged independently: contacts
+from the world's states (shapely bodies), and a way to the goal with `map_kinds.way_exists`
+over where the failed robots and the survivors came to rest. Every run ends within
+--timeout (the launch is stopped, then killed) and leaves no process behind.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import re
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from collections import Counter
+from pathlib import Path
+
+from benchlib import Report, arguments
+
+from eflux_core.inputs import map_kinds
+from eflux_runtime.bench.unseen import OUTCOMES
+
+KINDS = ("funnel", "chicane", "l-turn", "bypasses", "neck", "u-turn", "comb", "field")
+FRACTIONS = (0.25, 0.55, 0.85)
+#: robots per tracker process in the three runs of a map
+LAYOUTS = (1, 2, 3)
+NOT_RUN = "not run"  # the first plan never came (no admissible plan for the whole team)
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def team_processes(team: str) -> dict[int, str]:
+    """pid -> command line of the live processes of a launch's team."""
+    found = {}
+    for entry in Path("/proc").iterdir():
+        if entry.name.isdigit():
+            try:
+                line = (entry / "cmdline").read_bytes().replace(b"\0", b" ").decode()
+            except OSError:
+                continue
+            if "eflux_cli.main" in line and f"--team {team} " in line:
+                found[int(entry.name)] = line
+    return found
+
+
+class Watch:
+    """A Zenoh session on the launch's network: the plans' times, the mission, every
+    robot state; it kills `victim` (a pid) once plan time reaches `at`."""
+
+    def __init__(self, endpoint: str, team: str) -> None:
+        from eflux_runtime.distributed.messages import Keys, MissionState, PlanMessage, RobotState
+        from eflux_runtime.distributed.transport import NetworkOptions, open_transport
+
+        self.t0: dict[int, float] = {}
+        self.duration = 0.0
+        self.mission = None
+        self.states: dict[float, dict[str, tuple[float, float]]] = {}
+        self.victim: int | None = None
+        self.at = math.inf
+        self.killed_at: float | None = None
+        self.lock = threading.Lock()
+        keys = Keys(team)
+        self.session = open_transport(NetworkOptions(connect=[endpoint]), "bench")
+        self.session.subscribe(keys.plan, PlanMessage, self._plan, latched=True)
+        self.session.subscribe(keys.mission, MissionState, self._mission, latched=True)
+        self.session.subscribe(keys.state(), RobotState, self._state)
+
+    def _plan(self, plan, key, envelope=None) -> None:
+        with self.lock:
+            self.t0[plan.plan_id] = plan.t0
+            if plan.kind == "team" and not self.duration:
+                self.duration = plan.timed.duration
+
+    def _mission(self, mission, key, envelope=None) -> None:
+        self.mission = mission
+
+    def _state(self, state, key, envelope=None) -> None:
+        with self.lock:
+            self.states.setdefault(round(state.t, 3), {})[state.robot] = tuple(state.pose[:2])
+            mission = self.mission
+            if (self.victim is None or self.killed_at is not None or mission is None
+                    or mission.mode != "executing" or mission.plan_id not in self.t0):
+                return
+            if state.t - self.t0[mission.plan_id] >= self.at:
+                os.kill(self.victim, signal.SIGKILL)  # at once, on Zenoh's thread
+                self.killed_at = state.t - self.t0[mission.plan_id]
+
+    def close(self) -> None:
+        self.session.close()
+
+
+def wait_for(condition, deadline: float, launch: subprocess.Popen, interval: float = 0.05):
+    """The first truthy value of condition() before `deadline` (monotonic) while the
+    launch runs; None otherwise."""
+    while time.monotonic() < deadline and launch.poll() is None:
+        value = condition()
+        if value:
+            return value
+        time.sleep(interval)
+    return None
+
+
+def stop(launch: subprocess.Popen, team: str) -> int:
+    """End the launch (SIGTERM to its group, SIGKILL after a grace) and every process of
+    its team; how many had to be killed by pid afterwards."""
+    for sig, grace in ((signal.SIGTERM, 20.0), (signal.SIGKILL, 5.0)):
+        if launch.poll() is None:
+            try:
+                os.killpg(launch.pid, sig)
+                launch.wait(timeout=grace)
+            except (ProcessLookupError, subprocess.TimeoutExpired):
+                pass
+    left = team_processes(team)
+    for pid in left:
+        try:
+            os.kill(pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass
+    return len(left)
+
+
+def one_run(kind_map, per_process: int, which: int, fraction: float, timeout: float,
+            keep: Path | None = None) -> dict:
+    """Launch the map, kill tracker process `which` (0 first, 1 middle, 2 last) at
+    `fraction` of the plan, judge the outcome: a row."""
+    from eflux_cli.launch_command import tracker_groups
+    from eflux_runtime.distributed.keys import init_team
+
+    problem = map_kinds.problem(kind_map)
+    robots = problem.team.robot_ids
+    trackers = math.ceil(len(robots) / per_process)
+    groups = tracker_groups(robots, trackers)
+    group = groups[(0, len(groups) // 2, len(groups) - 1)[which]]
+    row = {"map": kind_map.name, "kind": kind_map.kind, "count": len(robots),
+           "trackers": len(groups), "failed": "+".join(group), "fraction": fraction}
+    team = f"bfz-{os.getpid()}-{kind_map.name}-{which}{per_process}"
+    start = time.monotonic()
+    with tempfile.TemporaryDirectory(prefix="bench-failures-zenoh-") as tmp:
+        folder = Path(tmp)
+        scenario_file = folder / f"{kind_map.name}.toml"
+        scenario_file.write_text(kind_map.text)
+        init_team(team, folder / "keys")
+        endpoint = f"tcp/127.0.0.1:{free_port()}"
+        trajectory = folder / "traj.json"
+        launch = subprocess.Popen(
+            [sys.executable, "-m", "eflux_cli.main", "launch", str(scenario_file), "--real-time",
+             "--team", team, "--port", endpoint.rsplit(":", 1)[1], "--keys", str(folder / "keys"),
+             "--trackers", str(len(groups)), "--logs", str(folder / "logs"), "--no-record",
+             "--trajectory-json", str(trajectory)],
+            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+        out: dict[str, str] = {}
+        readers = [threading.Thread(target=lambda s=s, k=k: out.__setitem__(k, s.read()),
+                                    daemon=True)
+                   for k, s in (("stdout", launch.stdout), ("stderr", launch.stderr))]
+        for reader in readers:
+            reader.start()
+        deadline = start + timeout
+        watch = None
+        try:
+            watch = _watch(endpoint, team, deadline, launch)
+            victim = wait_for(lambda: _tracker_pid(team, group), deadline, launch)
+            if watch is not None and victim is not None:
+                watch.victim = victim
+                if wait_for(lambda: watch.duration, deadline, launch):
+                    watch.at = fraction * watch.duration
+            code = launch.wait(timeout=max(deadline - time.monotonic(), 1.0))
+        except subprocess.TimeoutExpired:
+            code = None
+        finally:
+            left = stop(launch, team)
+            for reader in readers:
+                reader.join(timeout=10)
+            if watch is not None:
+                watch.close()
+        row.update(seconds=time.monotonic() - start, code=code, left_behind=left,
+                   killed_at=None if watch is None else watch.killed_at,
+                   duration=0.0 if watch is None else watch.duration)
+        label, message = judge(problem, watch, group, code, out.get("stdout", ""),
+                               out.get("stderr", ""))
+        if keep is not None:
+            _keep(keep / f"{kind_map.name}-{row['failed']}-{fraction:.0%}", folder, out)
+    row.update({"class": label, "message": message})
+    return row
+
+
+def _keep(where: Path, folder: Path, out: dict) -> None:
+    import shutil
+
+    shutil.copytree(folder / "logs", where, dirs_exist_ok=True)
+    for name, text in out.items():
+        (where / f"launch.{name}").write_text(text)
+    if (folder / "traj.json").exists():
+        shutil.copy(folder / "traj.json", where)
+
+
+def _watch(endpoint: str, team: str, deadline: float, launch) -> Watch | None:
+    from eflux_runtime.distributed.transport import probe
+
+    if wait_for(lambda: not probe(endpoint), deadline, launch) is None:
+        return None
+    return Watch(endpoint, team)
+
+
+def _tracker_pid(team: str, group: tuple[str, ...]) -> int | None:
+    wanted = " ".join(f"--robot={r}" for r in group)
+    return next((pid for pid, line in team_processes(team).items()
+                 if " tracker " in line and wanted in line), None)
+
+
+def judge(problem, watch: Watch | None, failed, code, stdout: str, stderr: str) -> tuple[str, str]:
+    """One of OUTCOMES (or NOT_RUN) for a launch: survivors' contacts from the world's
+    states, then the coordinator's end, then `way_exists` over where everyone rested."""
+    ended = re.search(r"episode: (\w+)[^\n]*", stdout)
+    said = ended.group(0) if ended else (stdout + stderr).strip().splitlines()[-1:] or [""]
+    said = said if isinstance(said, str) else said[0]
+    if code is None:
+        return "replan failed", f"timeout: {said}"
+    if watch is None or watch.killed_at is None:
+        return NOT_RUN, f"exit {code}, no tracker killed: {said}"
+    touches = contacts(problem, watch.states)
+    survivors = [c for c in touches if c[1] not in failed or (c[3] and c[3] not in failed)]
+    mission = watch.mission
+    outcome = mission.outcome if mission is not None and mission.mode == "done" else ""
+    if survivors:
+        t, robot, other, _ = survivors[0]
+        return "contact", f"{robot} touches {other} at t={t:.1f} s ({len(survivors)} samples)"
+    if code == 0 and outcome == "success":
+        return "arrived", said
+    if code == 3 or outcome == "partial":
+        return "partial", said
+    if outcome == "contact":
+        if touches:
+            t, robot, other, _ = touches[0]
+            return "failed robot's contact", f"{robot} touches {other} at t={t:.1f} s: {said}"
+        return "contact", f"the coordinator says contact: {mission.message[:200]}"
+    last = watch.states[max(watch.states)]
+    rest = [last[r] for r in failed if r in last]
+    ways = map_kinds.way_exists(problem, rest, {r: p for r, p in last.items() if r not in failed})
+    if outcome == "no_admissible_plan" and not any(ways.values()):
+        return "rightly closed", mission.message[:200]
+    why = mission.message if mission is not None else said
+    return "replan failed", (f"{outcome or f'exit {code}'}: {sum(ways.values())} of {len(ways)} "
+                             f"have a way: {why[:200]}")
+
+
+def contacts(problem, states: dict) -> list[tuple[float, str, str, str]]:
+    """(t, robot, what, the other robot or '') of every body that touches the boundary, an obstacle or another
+    body at a sample of the world's states where every robot is known: shapely bodies."""
+    import numpy as np
+    import shapely
+
+    r = problem.team.robot_radius
+    room = shapely.Polygon(problem.workspace.boundary)
+    blocked = {o.id: shapely.Polygon(o.vertices, o.holes) for o in problem.obstacles}
+    robots = problem.team.robot_ids
+    found = []
+    for t in sorted(states):
+        here = states[t]
+        if len(here) < len(robots):
+            continue
+        xy = np.array([here[k] for k in robots])
+        bodies = shapely.buffer(shapely.points(xy), r, quad_segs=16)
+        for i, body in enumerate(bodies):
+            if not room.contains(body):
+                found.append((t, robots[i], "the boundary", ""))
+            found += [(t, robots[i], name, "") for name, o in blocked.items() if body.intersects(o)]
+        gaps = np.linalg.norm(xy[:, None] - xy[None], axis=-1) + np.eye(len(robots)) * 1e3
+        found += [(t, robots[i], f"robot {robots[j]}", robots[j]) for i, j in zip(*np.nonzero(gaps < 2 * r))
+                  if i < j]
+    return found
+
+
+def cases(kinds, seeds, quick: bool) -> list[tuple]:
+    """(map, robots per process, which process, fraction): three runs per map, each
+    layout once, the moments and the killed process rotating over the maps."""
+    maps = [m for kind in kinds for seed in seeds
+            if 4 <= (m := map_kinds.generate(kind, seed)).count <= 8]
+    out = []
+    for i, m in enumerate(maps):
+        for j, per_process in enumerate(LAYOUTS[1:2] if quick else LAYOUTS):
+            k = (i + j) % 3
+            out.append((m, per_process, k, 0.55 if quick else FRACTIONS[k]))
+    return out
+
+
+def main() -> int:
+    parser = arguments(__doc__.splitlines()[0])
+    parser.add_argument("--kinds", default=",".join(KINDS))
+    parser.add_argument("--seeds", default="1")
+    parser.add_argument("--quick", action="store_true",
+                        help="funnel and chicane only, two robots per process, at 55 %%")
+    parser.add_argument("--timeout", type=float, default=240.0, help="wall seconds per run")
+    parser.add_argument("--keep", type=Path, help="copy each run's logs into this folder")
+    args = parser.parse_args()
+    kinds = ("funnel", "chicane") if args.quick else tuple(args.kinds.split(","))
+    rows = []
+    for kind_map, per_process, which, fraction in cases(kinds, [int(s) for s in args.seeds.split(",")],
+                                                        args.quick):
+        row = one_run(kind_map, per_process, which, fraction, args.timeout, args.keep)
+        rows.append(row)
+        print(f"{row['map']:14s} N={row['count']} K={row['trackers']} {row['failed']:10s} "
+              f"{fraction:4.0%} {row['class']:22s} {row['seconds']:5.1f} s"
+              + ("" if row["class"] == "arrived" else f"  {row['message'][:200]}"), flush=True)
+    counts = Counter(r["class"] for r in rows)
+    report = Report("failures over Zenoh: tracker processes killed under eflux launch "
+                    "--real-time", args.baseline)
+    for outcome in (*OUTCOMES, NOT_RUN):
+        report.add(f"runs: {outcome}", float(counts.get(outcome, 0)))
+    report.add("runs: several robots failed at once",
+               float(sum("+" in r["failed"] for r in rows)))
+    report.add("processes left behind", float(sum(r["left_behind"] for r in rows)))
+    print()
+    report.print(unit="runs", scale=1.0)
+    _table(rows)
+    report.save(args.save)
+    return int(any(counts.get(o, 0) for o in ("contact", "failed robot's contact",
+                                               "replan failed")))
+
+
+def _table(rows) -> None:
+    by_kind: dict[str, Counter] = {}
+    for r in rows:
+        by_kind.setdefault(r["kind"], Counter())[r["class"]] += 1
+    print("\n| kind | " + " | ".join(OUTCOMES) + " |\n|---|" + "---:|" * len(OUTCOMES))
+    for kind, c in by_kind.items():
+        print(f"| {kind} | " + " | ".join(str(c.get(o, 0)) for o in OUTCOMES) + " |")
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
