@@ -78,12 +78,22 @@ class Watch:
         self.victim: int | None = None
         self.at = math.inf
         self.killed_at: float | None = None
+        self.killed_wall = math.inf
+        self.gone_wall = math.inf  # the first of the victim's tokens seen to go, here
+        self.hold_wall = math.inf  # the coordinator's first hold after the kill
+        self.group: tuple[str, ...] = ()
         self.lock = threading.Lock()
         keys = Keys(team)
         self.session = open_transport(NetworkOptions(connect=[endpoint]), "bench")
         self.session.subscribe(keys.plan, PlanMessage, self._plan, latched=True)
         self.session.subscribe(keys.mission, MissionState, self._mission, latched=True)
         self.session.subscribe(keys.state(), RobotState, self._state)
+        self.session.watch(keys.alive(), self._token)
+
+    def _token(self, key: str, alive: bool) -> None:
+        robot = key.split("/")[-2]
+        if not alive and robot in self.group and self.gone_wall == math.inf:
+            self.gone_wall = time.monotonic()
 
     def _plan(self, plan, key, envelope=None) -> None:
         with self.lock:
@@ -93,6 +103,9 @@ class Watch:
 
     def _mission(self, mission, key, envelope=None) -> None:
         self.mission = mission
+        if mission.mode == "hold" and self.hold_wall == math.inf and \
+                self.killed_wall < math.inf:
+            self.hold_wall = time.monotonic()
 
     def _state(self, state, key, envelope=None) -> None:
         with self.lock:
@@ -103,6 +116,7 @@ class Watch:
                 return
             if state.t - self.t0[mission.plan_id] >= self.at:
                 os.kill(self.victim, signal.SIGKILL)  # at once, on Zenoh's thread
+                self.killed_wall = time.monotonic()
                 self.killed_at = state.t - self.t0[mission.plan_id]
 
     def close(self) -> None:
@@ -180,7 +194,7 @@ def one_run(kind_map, per_process: int, which: int, fraction: float, timeout: fl
             watch = _watch(endpoint, team, deadline, launch)
             victim = wait_for(lambda: _tracker_pid(team, group), deadline, launch)
             if watch is not None and victim is not None:
-                watch.victim = victim
+                watch.victim, watch.group = victim, group
                 if wait_for(lambda: watch.duration, deadline, launch):
                     watch.at = fraction * watch.duration
             code = launch.wait(timeout=max(deadline - time.monotonic(), 1.0))
@@ -194,13 +208,21 @@ def one_run(kind_map, per_process: int, which: int, fraction: float, timeout: fl
                 watch.close()
         row.update(seconds=time.monotonic() - start, code=code, left_behind=left,
                    killed_at=None if watch is None else watch.killed_at,
-                   duration=0.0 if watch is None else watch.duration)
+                   duration=0.0 if watch is None else watch.duration,
+                   token_ms=_after(watch, "gone_wall"), hold_ms=_after(watch, "hold_wall"))
         label, message = judge(problem, watch, group, code, out.get("stdout", ""),
                                out.get("stderr", ""))
         if keep is not None:
             _keep(keep / f"{kind_map.name}-{row['failed']}-{fraction:.0%}", folder, out)
     row.update({"class": label, "message": message})
     return row
+
+
+def _after(watch: Watch | None, what: str) -> float | None:
+    """Milliseconds from the kill to `what` (None: not seen)."""
+    if watch is None or not math.isfinite(getattr(watch, what) - watch.killed_wall):
+        return None
+    return 1000 * (getattr(watch, what) - watch.killed_wall)
 
 
 def _keep(where: Path, folder: Path, out: dict) -> None:
@@ -319,7 +341,8 @@ def main() -> int:
         row = one_run(kind_map, per_process, which, fraction, args.timeout, args.keep)
         rows.append(row)
         print(f"{row['map']:14s} N={row['count']} K={row['trackers']} {row['failed']:10s} "
-              f"{fraction:4.0%} {row['class']:22s} {row['seconds']:5.1f} s"
+              f"{fraction:4.0%} {row['class']:22s} {row['seconds']:5.1f} s "
+              f"{_ms(row.get('token_ms'))} {_ms(row.get('hold_ms'))}"
               + ("" if row["class"] == "arrived" else f"  {row['message'][:200]}"), flush=True)
     counts = Counter(r["class"] for r in rows)
     report = Report("failures over Zenoh: tracker processes killed under eflux launch "
@@ -329,12 +352,22 @@ def main() -> int:
     report.add("runs: several robots failed at once",
                float(sum("+" in r["failed"] for r in rows)))
     report.add("processes left behind", float(sum(r["left_behind"] for r in rows)))
+    for name, what in (("token seen gone after the kill", "token_ms"),
+                       ("coordinator's hold after the kill", "hold_ms")):
+        seen = sorted(r[what] for r in rows if r.get(what) is not None)
+        if seen:
+            report.add(f"{name}: median ms", seen[len(seen) // 2])
+            report.add(f"{name}: max ms", seen[-1])
     print()
     report.print(unit="runs", scale=1.0)
     _table(rows)
     report.save(args.save)
     return int(any(counts.get(o, 0) for o in ("contact", "failed robot's contact",
                                                "replan failed")))
+
+
+def _ms(value: float | None) -> str:
+    return f"{'-' if value is None else f'{value:.0f}':>5s} ms"
 
 
 def _table(rows) -> None:

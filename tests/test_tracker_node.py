@@ -128,6 +128,25 @@ def test_a_robot_in_another_world_than_the_plans_clock_waits_for_its_own_referen
     assert control.tracker is not None and control.reference.t0 == 3.0
 
 
+def test_a_robot_keeps_clear_of_every_failed_teammates_lane_until_its_next_plan():
+    """Two teammates of one tracker process fail together: the second lane is kept
+    besides the first (the MPC's obstacle edges were replaced by the last one heard of)."""
+    from eflux_core.numerics.reference import braking_lane
+
+    control = following(1)
+    plain = len(control.tracker.edges.rows)
+    lanes = [braking_lane((x, 5.0, 0.0), 2.0, LIMITS.a_max, 0.15, f"where {r} brakes to rest")
+             for x, r in ((4.0, "r2"), (6.0, "r3"))]
+    control.avoid(lanes[:1])
+    control.avoid(lanes[1:])
+    control.avoid(lanes[1:])  # heard of twice: kept once
+    assert [o.id for o in control.lanes] == [o.id for o in lanes]
+    assert len(control.tracker.edges.rows) == plain + 8
+    control.accept_plan(message(2), frozenset())
+    control.accept_reference(robot_reference("unit", 2, 0.0, "r1", TIMED), "unit")
+    assert control.lanes == [] and len(control.tracker.edges.rows) == plain
+
+
 def test_a_plan_of_an_old_world_is_never_followed_in_a_new_one():
     control = following(1, worlds={"r1": "a.0"})
     assert control.observe(RobotState(robot="r1", t=5.0, pose=(*START[0], 0.0)), "a.0")

@@ -1,0 +1,124 @@
+"""Several robots failing at once under `eflux launch --real-time`: a tracker process that
+serves two robots is killed (SIGKILL) mid-mission; the two survivors replan once, for the
+team without both, and arrive, and no body touches anything (the trajectories checked
+independently, with shapely, by `distributed_harness.check_trajectories`)."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from conftest import free_port
+from distributed_harness import OPEN_ROOM, WAIT, check_trajectories, plans, team_keys
+from waiting import wait_until
+
+from eflux_core.inputs import scenario
+from eflux_recordings.reader import read
+from eflux_runtime.distributed.messages import Keys, MissionState, PlanMessage, RobotState
+from eflux_runtime.distributed.transport import NetworkOptions, open_transport, probe
+
+pytestmark = pytest.mark.slow
+
+#: where along the first plan the tracker process is killed (open space, moving at speed)
+FRACTION = 0.4
+
+
+def processes_of(team: str) -> dict[int, str]:
+    """pid -> command line of the live `eflux` processes of `team`."""
+    found = {}
+    for entry in Path("/proc").iterdir():
+        if entry.name.isdigit():
+            try:
+                line = (entry / "cmdline").read_bytes().replace(b"\0", b" ").decode()
+            except OSError:
+                continue
+            if "eflux_cli.main" in line and f"--team {team} " in line:
+                found[int(entry.name)] = line
+    return found
+
+
+class PlanClock:
+    """Time along the plan being executed, from the team's own messages (a loaded machine
+    may hold the team and resume its plan with another time 0)."""
+
+    def __init__(self, endpoint: str, team: str) -> None:
+        self.t0: dict[int, float] = {}
+        self.duration = 0.0
+        self.mission: MissionState | None = None
+        self.now: float | None = None
+        keys = Keys(team)
+        self.session = open_transport(NetworkOptions(connect=[endpoint]), "test")
+        self.session.subscribe(keys.plan, PlanMessage, self._plan, latched=True)
+        self.session.subscribe(keys.mission, MissionState, self._mission, latched=True)
+        self.session.subscribe(keys.state("r3"), RobotState, self._state)
+
+    def _plan(self, plan, key, envelope=None) -> None:
+        self.t0[plan.plan_id] = plan.t0
+        self.duration = self.duration or plan.timed.duration
+
+    def _mission(self, mission, key, envelope=None) -> None:
+        self.mission = mission
+
+    def _state(self, state, key, envelope=None) -> None:
+        mission = self.mission
+        if mission is not None and mission.mode == "executing" and mission.plan_id in self.t0:
+            self.now = state.t - self.t0[mission.plan_id]
+
+
+def test_a_tracker_process_of_two_robots_killed_mid_mission_leaves_survivors_that_arrive(
+        tmp_path, write_scenario):
+    room = write_scenario(OPEN_ROOM, "open-room.toml")
+    team = f"pair-{os.getpid()}"
+    port = free_port()
+    endpoint = f"tcp/127.0.0.1:{port}"
+    recording, trajectory = tmp_path / "run.mcap", tmp_path / "traj.json"
+    launch = subprocess.Popen(
+        [sys.executable, "-m", "eflux_cli.main", "launch", str(room), "--real-time",
+         "--trackers", "2", "--team", team, "--port", str(port),
+         "--keys", str(team_keys(tmp_path, team)), "--logs", str(tmp_path / "logs"),
+         "-o", str(recording), "--trajectory-json", str(trajectory)],
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, start_new_session=True)
+    clock = None
+    try:
+        wait_until(lambda: launch.poll() is not None or not probe(endpoint), WAIT,
+                   what="the coordinator to listen")
+        assert launch.poll() is None, launch.communicate()[0]
+        clock = PlanClock(endpoint, team)
+
+        def pair_tracker() -> int | None:
+            return next((pid for pid, line in processes_of(team).items()
+                         if " tracker " in line and "--robot=r1 --robot=r2" in line), None)
+
+        victim = wait_until(pair_tracker, WAIT, what="the tracker process of r1 and r2")
+        wait_until(lambda: launch.poll() is not None or (
+            clock.duration and clock.now is not None and clock.now >= FRACTION * clock.duration),
+            WAIT, what=f"{FRACTION:.0%} of the plan", interval=0.01)
+        assert launch.poll() is None, launch.communicate()[0]
+        os.kill(victim, signal.SIGKILL)
+        out, _ = launch.communicate(timeout=WAIT)
+    finally:
+        if clock is not None:
+            clock.session.close()
+        if launch.poll() is None:
+            os.killpg(launch.pid, signal.SIGTERM)
+            launch.wait(timeout=30)
+    assert launch.returncode == 0, out
+    assert processes_of(team) == {}
+    run = read(recording)
+    failed = [e.payload.robot for e in run.of_kind("trigger")
+              if e.payload.kind == "robot_failed"]
+    assert failed and set(failed) <= {"r1", "r2"}, failed
+    replanned = [p for p in plans(run) if p.kind == "team" and p.trigger is not None]
+    # one replan for both: no plan after the failure drives a robot nobody commands
+    assert replanned and all(p.robots == ("r3", "r4") for p in replanned), \
+        [(p.plan_id, p.robots) for p in replanned]
+    last = replanned[-1]
+    assert {"failed-r1", "failed-r2"} <= {o.id for o in last.problem.obstacles}
+    check_trajectories(json.loads(trajectory.read_text()), scenario.load(room),
+                       final_team=("r3", "r4"))
+    assert run.last("run_finished").payload.outcome == "success"
