@@ -45,6 +45,17 @@ def replan(problem, snapshot):
     raise AssertionError("no admissible replan")
 
 
+def test_after_the_reused_path_the_last_candidate_plans_the_path_anew(executed):
+    """γ_rem may lead past the failed robot where the team no longer fits (a bypass it
+    half closes): the last candidate is the first one's problem with γ planned anew."""
+    problem, result, poses_at = executed
+    snapshot = take_snapshot(Trigger("robot_failed", robot="r2"), 3.0, poses_at(3.0),
+                             result.path, result.timed)
+    (first, reused), (kept, _), (last, anew) = replanning_problems(problem, snapshot)
+    assert reused is not None and anew is None
+    assert last == first and kept.team.formation.name != first.team.formation.name
+
+
 def test_a_failed_robot_leaves_a_three_robot_formation_that_starts_where_it_stopped(executed):
     problem, result, poses_at = executed
     poses = poses_at(3.0)

@@ -142,10 +142,14 @@ def without_robots(problem: Problem, robots: Sequence[str], poses: dict) -> tupl
 def replanning_problems(problem: Problem, snapshot: Snapshot):
     """The problems to try, best first, each with γ to reuse (None: plan γ anew): a team
     that changes size takes the template for its new count, or, if that cannot be
-    planned from where the robots stand (say, mid-corridor), keeps its remaining slots."""
-    yield replanning_problem(problem, snapshot)
+    planned from where the robots stand (say, mid-corridor), keeps its remaining slots;
+    last, the template for its count along a γ planned anew."""
+    first = replanning_problem(problem, snapshot)
+    yield first
     if snapshot.trigger.kind in ("robot_failed", "robot_joined"):
         yield replanning_problem(problem, snapshot, keep_slots=True)
+        if first[1] is not None:  # γ_rem may lead the team past the failed robots where
+            yield first[0], None  # it no longer fits (a bypass): plan γ anew round them
 
 
 def replanning_problem(problem: Problem, snapshot: Snapshot, *, keep_slots: bool = False
