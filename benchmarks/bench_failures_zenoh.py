@@ -1,7 +1,7 @@
 """Robot failures over Zenoh with real processes, on seeded maps of named kinds.
 
     python benchmarks/bench_failures_zenoh.py [--kinds funnel,chicane] [--seeds 1] [--quick]
-        [--timeout 240] [--save F.json] [--baseline F.json]
+        [--maps funnel-1,...] [--timeout 240] [--keep DIR] [--save F.json] [--baseline F.json]
 
 For each map (`eflux_core.inputs.map_kinds`, teams of 4 to 8): the scenario is written to
 a temporary folder and run with `eflux launch FILE --real-time --trackers K` as a real
@@ -18,6 +18,7 @@ over where the failed robots and the survivors came to rest. Every run ends with
 
 from __future__ import annotations
 
+import json
 import math
 import os
 import re
@@ -333,11 +334,14 @@ def main() -> int:
                         help="funnel and chicane only, two robots per process, at 55 %%")
     parser.add_argument("--timeout", type=float, default=240.0, help="wall seconds per run")
     parser.add_argument("--keep", type=Path, help="copy each run's logs into this folder")
+    parser.add_argument("--maps", help="comma-separated map names (kind-seed) to run only")
     args = parser.parse_args()
     kinds = ("funnel", "chicane") if args.quick else tuple(args.kinds.split(","))
     rows = []
     for kind_map, per_process, which, fraction in cases(kinds, [int(s) for s in args.seeds.split(",")],
                                                         args.quick):
+        if args.maps and kind_map.name not in args.maps.split(","):
+            continue
         row = one_run(kind_map, per_process, which, fraction, args.timeout, args.keep)
         rows.append(row)
         print(f"{row['map']:14s} N={row['count']} K={row['trackers']} {row['failed']:10s} "
@@ -362,6 +366,9 @@ def main() -> int:
     report.print(unit="runs", scale=1.0)
     _table(rows)
     report.save(args.save)
+    if args.save:  # every run too, beside the figures a --baseline compares
+        saved = json.loads(args.save.read_text())
+        args.save.write_text(json.dumps({**saved, "runs": rows}, indent=1))
     return int(any(counts.get(o, 0) for o in ("contact", "failed robot's contact",
                                                "replan failed")))
 

@@ -22,6 +22,7 @@ from eflux_core.numerics.reference import braking_time
 from eflux_plugins.mpc_tracker import make_tracker
 from eflux_runtime.distributed.inbox import (
     CommandSent,
+    ContactReported,
     CoordinatorToken,
     MissionArrived,
     PlanArrived,
@@ -374,6 +375,29 @@ def test_two_trackers_for_one_robot_stop_its_part_until_one_is_gone(transport, p
     assert "r2" not in c.roster.trackers() and any("two trackers serve r2" in line for line in lines)
     c.handle(TokenChanged("r2", "second", False, time.monotonic()))
     assert "r2" in c.roster.trackers() and any("one tracker again" in line for line in lines)
+
+
+def test_a_failed_robots_own_contact_is_recorded_and_a_survivors_ends_the_mission(
+        transport, planned):
+    from eflux_core.model.execution import Contact
+
+    c = coordinator(transport, planned, {})
+    lines: list[str] = []
+    c.line = lines.append
+    for robot in PROBLEM.team.robot_ids:
+        c.handle(TokenChanged(robot, f"s-{robot}", True, time.monotonic()))
+        c.handle(CommandSent(RobotCommand(robot=robot, plan_id=1, t=0.1, v=0.0, omega=0.0,
+                                          status="ok"), f"eflux/unit/robot/{robot}/cmd",
+                             Envelope("tracker", f"s-{robot}", 1, "team")))
+    c.handle(TokenChanged("r2", "s-r2", False, time.monotonic()))  # r2's tracker is killed
+    wall = Contact(t=1.0, kind="boundary", robot="r2", other="boundary", gap=-0.01,
+                   position=(3.0, 0.1))
+    c.handle(ContactReported(wall))
+    assert c.ended is None and c.failed_contacts == [wall] and c.contacts == []
+    assert any("the failed t=1.00 s: r2 touches boundary" in line for line in lines)
+    c.handle(ContactReported(Contact(t=1.2, kind="robot", robot="r1", other="r2", gap=-0.01,
+                                     position=(3.0, 0.4))))
+    assert c.ended is not None and c.ended[0] == "contact"  # a survivor touched the failed r2
 
 
 @pytest.mark.parametrize("silent", [None, "r2"])

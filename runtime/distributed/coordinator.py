@@ -112,6 +112,7 @@ class Coordinator:
         self.mission: MissionState | None = None
         self.first_t0: float | None = None
         self.contacts: list[Contact] = []
+        self.failed_contacts: list[Contact] = []  # failed robots' own: not the outcome
         self.ended: tuple[str, str] | None = None
         self.outcome: MissionOutcome | None = None
         self.security = SecurityLog("coordinator", self._on_security)
@@ -360,6 +361,12 @@ class Coordinator:
                 self.intake.on_hello(info, key, envelope)
             case TokenChanged(robot, session, alive, wall):
                 self.roster.on_alive(robot, session, alive, wall)
+            case ContactReported(contact) if self.failed_robots_own(contact):
+                self.failed_contacts.append(contact)
+                self.emit("failed_robot_contact", contact)
+                self.line(f"coordinator: the failed {contact.summary()} at "
+                          f"({contact.position[0]:.2f}, {contact.position[1]:.2f}): recorded; "
+                          f"the survivors go on")
             case ContactReported(contact):
                 self.contacts.append(contact)
                 self.emit("contact", contact)
@@ -370,6 +377,14 @@ class Coordinator:
             case SecurityNoted(note):
                 self.emit("security", note)
                 self.line(f"coordinator: security: {note.summary()}")
+
+    def failed_robots_own(self, contact) -> bool:
+        """Whether a contact is a failed robot's own, with an obstacle, the boundary or
+        another failed robot (its tracker is gone for good, not provisionally): recorded,
+        not the mission's end, which is the survivors' (as in process)."""
+        live = self.roster.trackers()
+        return self.first_t0 is not None and contact.robot not in live and (
+            contact.kind != "robot" or contact.other not in live)
 
     # ---- the episode --------------------------------------------------------------------
 
@@ -412,7 +427,8 @@ class Coordinator:
                 self.handle(item)
         result, trajectory, as_episode = measured_episode(
             self.problem, self.ended, self.intake.samples, self.history, self.intake.commands,
-            self.contacts, self.first_t0, self.outcome.replans, self.intake.lag_metrics(),
+            self.contacts, self.first_t0, self.outcome.replans,
+            {**self.intake.lag_metrics(), "failed_robot_contacts": float(len(self.failed_contacts))},
             self.view.jumps)
         self.outcome.result, self.outcome.trajectory = result, trajectory
         if as_episode:
