@@ -354,7 +354,7 @@ def main() -> int:
     for outcome in (*OUTCOMES, NOT_RUN):
         report.add(f"runs: {outcome}", float(counts.get(outcome, 0)))
     report.add("runs: several robots failed at once",
-               float(sum("+" in r["failed"] for r in rows)))
+               float(sum("+" in r["failed"] and r["class"] != NOT_RUN for r in rows)))
     report.add("processes left behind", float(sum(r["left_behind"] for r in rows)))
     for name, what in (("token seen gone after the kill", "token_ms"),
                        ("coordinator's hold after the kill", "hold_ms")):
