@@ -93,7 +93,8 @@ class Watch:
 
     def _token(self, key: str, alive: bool) -> None:
         robot = key.split("/")[-2]
-        if not alive and robot in self.group and self.gone_wall == math.inf:
+        if not alive and robot in self.group and self.gone_wall == math.inf and \
+                self.killed_wall < math.inf:  # not a token that flapped before the kill
             self.gone_wall = time.monotonic()
 
     def _plan(self, plan, key, envelope=None) -> None:
