@@ -254,9 +254,9 @@ def _tracker_pid(team: str, group: tuple[str, ...]) -> int | None:
 def judge(problem, watch: Watch | None, failed, code, stdout: str, stderr: str) -> tuple[str, str]:
     """One of OUTCOMES (or NOT_RUN) for a launch: survivors' contacts from the world's
     states, then the coordinator's end, then `way_exists` over where everyone rested."""
-    ended = re.search(r"episode: (\w+)[^\n]*", stdout)
-    said = ended.group(0) if ended else (stdout + stderr).strip().splitlines()[-1:] or [""]
-    said = said if isinstance(said, str) else said[0]
+    ended = re.search(r"episode: \w+[^\n]*", stdout)
+    lines = (stdout + stderr).strip().splitlines()
+    said = ended.group(0) if ended else (lines[-1] if lines else "")
     if code is None:
         return "replan failed", f"timeout: {said}"
     if watch is None or watch.killed_at is None:
@@ -277,7 +277,7 @@ def judge(problem, watch: Watch | None, failed, code, stdout: str, stderr: str) 
             t, robot, other, _ = touches[0]
             return "failed robot's contact", f"{robot} touches {other} at t={t:.1f} s: {said}"
         return "contact", f"the coordinator says contact: {mission.message[:200]}"
-    last = watch.states[max(watch.states)]
+    last = {r: p for t in sorted(watch.states) for r, p in watch.states[t].items()}
     rest = [last[r] for r in failed if r in last]
     ways = map_kinds.way_exists(problem, rest, {r: p for r, p in last.items() if r not in failed})
     if outcome == "no_admissible_plan" and not any(ways.values()):
@@ -288,8 +288,9 @@ def judge(problem, watch: Watch | None, failed, code, stdout: str, stderr: str) 
 
 
 def contacts(problem, states: dict) -> list[tuple[float, str, str, str]]:
-    """(t, robot, what, the other robot or '') of every body that touches the boundary, an obstacle or another
-    body at a sample of the world's states where every robot is known: shapely bodies."""
+    """(t, robot, what, the other robot or '') of every body that touches the boundary,
+    an obstacle or another body at a sample of the world's states where every robot is
+    known: shapely bodies."""
     import numpy as np
     import shapely
 
