@@ -22,6 +22,7 @@ from eflux_core.numerics.reference import braking_time
 from eflux_plugins.mpc_tracker import make_tracker
 from eflux_runtime.distributed.inbox import (
     CommandSent,
+    ContactReported,
     CoordinatorToken,
     MissionArrived,
     PlanArrived,
@@ -126,6 +127,25 @@ def test_a_robot_in_another_world_than_the_plans_clock_waits_for_its_own_referen
     assert control.following(None) == "no reference"
     control.accept_reference(robot_reference("unit", 1, 3.0, "r2", TIMED), "unit")
     assert control.tracker is not None and control.reference.t0 == 3.0
+
+
+def test_a_robot_keeps_clear_of_every_failed_teammates_lane_until_its_next_plan():
+    """Two teammates of one tracker process fail together: the second lane is kept
+    besides the first (the MPC's obstacle edges were replaced by the last one heard of)."""
+    from eflux_core.numerics.reference import braking_lane
+
+    control = following(1)
+    plain = len(control.tracker.edges.rows)
+    lanes = [braking_lane((x, 5.0, 0.0), 2.0, LIMITS.a_max, 0.15, f"where {r} brakes to rest")
+             for x, r in ((4.0, "r2"), (6.0, "r3"))]
+    control.avoid(lanes[:1])
+    control.avoid(lanes[1:])
+    control.avoid(lanes[1:])  # heard of twice: kept once
+    assert [o.id for o in control.lanes] == [o.id for o in lanes]
+    assert len(control.tracker.edges.rows) == plain + 8
+    control.accept_plan(message(2), frozenset())
+    control.accept_reference(robot_reference("unit", 2, 0.0, "r1", TIMED), "unit")
+    assert control.lanes == [] and len(control.tracker.edges.rows) == plain
 
 
 def test_a_plan_of_an_old_world_is_never_followed_in_a_new_one():
@@ -355,6 +375,29 @@ def test_two_trackers_for_one_robot_stop_its_part_until_one_is_gone(transport, p
     assert "r2" not in c.roster.trackers() and any("two trackers serve r2" in line for line in lines)
     c.handle(TokenChanged("r2", "second", False, time.monotonic()))
     assert "r2" in c.roster.trackers() and any("one tracker again" in line for line in lines)
+
+
+def test_a_failed_robots_own_contact_is_recorded_and_a_survivors_ends_the_mission(
+        transport, planned):
+    from eflux_core.model.execution import Contact
+
+    c = coordinator(transport, planned, {})
+    lines: list[str] = []
+    c.line = lines.append
+    for robot in PROBLEM.team.robot_ids:
+        c.handle(TokenChanged(robot, f"s-{robot}", True, time.monotonic()))
+        c.handle(CommandSent(RobotCommand(robot=robot, plan_id=1, t=0.1, v=0.0, omega=0.0,
+                                          status="ok"), f"eflux/unit/robot/{robot}/cmd",
+                             Envelope("tracker", f"s-{robot}", 1, "team")))
+    c.handle(TokenChanged("r2", "s-r2", False, time.monotonic()))  # r2's tracker is killed
+    wall = Contact(t=1.0, kind="boundary", robot="r2", other="boundary", gap=-0.01,
+                   position=(3.0, 0.1))
+    c.handle(ContactReported(wall))
+    assert c.ended is None and c.failed_contacts == [wall] and c.contacts == []
+    assert any("the failed t=1.00 s: r2 touches boundary" in line for line in lines)
+    c.handle(ContactReported(Contact(t=1.2, kind="robot", robot="r1", other="r2", gap=-0.01,
+                                     position=(3.0, 0.4))))
+    assert c.ended is not None and c.ended[0] == "contact"  # a survivor touched the failed r2
 
 
 @pytest.mark.parametrize("silent", [None, "r2"])
