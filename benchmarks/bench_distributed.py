@@ -35,7 +35,6 @@ from __future__ import annotations
 
 import json
 import signal
-import socket
 import statistics
 import subprocess
 import sys
@@ -45,6 +44,8 @@ import time
 from pathlib import Path
 
 from benchlib import Report, arguments, percentile
+
+from eflux_runtime.distributed.local import free_port
 
 REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO / "tests"))
@@ -67,12 +68,6 @@ ECHO = textwrap.dedent("""\
     t.token("bench/echo")
     threading.Event().wait()
     """)
-
-
-def free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def plan_latency(count: int) -> dict[str, list[float]]:

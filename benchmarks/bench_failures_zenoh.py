@@ -23,7 +23,6 @@ import math
 import os
 import re
 import signal
-import socket
 import subprocess
 import sys
 import tempfile
@@ -33,35 +32,17 @@ from collections import Counter
 from pathlib import Path
 
 from benchlib import Report, arguments
+from unseen_failures import print_kind_table
 
 from eflux_core.inputs import map_kinds
 from eflux_runtime.bench.unseen import OUTCOMES
+from eflux_runtime.distributed.local import free_port, team_processes
 
 KINDS = ("funnel", "chicane", "l-turn", "bypasses", "neck", "u-turn", "comb", "field")
 FRACTIONS = (0.25, 0.55, 0.85)
 #: robots per tracker process in the three runs of a map
 LAYOUTS = (1, 2, 3)
 NOT_RUN = "not run"  # the first plan never came (no admissible plan for the whole team)
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def team_processes(team: str) -> dict[int, str]:
-    """pid -> command line of the live processes of a launch's team."""
-    found = {}
-    for entry in Path("/proc").iterdir():
-        if entry.name.isdigit():
-            try:
-                line = (entry / "cmdline").read_bytes().replace(b"\0", b" ").decode()
-            except OSError:
-                continue
-            if "eflux_cli.main" in line and f"--team {team} " in line:
-                found[int(entry.name)] = line
-    return found
 
 
 class Watch:
@@ -366,7 +347,7 @@ def main() -> int:
             report.add(f"{name}: max ms", seen[-1])
     print()
     report.print(unit="runs", scale=1.0)
-    _table(rows)
+    print_kind_table(rows)
     report.save(args.save)
     if args.save:  # every run too, beside the figures a --baseline compares
         saved = json.loads(args.save.read_text())
@@ -377,15 +358,6 @@ def main() -> int:
 
 def _ms(value: float | None) -> str:
     return f"{'-' if value is None else f'{value:.0f}':>5s} ms"
-
-
-def _table(rows) -> None:
-    by_kind: dict[str, Counter] = {}
-    for r in rows:
-        by_kind.setdefault(r["kind"], Counter())[r["class"]] += 1
-    print("\n| kind | " + " | ".join(OUTCOMES) + " |\n|---|" + "---:|" * len(OUTCOMES))
-    for kind, c in by_kind.items():
-        print(f"| {kind} | " + " | ".join(str(c.get(o, 0)) for o in OUTCOMES) + " |")
 
 
 if __name__ == "__main__":

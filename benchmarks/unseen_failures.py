@@ -44,12 +44,7 @@ def run(args) -> int:
     print(f"\n# failures on unseen maps: {len(rows)} runs on {len(maps)} maps")
     for outcome in (*OUTCOMES, NOT_PLANNED):
         print(f"{outcome:28s} {counts.get(outcome, 0):5d}")
-    by_kind: dict[str, Counter] = {}
-    for r in rows:
-        by_kind.setdefault(r["kind"], Counter())[r["class"]] += 1
-    print("\n| kind | " + " | ".join(OUTCOMES) + " |\n|---|" + "---:|" * len(OUTCOMES))
-    for kind, c in by_kind.items():
-        print(f"| {kind} | " + " | ".join(str(c.get(o, 0)) for o in OUTCOMES) + " |")
+    print_kind_table(rows)
     if args.save:
         args.save.write_text(json.dumps({"counts": dict(counts), "runs": rows}, indent=1))
     return int(counts.get("contact", 0) + counts.get("replan failed", 0)
@@ -81,3 +76,13 @@ def _value(text: str):
         return float(text)
     except ValueError:
         return text
+
+
+def print_kind_table(rows) -> None:
+    """The outcomes per map kind, as a Markdown table."""
+    by_kind: dict[str, Counter] = {}
+    for r in rows:
+        by_kind.setdefault(r["kind"], Counter())[r["class"]] += 1
+    print("\n| kind | " + " | ".join(OUTCOMES) + " |\n|---|" + "---:|" * len(OUTCOMES))
+    for kind, c in by_kind.items():
+        print(f"| {kind} | " + " | ".join(str(c.get(o, 0)) for o in OUTCOMES) + " |")

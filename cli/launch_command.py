@@ -88,14 +88,6 @@ def add_to(subparsers) -> None:
     parser.set_defaults(func=run)
 
 
-def _free_port() -> int:
-    import socket
-
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 def _die_with_parent() -> None:
     """In the child: SIGTERM when the launcher dies, however it dies (Linux)."""
     try:
@@ -169,7 +161,9 @@ def run(args) -> int:
     parse_extra(args.robot, problem)  # and a bad --robot, before the world starts
     if args.world == "ros2":
         ros2_options.ros2_topics(args)
-    port = args.port or _free_port()
+    from eflux_runtime.distributed.local import free_port
+
+    port = args.port or free_port()
     endpoint = f"tcp/127.0.0.1:{port}"
     logs = args.logs or Path(tempfile.mkdtemp(prefix="eflux-launch-"))
     try:

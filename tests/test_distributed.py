@@ -44,6 +44,7 @@ from waiting import wait_until
 
 from eflux_core.inputs import scenario
 from eflux_recordings.reader import read
+from eflux_runtime.distributed.local import team_processes
 from eflux_runtime.distributed.messages import (
     Keys,
     RobotCommand,
@@ -82,16 +83,7 @@ def own_team(name: str) -> str:
 
 def no_processes_of(team: str) -> list[str]:
     """Command lines of live processes that still belong to a launch's team."""
-    found = []
-    for entry in Path("/proc").iterdir():
-        if entry.name.isdigit():
-            try:
-                cmdline = (entry / "cmdline").read_bytes().replace(b"\0", b" ").decode()
-            except OSError:
-                continue
-            if f"--team {team} " in cmdline + " " and "eflux_cli.main" in cmdline:
-                found.append(cmdline)
-    return found
+    return list(team_processes(team).values())
 
 
 def test_launch_runs_the_team_as_processes_to_the_goal(tmp_path):

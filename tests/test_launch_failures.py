@@ -10,7 +10,6 @@ import os
 import signal
 import subprocess
 import sys
-from pathlib import Path
 
 import pytest
 from conftest import free_port
@@ -19,6 +18,7 @@ from waiting import wait_until
 
 from eflux_core.inputs import scenario
 from eflux_recordings.reader import read
+from eflux_runtime.distributed.local import team_processes
 from eflux_runtime.distributed.messages import Keys, MissionState, PlanMessage, RobotState
 from eflux_runtime.distributed.transport import NetworkOptions, open_transport, probe
 
@@ -26,20 +26,6 @@ pytestmark = pytest.mark.slow
 
 #: where along the first plan the tracker process is killed (open space, moving at speed)
 FRACTION = 0.4
-
-
-def processes_of(team: str) -> dict[int, str]:
-    """pid -> command line of the live `eflux` processes of `team`."""
-    found = {}
-    for entry in Path("/proc").iterdir():
-        if entry.name.isdigit():
-            try:
-                line = (entry / "cmdline").read_bytes().replace(b"\0", b" ").decode()
-            except OSError:
-                continue
-            if "eflux_cli.main" in line and f"--team {team} " in line:
-                found[int(entry.name)] = line
-    return found
 
 
 class PlanClock:
@@ -91,7 +77,7 @@ def test_a_tracker_process_of_two_robots_killed_mid_mission_leaves_survivors_tha
         clock = PlanClock(endpoint, team)
 
         def pair_tracker() -> int | None:
-            return next((pid for pid, line in processes_of(team).items()
+            return next((pid for pid, line in team_processes(team).items()
                          if " tracker " in line and "--robot=r1 --robot=r2" in line), None)
 
         victim = wait_until(pair_tracker, WAIT, what="the tracker process of r1 and r2")
@@ -108,7 +94,7 @@ def test_a_tracker_process_of_two_robots_killed_mid_mission_leaves_survivors_tha
             os.killpg(launch.pid, signal.SIGTERM)
             launch.wait(timeout=30)
     assert launch.returncode == 0, out
-    assert processes_of(team) == {}
+    assert team_processes(team) == {}
     run = read(recording)
     failed = [e.payload.robot for e in run.of_kind("trigger")
               if e.payload.kind == "robot_failed"]

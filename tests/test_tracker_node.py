@@ -357,15 +357,20 @@ def test_no_sequence_of_states_and_tokens_breaks_the_coordinator(transport, plan
     assert set(kinds) <= {"robot_failed", "robot_joined", "world_restarted"}
 
 
-def test_two_trackers_for_one_robot_stop_its_part_until_one_is_gone(transport, planned):
-    c = coordinator(transport, planned, {})
-    lines: list[str] = []
-    c.line = lines.append
+def every_robot_tracked(c) -> None:
+    """Each robot's tracker token and a first signed command, as the link delivers them."""
     for robot in PROBLEM.team.robot_ids:
         c.handle(TokenChanged(robot, f"s-{robot}", True, time.monotonic()))
         c.handle(CommandSent(RobotCommand(robot=robot, plan_id=1, t=0.1, v=0.0, omega=0.0,
                                           status="ok"), f"eflux/unit/robot/{robot}/cmd",
                              Envelope("tracker", f"s-{robot}", 1, "team")))
+
+
+def test_two_trackers_for_one_robot_stop_its_part_until_one_is_gone(transport, planned):
+    c = coordinator(transport, planned, {})
+    lines: list[str] = []
+    c.line = lines.append
+    every_robot_tracked(c)
     assert c.roster.trackers() == set(PROBLEM.team.robot_ids) and not c.triggers
     c.handle(TokenChanged("r2", "second", True, time.monotonic()))  # a token alone: nothing
     assert c.roster.trackers() == set(PROBLEM.team.robot_ids) and not c.triggers
@@ -384,11 +389,7 @@ def test_a_failed_robots_own_contact_is_recorded_and_a_survivors_ends_the_missio
     c = coordinator(transport, planned, {})
     lines: list[str] = []
     c.line = lines.append
-    for robot in PROBLEM.team.robot_ids:
-        c.handle(TokenChanged(robot, f"s-{robot}", True, time.monotonic()))
-        c.handle(CommandSent(RobotCommand(robot=robot, plan_id=1, t=0.1, v=0.0, omega=0.0,
-                                          status="ok"), f"eflux/unit/robot/{robot}/cmd",
-                             Envelope("tracker", f"s-{robot}", 1, "team")))
+    every_robot_tracked(c)
     c.handle(TokenChanged("r2", "s-r2", False, time.monotonic()))  # r2's tracker is killed
     wall = Contact(t=1.0, kind="boundary", robot="r2", other="boundary", gap=-0.01,
                    position=(3.0, 0.1))
