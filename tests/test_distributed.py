@@ -237,7 +237,7 @@ def test_a_hung_tracker_is_dropped_after_its_lease(team_of, open_room):
     team = team_of(open_room)
     code, out = team.hang_tracker_at(3.0, "r3")
     assert code == 0, out + team.log()
-    assert replanned(out, "robot r3 failed", "(3 robots")
+    assert replanned(out, "robot r3 failed", "(3 robots"), out
     run = read(team.recording)
     assert plans(run)[-1].robots == ("r1", "r2", "r4")
 
@@ -254,7 +254,7 @@ def test_a_tracker_alive_but_silent_is_taken_for_failed_before_its_lease(team_of
     assert code == 0, out + team.log()
     assert "the tracker of r3 is alive but has not answered its robot" in out + team.log()
     assert "not waiting for it" in (team.tmp / "sim.log").read_text()
-    assert replanned(out, "robot r3 failed", "(3 robots")
+    assert replanned(out, "robot r3 failed", "(3 robots"), out
     run = read(team.recording)
     assert plans(run)[-1].robots == ("r1", "r2", "r4")
 

@@ -261,7 +261,13 @@ class Coordinator:
     def publish(self, kind: str, problem: Problem, timed: TimedPlan, robots, trigger,
                 path: CentroidPath | None, *, t0: float | None = None) -> PlanMessage:
         """Plan `plan_id + 1`: t0 (mission time) `lead` from now unless given (now: the
-        states that came while it planned are taken first; a real-time world went on)."""
+        states that came while it planned are taken first; a real-time world went on).
+        The heap is settled first, while no tracker follows this plan yet: its full
+        collection can stall this process past the trackers' lease on a loaded machine,
+        and trackers that hold on their own at different moments are a danger to each
+        other (`settle_heap` after the publish is then cheap)."""
+        settle_heap()
+        self.last_tick = time.monotonic()  # nor is settling before the plan goes out
         self.catch_up()
         self.plan_id += 1
         t0 = self.view.now + self.options.lead if t0 is None else t0

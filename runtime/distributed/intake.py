@@ -171,7 +171,8 @@ class Intake:
                                 f"t={elapsed:.1f} s")
             return
         stalled = plan.progress.update(t - plan.t0, centroid)
-        if stalled >= sim.deadlock_time:
+        if stalled >= sim.deadlock_time and self.pause is None:
+            # a team held for a pause is not stuck: it resumes on a new plan, or replans
             self.mission.end("deadlock", f"the centroid made no progress for {stalled:.1f} s (at "
                                  f"t={elapsed:.1f} s, {np.linalg.norm(centroid - plan.goal):.2f} m "
                                  f"from the goal)")

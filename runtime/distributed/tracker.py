@@ -129,13 +129,15 @@ class TrackerProcess:
                     item = self.inbox.get_nowait()
                 except queue.Empty:
                     item = None
+            # judged now, with every mission state that came meanwhile read: a stall of
+            # this process (its commands, settling its heap) is not the coordinator's silence
+            self.check_lease()
             for robot, (state, world) in sorted(due.items(), key=lambda kv: kv[1][0].t):
                 control = self.controls[robot]
                 self.world.send(control.command(state, world, self.states, self.mission))
             if self.new_plan:  # the team stands until the plan's lead has passed
                 self.new_plan = False
                 settle_heap()
-            self.check_lease()
             if time.monotonic() >= next_report:
                 next_report = time.monotonic() + self.report_every
                 self.report_waiting()
