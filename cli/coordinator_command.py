@@ -7,7 +7,7 @@ from types import SimpleNamespace
 
 from eflux_cli import bounds, common, network, plan_command, run_command
 
-EPISODE_OUTCOMES = ("success", "contact", "deadlock", "time_limit")
+EPISODE_OUTCOMES = ("success", "partial", "contact", "deadlock", "time_limit")
 
 
 def add_to(subparsers) -> None:
@@ -156,6 +156,10 @@ def finish(session, problem, outcome, coordinator, args) -> int:
             force=args.force, flag="--trajectory-json")
     if ended == "success":
         code = 0
+    elif ended == "partial":
+        from eflux_core.kernel.errors import PARTIAL_EXIT
+
+        code = PARTIAL_EXIT
     elif ended == "interrupted":
         code = network.exit_code(coordinator.stop) or 130
     else:

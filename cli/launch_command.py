@@ -183,7 +183,7 @@ def run(args) -> int:
 
 def _launch(args, problem, team: str, endpoint: str, logs: Path, groups, keys: Path) -> int:
     """The processes of a launch, supervised until the coordinator ends; its exit code."""
-    from eflux_core.kernel.errors import ExecutionFailed
+    from eflux_core.kernel.errors import PARTIAL_EXIT, ExecutionFailed
 
     joining = ["--team", team, "--connect", endpoint, "--keys", str(keys), "--lease",
                str(args.lease), "--priority", args.priority]
@@ -236,7 +236,7 @@ def _launch(args, problem, team: str, endpoint: str, logs: Path, groups, keys: P
         return network.exit_code(stop)
     if code is None:
         raise ExecutionFailed(f"the launch ended before the coordinator finished; logs in {logs}")
-    if code not in (0, 1, 2, 130, 143):
+    if code not in (0, 1, 2, PARTIAL_EXIT, 130, 143):
         failed = [c for c in children if c.proc.returncode not in (0, None, -signal.SIGTERM, 128 + signal.SIGTERM)]
         details = "\n".join(f"  {c.name} (exit {c.proc.returncode}):\n{c.tail()}" for c in failed)
         common.err(f"eflux: the coordinator exited with {code}; logs in {logs}\n{details}")

@@ -65,7 +65,8 @@ examples:
   eflux plan my.toml --use scene=anthropic  Stage I by Claude, the rest deterministic
   eflux inspect eflux-runs/LAST.mcap        what a run did, event by event
 
-exit codes: 0 done, 1 no admissible plan or failed episode, 2 bad input, 130 interrupted
+exit codes: 0 done, 1 no admissible plan or failed episode, 2 bad input, 3 a partial
+arrival (after a failure, the survivors cut off from the goal held), 130 interrupted
 (SIGINT, Ctrl-C), 143 terminated (SIGTERM); an interrupted run's recording is closed and
 `eflux audit` reads it whole.
 """

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -56,16 +57,17 @@ class PlanClock:
             self.now = state.t - self.t0[mission.plan_id]
 
 
-def test_a_tracker_process_of_two_robots_killed_mid_mission_leaves_survivors_that_arrive(
-        tmp_path, write_scenario):
-    room = write_scenario(OPEN_ROOM, "open-room.toml")
-    team = f"pair-{os.getpid()}"
+def launch_and_kill(tmp_path, room, trackers: int, robots: tuple[str, ...], fraction: float):
+    """`eflux launch ROOM --real-time --trackers K`, the tracker process serving `robots`
+    killed with SIGKILL at `fraction` of the first plan; (exit code, output, recording,
+    trajectory file) once the launch has ended, every process of the team gone."""
+    team = f"kill-{os.getpid()}-{'-'.join(robots)}"
     port = free_port()
     endpoint = f"tcp/127.0.0.1:{port}"
     recording, trajectory = tmp_path / "run.mcap", tmp_path / "traj.json"
     launch = subprocess.Popen(
         [sys.executable, "-m", "eflux_cli.main", "launch", str(room), "--real-time",
-         "--trackers", "2", "--team", team, "--port", str(port),
+         "--trackers", str(trackers), "--team", team, "--port", str(port),
          "--keys", str(team_keys(tmp_path, team)), "--logs", str(tmp_path / "logs"),
          "-o", str(recording), "--trajectory-json", str(trajectory)],
         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, start_new_session=True)
@@ -76,14 +78,15 @@ def test_a_tracker_process_of_two_robots_killed_mid_mission_leaves_survivors_tha
         assert launch.poll() is None, launch.communicate()[0]
         clock = PlanClock(endpoint, team)
 
-        def pair_tracker() -> int | None:
+        def served() -> int | None:
             return next((pid for pid, line in team_processes(team).items()
-                         if " tracker " in line and "--robot=r1 --robot=r2" in line), None)
+                         if " tracker " in line
+                         and tuple(re.findall(r"--robot=(\S+)", line)) == robots), None)
 
-        victim = wait_until(pair_tracker, WAIT, what="the tracker process of r1 and r2")
+        victim = wait_until(served, WAIT, what=f"the tracker process of {', '.join(robots)}")
         wait_until(lambda: launch.poll() is not None or (
-            clock.duration and clock.now is not None and clock.now >= FRACTION * clock.duration),
-            WAIT, what=f"{FRACTION:.0%} of the plan", interval=0.01)
+            clock.duration and clock.now is not None and clock.now >= fraction * clock.duration),
+            WAIT, what=f"{fraction:.0%} of the plan", interval=0.01)
         assert launch.poll() is None, launch.communicate()[0]
         os.kill(victim, signal.SIGKILL)
         out, _ = launch.communicate(timeout=WAIT)
@@ -93,8 +96,15 @@ def test_a_tracker_process_of_two_robots_killed_mid_mission_leaves_survivors_tha
         if launch.poll() is None:
             os.killpg(launch.pid, signal.SIGTERM)
             launch.wait(timeout=30)
-    assert launch.returncode == 0, out
     assert team_processes(team) == {}
+    return launch.returncode, out, recording, trajectory
+
+
+def test_a_tracker_process_of_two_robots_killed_mid_mission_leaves_survivors_that_arrive(
+        tmp_path, write_scenario):
+    room = write_scenario(OPEN_ROOM, "open-room.toml")
+    code, out, recording, trajectory = launch_and_kill(tmp_path, room, 2, ("r1", "r2"), FRACTION)
+    assert code == 0, out
     run = read(recording)
     failed = [e.payload.robot for e in run.of_kind("trigger")
               if e.payload.kind == "robot_failed"]
@@ -108,3 +118,26 @@ def test_a_tracker_process_of_two_robots_killed_mid_mission_leaves_survivors_tha
     check_trajectories(json.loads(trajectory.read_text()), scenario.load(room),
                        final_team=("r3", "r4"))
     assert run.last("run_finished").payload.outcome == "success"
+
+
+def test_a_robot_lost_in_a_corridor_cuts_off_those_behind_and_the_others_arrive(tmp_path):
+    """corridor-0.7-square in single file, r2's tracker killed mid-corridor: the robots
+    ahead of it go on to the goal, those behind hold where they stopped, and the launch
+    ends a partial arrival (exit 3) that names them and says why."""
+    from eflux_core.kernel.errors import PARTIAL_EXIT
+
+    code, out, recording, trajectory = launch_and_kill(tmp_path, "corridor-0.7-square", 4,
+                                                       ("r2",), 0.5)
+    assert code == PARTIAL_EXIT, out
+    said = re.search(r"a partial arrival: ([\w, ]+) reached the goal; ([\w, ]+) held where "
+                     r"\w+ stopped, cut off: no admissible motion exists", out)
+    assert said, out
+    arrived, held = (tuple(said.group(k).split(", ")) for k in (1, 2))
+    assert "r2" not in arrived + held and sorted(arrived + held) == ["r1", "r3", "r4"]
+    run = read(recording)
+    last = [p for p in plans(run) if p.kind == "team"][-1]
+    assert last.robots == arrived
+    assert {f"failed-{r}" for r in ("r2", *held)} <= {o.id for o in last.problem.obstacles}
+    assert run.last("run_finished").payload.outcome == "partial"
+    check_trajectories(json.loads(trajectory.read_text()), scenario.load("corridor-0.7-square"),
+                       final_team=arrived, goal=last.problem.task.goal)

@@ -3,9 +3,13 @@
 Exit code 2 means the input is wrong (a scenario, a plan file, a flag, a missing
 credential): the user must change something before trying again. Exit code 1 means the
 input was valid but the task could not be done (no admissible plan, a failed episode).
+Exit code 3 (`PARTIAL_EXIT`) means a partial arrival: after a failure, the survivors that
+had a way reached the goal and the others, cut off, held where they stopped.
 """
 
 from __future__ import annotations
+
+PARTIAL_EXIT = 3
 
 
 class EfluxError(Exception):

@@ -15,7 +15,7 @@ the whole team replans.
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from typing import Literal
 
 import attrs
@@ -198,15 +198,27 @@ def replanning_problem(problem: Problem, snapshot: Snapshot, *, keep_slots: bool
     return new, reuse
 
 
+def cut_off(problem: Problem, snapshot: Snapshot) -> list[str]:
+    """The survivors of a failure that cannot reach the goal from where they stopped."""
+    if snapshot.trigger.kind != "robot_failed":
+        return []
+    candidate, _ = replanning_problem(problem, snapshot)
+    world = World(candidate.workspace, candidate.obstacles)
+    return unreachable(world, candidate.team.clearance, dict(candidate.task.positions or {}),
+                       candidate.task.goal)
+
+
+def partial_arrival(arrived: Iterable[str], cut_off: Mapping[str, str]) -> str:
+    """The end of a mission some survivors could not finish: who arrived, who held, why."""
+    held, why = ", ".join(cut_off), next(iter(cut_off.values()))
+    return (f"a partial arrival: {', '.join(arrived)} reached the goal; {held} held where "
+            f"{'it' if len(cut_off) == 1 else 'they'} stopped, cut off: {why}")
+
+
 def no_way_through(problem: Problem, snapshot: Snapshot) -> str | None:
     """Why no admissible motion exists after a failure, when none does: the robots that
     cannot reach the goal from where they stopped, and what blocks them; None otherwise."""
-    if snapshot.trigger.kind != "robot_failed":
-        return None
-    candidate, _ = replanning_problem(problem, snapshot)
-    world = World(candidate.workspace, candidate.obstacles)
-    positions = candidate.task.positions or {}
-    stuck = unreachable(world, candidate.team.clearance, positions, candidate.task.goal)
+    stuck = cut_off(problem, snapshot)
     if not stuck:
         return None
     failed = snapshot.trigger.robot
@@ -214,7 +226,7 @@ def no_way_through(problem: Problem, snapshot: Snapshot) -> str | None:
     return (f"no admissible motion exists: {', '.join(stuck)} cannot reach the goal from "
             f"where {'it' if len(stuck) == 1 else 'they'} stopped, because the failed robot "
             f"{failed}, standing at ({x:.2f}, {y:.2f}), closes the way (a robot needs "
-            f"2(r+δ) = {candidate.team.separation:.2f} m of free width to pass, and no path "
+            f"2(r+δ) = {problem.team.separation:.2f} m of free width to pass, and no path "
             f"goes around it)")
 
 

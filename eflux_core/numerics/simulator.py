@@ -172,8 +172,10 @@ def episode_result(world: World, formation: Formation, radius: float, outcome: s
     between the samples (at the substeps), if any were measured."""
     success = outcome == "success"
     xy = poses[..., :2]
+    # a partial arrival's T_tr is when the survivors that had a way arrived
     values = metrics.episode_metrics(times, xy, nominal=formation.array,
-                                     adjacency=formation.adjacency, success=success,
+                                     adjacency=formation.adjacency,
+                                     success=outcome in ("success", "partial"),
                                      contacts=len(contacts))
     values["min_clearance"] = min(near_clearance, metrics.min_clearance(world, xy, radius))
     if xy.shape[1] > 1:

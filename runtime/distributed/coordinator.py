@@ -48,7 +48,7 @@ from eflux_core.model.execution import Contact
 from eflux_core.model.path import CentroidPath
 from eflux_core.model.plan import TimedPlan
 from eflux_core.model.problem import Problem, Task
-from eflux_core.numerics.replanning import Trigger
+from eflux_core.numerics.replanning import Trigger, partial_arrival
 from eflux_runtime.distributed.inbox import (
     CommandSent,
     ContactReported,
@@ -303,6 +303,9 @@ class Coordinator:
     def end(self, outcome: str, message: str) -> None:
         if self.ended is not None:
             return
+        cut_off = self.outcome.cut_off if self.outcome is not None else {}
+        if outcome == "success" and cut_off and self.current is not None:
+            outcome, message = "partial", partial_arrival(self.current.robots, cut_off)
         self.ended = (outcome, message)
         self.set_mode("done", outcome, message)
         self.line(f"coordinator: mission {outcome}: {message}")

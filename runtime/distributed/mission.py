@@ -111,6 +111,8 @@ class MissionOutcome:
     replans: list[Replan] = field(factory=list)
     refused: list[str] = field(factory=list)
     wall: float = 0.0
+    #: survivors cut off from the goal by a failure (who, why), held while the others went on
+    cut_off: dict[str, str] = field(factory=dict)
 
 
 def measured_episode(problem: Problem, ended: tuple[str, str],
@@ -183,7 +185,7 @@ def trajectory_file(problem: Problem, result: EpisodeResult, final: Formation, t
 
 def _episode_outcome(outcome: str) -> str | None:
     """The episode outcome a mission's end stands for (None: it was not an episode's end)."""
-    if outcome in ("success", "contact", "deadlock", "time_limit"):
+    if outcome in ("success", "partial", "contact", "deadlock", "time_limit"):
         return outcome
     return "time_limit" if outcome == "no_states" else None
 

@@ -28,6 +28,8 @@ from eflux_core.numerics.reference import robot_references
 from eflux_core.numerics.replanning import (
     Snapshot,
     Trigger,
+    cut_off,
+    no_way_through,
     rendezvous,
     rendezvous_problem,
     replanning_problems,
@@ -108,6 +110,14 @@ class Replanner:
                                            f"left with a tracker and a state")
             return
         snapshot = take_snapshot(trigger, t_plan, poses, team.path, team.timed)
+        stuck = cut_off(base, snapshot)
+        if stuck and len(stuck) < len(left):  # some can go on: a partial arrival
+            self.mission.outcome.cut_off.update(
+                dict.fromkeys(stuck, no_way_through(base, snapshot) or "cut off"))
+            self.line(f"coordinator: {', '.join(stuck)} cannot reach the goal and hold where "
+                      f"{'it stands' if len(stuck) == 1 else 'they stand'}; the others go on")
+            base, poses = without_robots(base, stuck, poses)
+            snapshot = take_snapshot(trigger, t_plan, poses, team.path, team.timed)
         snap_event = self.emit("snapshot", snapshot, (trigger_event.seq,))
         if self.replan(base, snapshot, snap_event.seq, began, asker):
             return

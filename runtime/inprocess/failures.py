@@ -20,7 +20,7 @@ import numpy as np
 from attrs import define, field, frozen
 
 from eflux_core.kernel.contracts import Selection, TrackerRequest
-from eflux_core.kernel.errors import EfluxError, InputError
+from eflux_core.kernel.errors import PARTIAL_EXIT, EfluxError, InputError
 from eflux_core.kernel.events import EventBus
 from eflux_core.kernel.pipeline import Planner, PlanningResult
 from eflux_core.model.execution import TrackerCommand
@@ -37,15 +37,15 @@ from eflux_core.numerics.reference import (
 )
 from eflux_core.numerics.replanning import (
     Trigger,
+    cut_off,
     no_way_through,
-    replanning_problem,
+    partial_arrival,
     replanning_problems,
     take_snapshot,
     without_robots,
 )
 from eflux_core.numerics.simulator import Episode, Simulator
 
-PARTIAL_EXIT = 3  # exit code: the survivors that had a way arrived, the others were cut off
 SAME_MOMENT = 1.0  # s: failures this close to the first are held and replanned as one
 HOLD = 2.5  # s at least that the team gets to brake and stand still before the snapshot
 
@@ -151,7 +151,7 @@ def execute_with_failures(problem: Problem, stages: Selection, bus: EventBus,
             run.outcome, run.message = episode.result.outcome, episode.result.message
             run.problem, run.timed = problem, timed
             if run.success and run.cut_off:
-                run.outcome, run.message = "partial", _partial(run, timed.plan.robots)
+                run.outcome, run.message = "partial", partial_arrival(timed.plan.robots, run.cut_off)
             return run
         group = [f for f in pending if f.robot in timed.plan.robots
                  and f.t <= failure.t + SAME_MOMENT]
@@ -170,7 +170,7 @@ def execute_with_failures(problem: Problem, stages: Selection, bus: EventBus,
         problem, stopped = without_robots(problem, [f.robot for f in group[1:]], stopped)
         trigger = Trigger("robot_failed", robot=failure.robot)
         snapshot = take_snapshot(trigger, until - t0, stopped, path, timed)
-        stuck = _cut_off(problem, snapshot)
+        stuck = cut_off(problem, snapshot)
         if stuck and len(stuck) < len(snapshot.poses) - 1:  # some can go on: a partial arrival
             why = no_way_through(problem, snapshot) or "cut off"
             run.cut_off.update(dict.fromkeys(stuck, why))
@@ -249,24 +249,6 @@ def _stop(problem: Problem, timed: TimedPlan, trackers: dict, episode: Episode,
                      until=t + hold_time, t0=t, failed=frozenset(failed)).run()
     poses = {r: tuple(float(v) for v in hold.poses[-1][i]) for i, r in enumerate(robots)}
     return poses, hold
-
-
-def _cut_off(problem: Problem, snapshot) -> list[str]:
-    """The survivors that cannot reach the goal from where they stopped."""
-    from eflux_core.numerics.geometry import World
-    from eflux_core.numerics.placement import unreachable
-
-    candidate, _ = replanning_problem(problem, snapshot)
-    world = World(candidate.workspace, candidate.obstacles)
-    return unreachable(world, candidate.team.clearance, dict(candidate.task.positions or {}),
-                       candidate.task.goal)
-
-
-def _partial(run: FailureRun, arrived: Sequence[str]) -> str:
-    held = ", ".join(run.cut_off)
-    why = next(iter(run.cut_off.values()))
-    return (f"a partial arrival: {', '.join(arrived)} reached the goal; {held} held where "
-            f"{'it' if len(run.cut_off) == 1 else 'they'} stopped, cut off: {why}")
 
 
 class HeldTracker:
