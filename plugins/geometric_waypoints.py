@@ -172,6 +172,18 @@ class Frame(SmoothCurve):
         super().__init__(path, HEADING_WINDOW, problem.task.initial_heading(), TURN_IN,
                          problem.task.goal_heading)
         self.world = World(problem.workspace, problem.obstacles)
+        if self.end_heading is None:
+            self.end_heading = self.fitting_goal_heading(problem)
+
+    def fitting_goal_heading(self, problem: Problem) -> float | None:
+        """Where the nominal formation arriving along γ does not fit at the goal (a hexagon
+        across its corners in a corridor a little wider than across its flats), the
+        nearest heading at which it does; None: γ's own."""
+        from eflux_core.numerics.placement import fitting_heading
+
+        arrival = float(self.heading(np.array(self.length)))
+        fitted = fitting_heading(self.world, problem.team, problem.task.goal, arrival)
+        return None if fitted is None or fitted == arrival else fitted
 
     def rigid(self, s: np.ndarray, offsets: np.ndarray, centre: np.ndarray | None = None,
               heading: np.ndarray | None = None) -> np.ndarray:

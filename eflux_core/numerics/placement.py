@@ -1,6 +1,7 @@
 """Where the team's formation fits, and who can get there.
 
 `goal_placement`: the nearest admissible placement of the formation around a point.
+`fitting_heading`: the nearest heading at which it fits centred on the point.
 
 The goal X_g names where the team's centroid should end. When the nominal formation
 does not fit there (a failed robot now stands in one of its slots, or a wall is too
@@ -26,6 +27,7 @@ from eflux_core.numerics.geometry import World
 RING_STEP = 0.1      # m between the rings of shifts tried
 RING_POINTS = 0.1    # m between the shifts on a ring
 TURN_STEP = math.radians(15.0)
+FINE_TURN = math.radians(1.0)  # step of `fitting_heading`, which shifts nothing
 MARGIN = 0.02        # m beyond r + δ a placed slot keeps, so rounding does not undo it
 #: robot positions tried at most (turns x shifts x robots): a bound on the time a search
 #: takes where nothing fits (a formation tens of metres wide, a goal deep in a corridor)
@@ -69,6 +71,23 @@ def goal_placement(world: World, team: Team, goal: Point, heading: float, *,
                 k = int(np.flatnonzero(fits)[0])
                 return (float(centres[k, 0]), float(centres[k, 1])), float(h)
     return None
+
+
+def fitting_heading(world: World, team: Team, goal: Point, heading: float, *,
+                    margin: float = MARGIN) -> float | None:
+    """The heading nearest `heading` at which the formation centred at `goal` fits
+    (every slot r + δ + `margin` from everything), in steps of FINE_TURN; None: none
+    does. A formation arriving a few degrees off a corridor's axis may not fit where it
+    fits square to it (a hexagon across its corners, say)."""
+    k = np.arange(1, int(math.pi / FINE_TURN) + 1) * FINE_TURN
+    h = heading + np.concatenate([[0.0], np.column_stack([k, -k]).ravel()])
+    c, s = np.cos(h), np.sin(h)
+    rotation = np.stack([np.stack([c, s], -1), np.stack([-s, c], -1)], -2)  # (T, 2, 2)
+    points = np.einsum("nj,tjk->tnk", team.formation.array, rotation) + np.asarray(goal, float)
+    need = team.clearance + margin
+    value, _ = world.clearance(points.reshape(-1, 2), need + 0.1)
+    fits = (value.reshape(points.shape[:2]) >= need).all(axis=1)
+    return float(h[int(np.argmax(fits))]) if fits.any() else None
 
 
 def unreachable(world: World, clearance: float, positions: dict[str, Point],
