@@ -126,8 +126,10 @@ def print_failures(texts, problem, done) -> None:
             continue
         at = min(int(np.searchsorted(times, f.t)), len(times) - 1)
         x, y = poses[at, robots.index(f.robot), :2]
-        print(f"  failure: {f.robot} stopped dead at t={f.t:g} s at ({x:.2f}, {y:.2f}) m",
-              file=sys.stdout)
+        rx, ry = poses[-1, robots.index(f.robot), :2]
+        how = "stopped dead" if f.model == "dead" else "braked straight on"
+        print(f"  failure: {f.robot} failed at t={f.t:g} s at ({x:.2f}, {y:.2f}) m and {how} "
+              f"to rest at ({rx:.2f}, {ry:.2f}) m", file=sys.stdout)
     replans = int(done.metrics.get("replans", 0))
     team = done.formation
     after = f", going on as {team.count} robots in a {team.name}" if team is not None else ""

@@ -204,7 +204,9 @@ def test_eflux_run_fail_replans_records_and_draws_the_survivors(tmp_path):
 
     from eflux_runtime.offline.render import Scene, _title
 
-    assert re.search(r"failure: r2 stopped dead at t=6\.6 s at \(", result.stdout)
+    said = re.search(r"failure: r2 failed at t=6\.6 s at \([\d.]+, [\d.]+\) m and braked "
+                     r"straight on to rest at \(([\d.]+), ([\d.]+)\) m", result.stdout)
+    assert said and np.allclose([float(said.group(1)), float(said.group(2))], rest, atol=0.006)
     assert "replans: 1, going on as 3 robots in a triangle" in result.stdout
     scene = Scene.from_recording(run)
     assert "r2" in scene.robots and [s.trigger.robot for s in scene.stops] == ["r2"]
