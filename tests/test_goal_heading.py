@@ -74,3 +74,19 @@ def test_the_seeded_l_turn_plans_with_the_goal_formation_turned_to_fit():
     world = World(problem.workspace, problem.obstacles)
     assert world.clearance(last, 1.0)[0].min() >= problem.team.clearance - 1e-9
     assert np.linalg.norm(last.mean(axis=0) - problem.task.goal) < 1e-6
+
+
+@settings(max_examples=40, deadline=None)
+@given(length=st.floats(0.01, 4.0), start=st.floats(-3.0, 3.0), end=st.floats(-3.0, 3.0))
+def test_a_path_of_any_length_starts_and_ends_at_the_headings_it_is_given(length, start, end):
+    """A replan a step from the goal (γ shorter than the two turns) still ends at the goal
+    heading its placement found, not mostly at where the robots stand (narrow-line-2 with
+    r12 failing at 85 %: the last station then put r11 0.19 m from the failed robot)."""
+    from eflux_core.model.path import CentroidPath
+    from eflux_core.numerics.streams import SmoothCurve
+
+    curve = SmoothCurve(CentroidPath.from_points([[0.0, 0.0], [length, 0.0]]), 0.5, start,
+                        1.0, end)
+    h = curve.heading(np.array([0.0, length]))
+    assert abs(math.remainder(h[0] - start, 2 * math.pi)) < 1e-6
+    assert abs(math.remainder(h[1] - end, 2 * math.pi)) < 1e-6

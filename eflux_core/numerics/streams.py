@@ -70,12 +70,17 @@ class SmoothCurve:
     def heading(self, s: np.ndarray) -> np.ndarray:
         s = np.asarray(s, dtype=float)
         h = np.interp(np.clip(s, 0.0, self.length), self._fine, self._heading)
+        turn = self.turn_in
+        if self.start_heading is not None and self.end_heading is not None:
+            # a path shorter than both turns (a replan a step from the goal) still starts
+            # at the start heading and ends at the end heading
+            turn = max(min(turn, 0.5 * self.length), 1e-9)
         if self.end_heading is not None:
-            ease = smoothstep((self.length - s) / self.turn_in)
+            ease = smoothstep((self.length - s) / turn)
             h = self.end_heading + ease * np.angle(np.exp(1j * (h - self.end_heading)))
         if self.start_heading is None:
             return h
-        ease = smoothstep(s / self.turn_in)
+        ease = smoothstep(s / turn)
         delta = np.angle(np.exp(1j * (h - self.start_heading)))
         return self.start_heading + ease * delta
 
