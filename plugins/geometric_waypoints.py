@@ -62,6 +62,7 @@ GATE_THICKNESS = 0.1   # m, the bar that closes a channel to a subgroup's path p
 FIT_SLACK = 0.03       # m beyond r + δ kept when shifting a shape sideways
 FIT_RANGE = 4.0        # m looked across γ for room to shift into
 FIT_SMOOTHING = 1.2    # m of γ over which the sideways shift is averaged
+REPLAN_SEGMENTS = 12   # stations at least of a replan's short γ (spaced no closer than 0.1 m)
 ROUTE_SLACK = (0.06, 0.03)  # m beyond r + δ a survivor's way into the plan keeps, tried in turn
 SUBGROUP_RAMP = 0.5    # fraction of the lead-in a subgroup uses to deform in its channel
 
@@ -76,6 +77,9 @@ def generate(request: WaypointRequest, ctx: StageContext) -> WaypointPlan:
     problem, path = request.problem, request.path
     sizes.require(problem, path.length)  # before the stations are allocated
     spacing = ctx.params.waypoints.station_spacing
+    if problem.task.positions is not None:  # survivors a few steps from the goal may have
+        # to wind round a failed robot into their slots: stations close enough to follow
+        spacing = min(spacing, max(path.length / REPLAN_SEGMENTS, 0.1))
     s = station_arc_lengths(path.length, spacing)
     adaptations, note = tuned_adaptations(request, s)
     frame = Frame(path, problem)
@@ -419,8 +423,11 @@ def _pinned_ends(x: np.ndarray, s: np.ndarray, problem: Problem, frame: Frame,
             x = _around_obstacles(x, s, ease, problem)
     goal = frame.rigid(s[-1:], problem.team.formation.array)[0]
     if np.linalg.norm(x[-1] - goal, axis=1).max() > tolerance:
-        ease = smoothstep(out_of)[:, None, None]
-        x = (1 - ease) * goal[None] + ease * x
+        ease = smoothstep(out_of)
+        x = (1 - ease)[:, None, None] * goal[None] + ease[:, None, None] * x
+        if problem.task.positions is not None:  # failed robots may stand by the goal's slots:
+            # the same routing as into the plan, run backwards from the goal
+            x = _around_obstacles(x[::-1], s[-1] - s[::-1], ease[::-1], problem)[::-1]
     return x
 
 

@@ -270,3 +270,24 @@ def fail_in_the_field(registry, fraction: float):
     trackers = trackers_of(stages, lambda p: StageContext.for_stage(p, stages, bus, "tracking"))
     failure = Failure("r1", round(fraction * result.timed.duration, 3))
     return problem, execute_with_failures(problem, stages, bus, result, [failure], trackers)
+
+
+def test_two_robots_failing_side_by_side_by_the_goal_leave_every_survivor_a_way(registry):
+    """l-turn-2 (map_kinds, seed 2), r1 and r8 failing together at 85 %: they come to rest
+    0.31 m apart, a wall no robot passes, and the slot the standing order gave r5 lay
+    beyond it. The survivors' goal slots are handed out by the ways to them
+    (`replanning.reachable_slots`), the stations follow those ways, and all arrive."""
+    from eflux_core.inputs import map_kinds
+
+    problem = map_kinds.problem(map_kinds.generate("l-turn", 2))
+    stages = registry.select({})
+    bus = EventBus(lambda e: None)
+    result = Planner(problem, stages, bus).run()
+    t = round(0.85 * result.timed.duration, 3)
+    trackers = trackers_of(stages, lambda p: StageContext.for_stage(p, stages, bus, "tracking"))
+    run = execute_with_failures(problem, stages, bus, result, [Failure("r1", t), Failure("r8", t)],
+                                trackers)
+    assert run.success, run.message
+    (replan,) = run.replans
+    assert set(replan.robots) == {"r2", "r3", "r4", "r5", "r6", "r7"}
+    assert not run.episodes[-1].result.contacts

@@ -51,9 +51,14 @@ def test_after_the_reused_path_the_last_candidate_plans_the_path_anew(executed):
     problem, result, poses_at = executed
     snapshot = take_snapshot(Trigger("robot_failed", robot="r2"), 3.0, poses_at(3.0),
                              result.path, result.timed)
-    (first, reused), (kept, _), (last, anew) = replanning_problems(problem, snapshot)
+    candidates = list(replanning_problems(problem, snapshot))
+    (first, reused), (kept, _), (last, anew) = candidates[:3]
     assert reused is not None and anew is None
     assert last == first and kept.team.formation.name != first.team.formation.name
+    for reached, path in candidates[3:]:  # the slots handed out by the ways to them
+        assert path is reused and reached.team.robot_ids == first.team.robot_ids
+        assert sorted(map(tuple, reached.team.formation.array.round(9))) == \
+            sorted(map(tuple, first.team.formation.array.round(9)))
 
 
 def test_a_failed_robot_leaves_a_three_robot_formation_that_starts_where_it_stopped(executed):

@@ -143,13 +143,57 @@ def replanning_problems(problem: Problem, snapshot: Snapshot):
     """The problems to try, best first, each with γ to reuse (None: plan γ anew): a team
     that changes size takes the template for its new count, or, if that cannot be
     planned from where the robots stand (say, mid-corridor), keeps its remaining slots;
-    last, the template for its count along a γ planned anew."""
+    then the template for its count along a γ planned anew; last, after a failure, the
+    first with its goal slots handed out by the ways to them (`reachable_slots`)."""
     first = replanning_problem(problem, snapshot)
     yield first
     if snapshot.trigger.kind in ("robot_failed", "robot_joined"):
         yield replanning_problem(problem, snapshot, keep_slots=True)
         if first[1] is not None:  # γ_rem may lead the team past the failed robots where
             yield first[0], None  # it no longer fits (a bypass): plan γ anew round them
+    if snapshot.trigger.kind == "robot_failed":
+        reached = reachable_slots(first[0])
+        if reached is not None:  # a slot beyond the wall failed robots make near the goal
+            yield reached, first[1]
+
+
+#: teams up to this size may have their goal slots handed out by the ways to them
+REACHED_SLOTS_MAX = 16
+
+
+def reachable_slots(problem: Problem) -> Problem | None:
+    """The problem with the goal slots handed to the robots so that the ways from where
+    they stand to their slots (shortest discs' paths at r + δ, round the failed robots)
+    are the shortest in total: robots handed slots by their order along γ may have to go
+    round failed robots resting side by side near the goal. None where that hands out the
+    slots as they are (or the team is larger than REACHED_SLOTS_MAX, or the task has no
+    goal heading to place the slots with)."""
+    from scipy.optimize import linear_sum_assignment
+
+    from eflux_core.numerics.shortest_path import obstacles_near, shortest_disc_path
+
+    team, task = problem.team, problem.task
+    if task.positions is None or task.goal_heading is None or \
+            team.formation.count > REACHED_SLOTS_MAX:
+        return None
+    c, s = math.cos(task.goal_heading), math.sin(task.goal_heading)
+    offsets = team.formation.array
+    slots = offsets @ np.array([[c, s], [-s, c]]) + np.asarray(task.goal, dtype=float)
+    here = np.array([task.positions[r] for r in team.robot_ids], dtype=float)
+    nearby = obstacles_near(problem.obstacles, np.vstack([here, slots]), 2.0)
+    cost = np.full((len(here), len(slots)), 1e6)
+    for i, start in enumerate(here):
+        for j, slot in enumerate(slots):
+            way = shortest_disc_path(problem.workspace, nearby, start, slot, team.clearance)
+            if way is not None:
+                cost[i, j] = way.length
+    rows, cols = linear_sum_assignment(cost)
+    order = cols[np.argsort(rows)]
+    if np.array_equal(order, np.arange(len(here))):
+        return None
+    formation = Formation.from_offsets(team.formation.name, team.robot_ids, offsets[order],
+                                       team.formation.edges, team.formation.size)
+    return attrs.evolve(problem, team=attrs.evolve(team, formation=formation))
 
 
 def replanning_problem(problem: Problem, snapshot: Snapshot, *, keep_slots: bool = False
