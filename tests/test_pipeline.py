@@ -291,3 +291,22 @@ def test_a_long_team_holds_two_columns_in_the_wide_corridor_and_a_line_only_in_t
     assert wide.deformation.target_width >= separation + 2 * r
     assert narrow.deformation.mode == "line"
     assert narrow.s_begin < wide.s_end  # the adaptations overlap, and that is consistent
+
+
+def test_a_team_longer_than_the_way_to_its_first_regions_holds_them_from_where_it_stands():
+    """128 robots on the challenge map: the grid reaches past the first two regions'
+    lead-ins, so both holds begin at γ's start. Stage II's own check takes two holds
+    that begin together there as in path order (it used to refuse them)."""
+    from eflux_core.kernel.contracts import PathQuery, SceneRequest, StrategyRequest
+    from eflux_runtime.bench.episodes import FOOTPRINT, SCALABILITY_SCENARIO, with_team_size
+
+    problem = with_team_size(scenario.load(SCALABILITY_SCENARIO), 128, FOOTPRINT)
+    planner = Planner(problem, load_registry(autoload=False).select({}), EventBus(lambda e: None))
+    path = planner.call("path", PathQuery.for_centroid(problem))
+    records = planner.call("analysis", AnalysisRequest(problem, path))
+    scene = planner.call("scene", SceneRequest(problem, path, records))
+    strategy = planner.call("strategy", StrategyRequest(problem, path, records, scene))
+    holds = [a.s_hold for a in strategy.adaptations]
+    assert holds[:2] == [0.0, 0.0]
+    assert all(a.s_release < b.s_release for a, b in zip(strategy.adaptations,
+                                                         strategy.adaptations[1:]))

@@ -52,7 +52,7 @@ def check_strategy(a: AdaptationStrategy, records: EnvironmentRecords, team: Tea
         out += _schedule_problems(adaptation, own, length)
         out += _shape_problems(adaptation, own, team)
     for first, second in zip(a.adaptations, a.adaptations[1:]):
-        if not _in_order(first, second):
+        if not _in_order(first, second, length):
             out.append(f"{first.id} (held from s {num(first.s_hold)} until {num(first.s_release)}) "
                        f"and {second.id} (held from s {num(second.s_hold)} until "
                        f"{num(second.s_release)}) overlap or are out of path order; merge "
@@ -71,15 +71,20 @@ def check_strategy(a: AdaptationStrategy, records: EnvironmentRecords, team: Tea
     return [], tuple(checks)
 
 
-def _in_order(first: Adaptation, second: Adaptation) -> bool:
+def _in_order(first: Adaptation, second: Adaptation, length: float) -> bool:
     """The second adaptation comes after the first: it begins, is held and is released
     later. Its hold may begin before the first's is released (a team longer than the gap
     between two regions holds each region's shape in the robots that are inside it)
-    but not before the first's hold begins."""
+    but not before the first's hold begins. Holds that both begin at γ's start, or
+    releases that both come at its end, are in order: a team longer than the way to its
+    first regions (128 robots) is in their shapes from where it stands."""
     if second.s_hold >= first.s_release - S_TOLERANCE:
         return second.s_begin >= first.s_begin - S_TOLERANCE or second.s_begin <= S_TOLERANCE
-    return second.s_hold > first.s_hold + S_TOLERANCE and \
-        second.s_release > first.s_release + S_TOLERANCE
+    held = second.s_hold > first.s_hold + S_TOLERANCE or \
+        max(first.s_hold, second.s_hold) <= S_TOLERANCE
+    released = second.s_release > first.s_release + S_TOLERANCE or \
+        min(first.s_release, second.s_release) >= length - S_TOLERANCE
+    return held and released
 
 
 def _schedule_problems(a: Adaptation, regions: Sequence[NarrowRegion], length: float) -> list[str]:
