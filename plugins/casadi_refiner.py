@@ -24,6 +24,7 @@ from __future__ import annotations
 import time
 
 import numpy as np
+from attrs import frozen
 
 from eflux_core.kernel import interrupts
 from eflux_core.kernel.contracts import RefineRequest, RefineResult, Registration, StageContext
@@ -80,10 +81,15 @@ def _rounds(candidate: np.ndarray, start: np.ndarray, world: World, team, params
     """One pass from `start`: ROUNDS of linearizing and solving, the objective and the
     trust region always measured from the candidate Π_k. An inaccurate OSQP solution is
     kept (the validator judges it) and linearized again; `start` itself when nothing
-    could be solved."""
+    could be solved. A pair that came close in one round keeps its half-plane in the
+    next (linearized afresh) even where it has moved apart: else the next solve, free of
+    it, would take the pair back where it was, and the rounds would swing between the
+    two."""
     x, status = start, "unchanged"
+    remembered = np.zeros(0, dtype=np.int64)
     for _ in range(ROUNDS):
-        rows = Constraints.linearize(x, world, team, params, active)
+        rows = Constraints.linearize(x, world, team, params, active, remembered)
+        remembered = np.union1d(remembered, rows.pair_keys)
         if not rows.count:
             status = status if status != "unchanged" else "no active constraints"
             break
@@ -154,6 +160,8 @@ class Constraints:
         self.shape = shape
         self.rows: list[tuple[list[int], list[float], float]] = []
         self.repulsion: list[tuple[list[int], list[float], float]] = []
+        #: (segment k, robot i, robot j) of every pair row, as k N² + i N + j
+        self.pair_keys = np.zeros(0, dtype=np.int64)
 
     @property
     def count(self) -> int:
@@ -163,13 +171,16 @@ class Constraints:
         return (station * self.shape[1] + robot) * 2 + axis
 
     @classmethod
-    def linearize(cls, x: np.ndarray, world: World, team, params,
-                  active: np.ndarray) -> Constraints:
+    def linearize(cls, x: np.ndarray, world: World, team, params, active: np.ndarray,
+                  remembered: np.ndarray | None = None) -> Constraints:
+        """The half-planes at x; pair rows for the pairs close along a segment and for
+        the `remembered` ones (pair keys of earlier rounds), wherever they are now."""
         out = cls(x.shape[:2])
         moving = active[:-1] | active[1:]                          # (S-1, N) segments
         out._obstacles(x, world, team.clearance + CLEARANCE_SLACK, params.repulsion_range,
                        moving)
-        out._pairs(x, team.separation + CLEARANCE_SLACK, active)
+        out._pairs(x, team.separation + CLEARANCE_SLACK, active,
+                   np.zeros(0, dtype=np.int64) if remembered is None else remembered)
         return out
 
     def _obstacles(self, x: np.ndarray, world: World, clearance: float, reach: float,
@@ -201,11 +212,15 @@ class Constraints:
                 self.rows.append((cols, [nv[0], nv[1]], off + clearance))
                 self.repulsion.append((cols, [nv[0], nv[1]], off + clearance + reach))
 
-    def _pairs(self, x: np.ndarray, separation: float, active: np.ndarray) -> None:
+    def _pairs(self, x: np.ndarray, separation: float, active: np.ndarray,
+               remembered: np.ndarray) -> None:
         s, n = x.shape[:2]
         if n < 2:
             return
         i, j = near_pairs(x, separation + 0.1)
+        if remembered.size:
+            keys = np.union1d(i * n + j, remembered % (n * n))
+            i, j = keys // n, keys % n
         d0 = x[:-1, i] - x[:-1, j]
         d1 = x[1:, i] - x[1:, j]
         dd = d1 - d0
@@ -214,7 +229,11 @@ class Constraints:
         closest = d0 + tau[..., None] * dd
         dist = np.linalg.norm(closest, axis=-1)
         pair_active = active[:, i] | active[:, j]                     # (S, P) the pair moves
-        ks, ps = np.nonzero((dist < separation + 0.1) & (pair_active[:-1] | pair_active[1:]))
+        close = dist < separation + 0.1
+        if remembered.size:
+            close[remembered // (n * n), np.searchsorted(i * n + j, remembered % (n * n))] = True
+        ks, ps = np.nonzero(close & (pair_active[:-1] | pair_active[1:]))
+        self.pair_keys = (ks * n + i[ps]) * n + j[ps]
         for k, p in zip(ks, ps):
             moves = bool(pair_active[k, p]), bool(pair_active[k + 1, p])
             nv, bound = _pair_line(closest[k, p], d0[k, p], d1[k, p], separation, *moves)
@@ -246,56 +265,135 @@ def _pair_line(closest: np.ndarray, d0: np.ndarray, d1: np.ndarray, separation: 
 
 def solve(original: np.ndarray, current: np.ndarray, rows: Constraints, params,
           active: np.ndarray) -> tuple[np.ndarray, str]:
-    """One convex QP over the active waypoints (the others fixed where they are), hinge
-    variables t and slacks ε."""
-    import casadi as ca
-
-    free = np.flatnonzero(np.repeat(active.reshape(-1), 2))       # flat coordinates moved
-    column = np.full(original.size, -1)
-    column[free] = np.arange(len(free))
-    fixed = current.reshape(-1)
-    n_x = len(free)
-    n_t, n_e = len(rows.repulsion), rows.count
-    size = n_x + n_t + n_e
-    r_idx, c_idx, vals, lba = [], [], [], []
-    for r, (cols, coef, bound) in enumerate(rows.rows + rows.repulsion):
-        own = n_x + n_t + r if r < n_e else n_x + (r - n_e)        # its slack or hinge
-        for c, a in zip(cols, coef):
-            if column[c] >= 0:
-                r_idx.append(r)
-                c_idx.append(int(column[c]))
-                vals.append(a)
-            else:
-                bound -= a * fixed[c]
-        r_idx.append(r)
-        c_idx.append(own)
-        vals.append(1.0)
-        lba.append(bound)
-    n_rows = n_e + n_t
-    a = ca.DM.triplet(r_idx, c_idx, ca.DM(vals), n_rows, size)
-    weights = np.concatenate([np.ones(n_x), np.full(n_t, params.repulsion_weight),
-                              np.full(n_e, params.slack_weight)])
-    h = ca.DM(ca.Sparsity.diag(size), 2.0 * weights)
-    flat = original.reshape(-1)[free]
-    g = np.concatenate([-2.0 * flat, np.zeros(n_t + n_e)])
-    lbx = np.concatenate([flat - params.trust_region, np.zeros(n_t + n_e)])
-    ubx = np.concatenate([flat + params.trust_region, np.full(n_t + n_e, np.inf)])
+    """The convex QP over the active waypoints (the others fixed where they are), hinge
+    variables t and slacks ε. No constraint couples two stations, so a large team's QP is
+    solved as one QP per station (BLOCKS): each converges on its own instead of all
+    waiting for the slowest, and a station without constraints keeps Π_k."""
+    qp = _Problem.assemble(original, current, rows, params, active)
+    large = active.shape[1] > DENSE_PAIRS
     # a large team's QP (10^4 variables) converges twice as fast to 0.1 mm, far inside the
     # CLEARANCE_SLACK the half-planes ask beyond r + δ (the validator judges the result)
-    eps = 1e-6 if active.shape[1] <= DENSE_PAIRS else 1e-4
-    solver = ca.conic("refine", "osqp", {"h": h.sparsity(), "a": a.sparsity()},
-                      {"osqp": {"verbose": False, "max_iter": params.max_iterations * 20,
-                                "eps_abs": eps, "eps_rel": eps, "polish": True},
-                       "error_on_fail": False})
-    x0 = np.concatenate([current.reshape(-1)[free], np.zeros(n_t + n_e)])
-    with interrupts.native():  # the solve and the reading of its result
-        sol = solver(h=h, g=g, a=a, lba=np.array(lba), uba=np.full(n_rows, np.inf), lbx=lbx,
-                     ubx=ubx, x0=x0)
-        stats = solver.stats()
-        moved = np.asarray(sol["x"]).reshape(-1)[:n_x]
-    ok = bool(stats.get("success", False))
+    eps = 1e-4 if large else 1e-6
+    iterations = params.max_iterations * 20
+    solution = np.clip(qp.target, qp.lbx, qp.ubx)
+    statuses = []
+    for variables, constraints in (qp.stations() if large else [qp.whole()]):
+        moved, status = qp.solve_block(variables, constraints, eps, iterations)
+        solution[variables] = moved
+        statuses.append(status)
+    moved = solution[:qp.n_x]
     if not np.isfinite(moved).all():
         return current, "failed: non-finite solution"
     out = current.reshape(-1).copy()
-    out[free] = moved
-    return out.reshape(original.shape), "solved" if ok else f"failed: {stats.get('return_status', 'unknown')}"
+    out[qp.free] = moved
+    failed = [s for s in statuses if s != "solved"]
+    hard = [s for s in failed if s != "failed: solved inaccurate"]
+    return out.reshape(original.shape), (hard or failed or ["solved"])[0]
+
+
+@frozen
+class _Problem:
+    """min Σ w (z - target)² s.t. lba <= A z, lbx <= z <= ubx over z = (moved coordinates,
+    hinges t, slacks ε), A in triplets; the station of every variable and row, so the
+    problem splits where the stations do."""
+
+    n_x: int
+    free: np.ndarray             # the flat plan coordinates z[:n_x] stand for
+    r_idx: np.ndarray
+    c_idx: np.ndarray
+    vals: np.ndarray
+    lba: np.ndarray
+    weights: np.ndarray
+    target: np.ndarray
+    lbx: np.ndarray
+    ubx: np.ndarray
+    x0: np.ndarray
+    row_station: np.ndarray
+    variable_station: np.ndarray
+
+    @classmethod
+    def assemble(cls, original: np.ndarray, current: np.ndarray, rows: Constraints, params,
+                 active: np.ndarray) -> _Problem:
+        free = np.flatnonzero(np.repeat(active.reshape(-1), 2))   # flat coordinates moved
+        column = np.full(original.size, -1)
+        column[free] = np.arange(len(free))
+        fixed = current.reshape(-1)
+        per_station = 2 * original.shape[1]
+        n_x, n_t, n_e = len(free), len(rows.repulsion), rows.count
+        r_idx, c_idx, vals, lba, row_station = [], [], [], [], []
+        for r, (cols, coef, bound) in enumerate(rows.rows + rows.repulsion):
+            own = n_x + n_t + r if r < n_e else n_x + (r - n_e)    # its slack or hinge
+            for c, a in zip(cols, coef):
+                if column[c] >= 0:
+                    r_idx.append(r)
+                    c_idx.append(int(column[c]))
+                    vals.append(a)
+                else:
+                    bound -= a * fixed[c]
+            r_idx.append(r)
+            c_idx.append(own)
+            vals.append(1.0)
+            lba.append(bound)
+            row_station.append(cols[0] // per_station)
+        station_of_row = np.array(row_station, dtype=int)
+        flat = original.reshape(-1)[free]
+        zeros = np.zeros(n_t + n_e)
+        return cls(
+            n_x=n_x, free=free, r_idx=np.array(r_idx, dtype=int),
+            c_idx=np.array(c_idx, dtype=int), vals=np.array(vals), lba=np.array(lba),
+            weights=np.concatenate([np.ones(n_x), np.full(n_t, params.repulsion_weight),
+                                    np.full(n_e, params.slack_weight)]),
+            target=np.concatenate([flat, zeros]),
+            lbx=np.concatenate([flat - params.trust_region, zeros]),
+            ubx=np.concatenate([flat + params.trust_region, np.full(n_t + n_e, np.inf)]),
+            x0=np.concatenate([current.reshape(-1)[free], zeros]),
+            row_station=station_of_row,
+            variable_station=np.concatenate([free // per_station, station_of_row[n_e:],
+                                             station_of_row[:n_e]]))
+
+    def whole(self) -> tuple[np.ndarray, np.ndarray]:
+        return np.arange(len(self.target)), np.arange(len(self.lba))
+
+    def stations(self):
+        """(variables, rows) of every station that has a constraint."""
+        for station in np.unique(self.row_station):
+            yield (np.flatnonzero(self.variable_station == station),
+                   np.flatnonzero(self.row_station == station))
+
+    def solve_block(self, variables: np.ndarray, constraints: np.ndarray, eps: float,
+                    iterations: int) -> tuple[np.ndarray, str]:
+        """The QP restricted to `variables` and `constraints` (no other variable appears in
+        those rows): its solution, which OSQP may return inaccurate, and its status. Where
+        Π_k itself meets every row, it is the solution and no solver is built."""
+        import casadi as ca
+
+        local = np.full(len(self.target), -1)
+        local[variables] = np.arange(len(variables))
+        row_local = np.full(len(self.lba), -1)
+        row_local[constraints] = np.arange(len(constraints))
+        keep = row_local[self.r_idx] >= 0
+        size, n_rows = len(variables), len(constraints)
+        nearest = np.clip(self.target[variables], self.lbx[variables], self.ubx[variables])
+        row_values = np.bincount(row_local[self.r_idx[keep]],
+                                 self.vals[keep] * nearest[local[self.c_idx[keep]]], n_rows)
+        if (row_values >= self.lba[constraints]).all():
+            return nearest, "solved"
+        a = ca.DM.triplet(row_local[self.r_idx[keep]].tolist(),
+                          local[self.c_idx[keep]].tolist(), ca.DM(self.vals[keep]),
+                          n_rows, size)
+        weights = self.weights[variables]
+        h = ca.DM(ca.Sparsity.diag(size), 2.0 * weights)
+        solver = ca.conic("refine", "osqp", {"h": h.sparsity(), "a": a.sparsity()},
+                          {"osqp": {"verbose": False, "max_iter": iterations,
+                                    "eps_abs": eps, "eps_rel": eps, "polish": True},
+                           "error_on_fail": False})
+        with interrupts.native():  # the solve and the reading of its result
+            sol = solver(h=h, g=-2.0 * weights * self.target[variables], a=a,
+                         lba=self.lba[constraints], uba=np.full(n_rows, np.inf),
+                         lbx=self.lbx[variables], ubx=self.ubx[variables],
+                         x0=self.x0[variables])
+            stats = solver.stats()
+            moved = np.asarray(sol["x"]).reshape(-1)
+        status = ("solved" if stats.get("success", False)
+                  else f"failed: {stats.get('return_status', 'unknown')}")
+        return moved, status

@@ -1,0 +1,83 @@
+"""The CasADi refiner's QP: split by station for large teams, and half-planes that
+outlast the round in which their pair came close."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from eflux_core.inputs import scenario
+from eflux_core.numerics.geometry import World
+from eflux_plugins import casadi_refiner as refiner
+
+
+def team_problem(count: int):
+    """`count` robots as a grid in an open room with a block beside their way."""
+    return scenario.loads(
+        'name = "open-room"\n[workspace]\nsize = [30.0, 30.0]\n'
+        '[[obstacles]]\nid = "block"\nrectangle = { center = [15.0, 17.6], size = [1.0, 0.6] }\n'
+        f'[team]\nrobot_radius = 0.15\nsafety_margin = 0.1\nformation = "grid"\n'
+        f'size = 4.0\ncount = {count}\n[task]\nstart = [6.0, 15.0]\ngoal = [24.0, 15.0]\n')
+
+
+def crowded_plan(problem, stations: int = 12, seed: int = 3) -> np.ndarray:
+    """The grid carried across the room, jostled so that neighbours come too close and
+    some robots touch the block."""
+    rng = np.random.default_rng(seed)
+    start = problem.start_positions()
+    shift = np.linspace(0.0, 18.0, stations)
+    x = start[None] + np.stack([shift, np.zeros(stations)], -1)[:, None, :]
+    x[1:-1] += rng.normal(0.0, 0.06, x[1:-1].shape)
+    return x
+
+
+def test_a_large_team_s_qp_station_by_station_is_the_whole_qp():
+    """Above DENSE_PAIRS robots the QP is solved one station at a time: no row couples
+    two stations and the objective is separable, so the blocks' solutions together are
+    the whole QP's solution (to OSQP's tolerance), and rows were found to solve."""
+    problem = team_problem(64)
+    x = crowded_plan(problem)
+    params = problem.params.refine
+    active = np.ones(x.shape[:2], dtype=bool)
+    active[0] = active[-1] = False
+    rows = refiner.Constraints.linearize(x, World(problem.workspace, problem.obstacles),
+                                         problem.team, params, active)
+    assert rows.count > 50
+    qp = refiner._Problem.assemble(x, x, rows, params, active)
+    blocks = list(qp.stations())
+    assert len(blocks) > 1
+    for variables, constraints in blocks:  # every row's entries lie in its station's block
+        assert len(set(qp.row_station[constraints]) | set(qp.variable_station[variables])) == 1
+        assert np.isin(qp.c_idx[np.isin(qp.r_idx, constraints)], variables).all()
+    split, status = refiner.solve(x, x, rows, params, active)
+    whole, whole_status = qp.solve_block(*qp.whole(), 1e-6, params.max_iterations * 20)
+    out = x.reshape(-1).copy()
+    out[qp.free] = whole[:qp.n_x]
+    assert status == whole_status == "solved"
+    assert np.abs(split - out.reshape(x.shape)).max() < 5e-3
+    assert np.abs(split - x).max() > 0.01  # the solve moved robots
+
+
+def test_a_pair_that_came_close_keeps_its_half_plane_after_it_has_moved_apart():
+    """A pair remembered from an earlier round gets its row along that segment although it
+    now stands a metre apart; without the memory it gets none (and the next solve, free of
+    it, could take the pair back where it collided)."""
+    problem = team_problem(2)
+    x = np.array([[[6.0, 15.0], [6.0, 16.0]],
+                  [[7.0, 15.0], [7.0, 16.0]],
+                  [[8.0, 15.0], [8.0, 16.0]]])
+    params = problem.params.refine
+    active = np.zeros((3, 2), dtype=bool)
+    active[1] = True
+    world = World(problem.workspace, problem.obstacles)
+
+    def pair_rows(remembered):
+        rows = refiner.Constraints.linearize(x, world, problem.team, params, active, remembered)
+        return [cols for cols, coef, _ in rows.rows if len(cols) == 4], rows.pair_keys
+
+    assert pair_rows(None)[0] == []
+    n = 2
+    segment_one = np.array([(1 * n + 0) * n + 1])  # segment 1, pair (r1, r2)
+    found, keys = pair_rows(segment_one)
+    assert len(found) == 1  # at station 1 only: station 2 is the goal and stays fixed
+    assert found[0] == [refiner.Constraints((3, 2)).index(1, r, a) for r in (0, 1) for a in (0, 1)]
+    assert list(keys) == list(segment_one)
