@@ -17,8 +17,9 @@ per robot (the growth over the smallest N, divided by the robots added). Target:
 under 10 s.
 
 With --large: teams of 128 and 256 on a grid 2(r+δ) apart on the challenge map (a 256 grid
-does not fit its 8 m; 196 is the largest that does), in a hall (a wall with two 1.5 m doors)
-and in a field of obstacles 1.2 m apart (`large_team_maps.py`, sized to the team): T_plan,
+does not fit its 8 m; 196 is the largest that does), in a hall (a wall with two 1.5 m doors),
+in a field of obstacles 1.2 m apart and on MRPB's shopping mall scaled to hold the grid
+(`large_team_maps.py`, sized to the team): T_plan,
 its split, whether the plan is admissible, peak memory and memory per robot (peak over
 the imports' own, measured in a process that plans 4 robots on the same map, divided by
 N). Targets: 128 robots under 10 s, 256 under 60 s.
@@ -57,7 +58,7 @@ def main() -> int:
                              "(default 4,6,8,12,16,24,32) instead of the scenarios")
     parser.add_argument("--large", nargs="?", const="128,256",
                         help="teams of these sizes (default 128,256) on the challenge map, "
-                             "in a hall and a field instead of the scenarios")
+                             "in a hall, a field and MRPB's mall instead of the scenarios")
     args = parser.parse_args()
     registry = load_registry(autoload=False)
     if args.large:

@@ -1,11 +1,13 @@
 """Seeded maps sized to a large team (128 to 256 robots on a grid 2(r+δ) apart) for
-`bench_planning.py --large`: a hall split by a wall with two 1.5 m doors, and a field of
-convex obstacles at least 1.2 m apart (`make_fields.field`). Each is scenario text, read
-by the scenario loader like any file."""
+`bench_planning.py --large`: a hall split by a wall with two 1.5 m doors, a field of
+convex obstacles at least 1.2 m apart (`make_fields.field`) and MRPB's shopping mall
+scaled to hold the grid. Each is scenario text, read by the scenario loader like any
+file."""
 
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 from make_fields import field
 
@@ -56,4 +58,55 @@ def obstacle_field(count: int, seed: int = 1, obstacles: int = 24, gap: float = 
     return _text(f"field-{count}-seed{seed}", length, height, blocks, count, size)
 
 
-MAPS = {"hall": hall, "field": obstacle_field}
+#: MRPB's shopping mall, the widest of its three maps, scaled (its resolution multiplied)
+#: until a large team's grid fits in its halls: 3 x for 128 robots, 4 x for 256
+MRPB_MAP = Path(__file__).resolve().parents[1] / "scenarios" / "maps" / "mrpb" / "shopping_mall.yaml"
+MRPB_RESOLUTION = 0.1      # m per cell of the map as published
+MRPB_TASK = ((-16.793, 16.852), (15.114, -4.237))  # MRPB's Test 1, as in mrpb-mall-square
+MRPB_HALL = 1.3            # m (as published) of clearance its halls keep in places
+
+
+def mrpb(count: int) -> str:
+    """`count` robots as a grid on MRPB's shopping mall, scaled to hold it, on MRPB's own
+    Test 1 (scaled too), start and goal each moved to the nearest place where the grid
+    keeps a metre beyond r+δ from every wall."""
+    from shapely.geometry import Point, Polygon
+    from shapely.ops import nearest_points, unary_union
+
+    from eflux_core.inputs import scenario
+
+    size = grid_size(count)
+    reach = size * math.sqrt(0.5) + SEPARATION / 2 + 1.0
+    scale = max(1, math.ceil(reach / MRPB_HALL))
+    text = f'name = "mrpb-mall-{count}"\n[workspace]\nmap = "{_scaled_map(scale)}"\n'
+    problem = scenario.loads(text + _team(count, size, (0.0, 0.0), (1.0, 1.0)))
+    blocked = unary_union([Polygon(o.vertices, o.holes) for o in problem.obstacles])
+    room = Polygon(problem.workspace.boundary).buffer(-reach).difference(blocked.buffer(reach))
+    ends = [nearest_points(room, Point(scale * x, scale * y))[0].coords[0]
+            for x, y in MRPB_TASK]
+    return text + _team(count, size, *ends)
+
+
+def _scaled_map(scale: int) -> Path:
+    """A ROS map file of the mall at `scale` times its size (the same image, the
+    resolution and origin multiplied), written once to the temporary folder."""
+    import tempfile
+
+    folder = Path(tempfile.gettempdir()) / "eflux-large-team-maps"
+    folder.mkdir(exist_ok=True)
+    path = folder / f"shopping_mall-x{scale}.yaml"
+    if not path.exists():
+        origin = -19.0 * scale
+        path.write_text(f"image: {MRPB_MAP.with_suffix('.pgm')}\n"
+                        f"resolution: {MRPB_RESOLUTION * scale:g}\n"
+                        f"origin: [{origin:g}, {origin:g}, 0.0]\nnegate: 0\n"
+                        "occupied_thresh: 0.65\nfree_thresh: 0.196\n")
+    return path
+
+
+def _team(count: int, size: float, start, goal) -> str:
+    return (f"[team]\n{TEAM}size = {size}\ncount = {count}\n[task]\n"
+            f"start = [{start[0]:.3f}, {start[1]:.3f}]\ngoal = [{goal[0]:.3f}, {goal[1]:.3f}]\n")
+
+
+MAPS = {"hall": hall, "field": obstacle_field, "mrpb": mrpb}
