@@ -43,6 +43,10 @@ WHOLE_PLAN = 2000       # waypoints up to which a plan is refined whole
 #: the validator's score falls: the last blocking violations of a large team often need a
 #: second look, at the robots they name then
 PASSES = 6
+#: OSQP's (absolute, relative) tolerance for a station's QP: at 1e-4 the 256 robots of
+#: the hall's doors kept 30-38 blocking violations where the whole QP at 1e-4 left 3
+#: (rows met to 0.1 mm of coordinates 40 m from the origin); 1e-6 costs twice the time
+STATION_TOLERANCE = (1e-5, 1e-5)
 
 
 @hookimpl
@@ -63,11 +67,15 @@ def refine(request: RefineRequest, ctx: StageContext) -> RefineResult:
     x, verdict, status = candidate, request.verdict, "unchanged"
     for _ in range(PASSES):
         active = active_entries(verdict, problem.team.robot_ids, x)
-        moved, status = _rounds(candidate, x, world, problem.team, params, active)
-        if moved is x:
-            break
-        moved_verdict = request.validator.validate(plan.with_array(moved[:, inverse]))
-        if moved_verdict.score >= verdict.score:
+        for remember in (False, True):
+            moved, status = _rounds(candidate, x, world, problem.team, params, active,
+                                    remember)
+            if moved is x:
+                break
+            moved_verdict = request.validator.validate(plan.with_array(moved[:, inverse]))
+            if moved_verdict.score < verdict.score:
+                break
+        if moved is x or moved_verdict.score >= verdict.score:
             break
         x, verdict = moved, moved_verdict
         if verdict.admissible:
@@ -77,19 +85,20 @@ def refine(request: RefineRequest, ctx: StageContext) -> RefineResult:
 
 
 def _rounds(candidate: np.ndarray, start: np.ndarray, world: World, team, params,
-            active: np.ndarray) -> tuple[np.ndarray, str]:
+            active: np.ndarray, remember: bool = False) -> tuple[np.ndarray, str]:
     """One pass from `start`: ROUNDS of linearizing and solving, the objective and the
     trust region always measured from the candidate Π_k. An inaccurate OSQP solution is
     kept (the validator judges it) and linearized again; `start` itself when nothing
-    could be solved. A pair that came close in one round keeps its half-plane in the
-    next (linearized afresh) even where it has moved apart: else the next solve, free of
-    it, would take the pair back where it was, and the rounds would swing between the
-    two."""
+    could be solved. With `remember` (the pass that follows one that did not lower the
+    score), a pair close in one round keeps its half-plane in the next (linearized
+    afresh) even where it has moved apart: else the next solve, free of it, may take the
+    pair back where it was, and the rounds swing between the two. Only then: the extra
+    rows cost refinements that need none of them."""
     x, status = start, "unchanged"
     remembered = np.zeros(0, dtype=np.int64)
     for _ in range(ROUNDS):
         rows = Constraints.linearize(x, world, team, params, active, remembered)
-        remembered = np.union1d(remembered, rows.pair_keys)
+        remembered = rows.pair_keys if remember else remembered
         if not rows.count:
             status = status if status != "unchanged" else "no active constraints"
             break
@@ -229,11 +238,12 @@ class Constraints:
         closest = d0 + tau[..., None] * dd
         dist = np.linalg.norm(closest, axis=-1)
         pair_active = active[:, i] | active[:, j]                     # (S, P) the pair moves
-        close = dist < separation + 0.1
+        close = (dist < separation + 0.1) & (pair_active[:-1] | pair_active[1:])
+        ks, ps = np.nonzero(close)
+        self.pair_keys = (ks * n + i[ps]) * n + j[ps]
         if remembered.size:
             close[remembered // (n * n), np.searchsorted(i * n + j, remembered % (n * n))] = True
-        ks, ps = np.nonzero(close & (pair_active[:-1] | pair_active[1:]))
-        self.pair_keys = (ks * n + i[ps]) * n + j[ps]
+            ks, ps = np.nonzero(close)
         for k, p in zip(ks, ps):
             moves = bool(pair_active[k, p]), bool(pair_active[k + 1, p])
             nv, bound = _pair_line(closest[k, p], d0[k, p], d1[k, p], separation, *moves)
@@ -267,28 +277,36 @@ def solve(original: np.ndarray, current: np.ndarray, rows: Constraints, params,
           active: np.ndarray) -> tuple[np.ndarray, str]:
     """The convex QP over the active waypoints (the others fixed where they are), hinge
     variables t and slacks ε. No constraint couples two stations, so a large team's QP is
-    solved as one QP per station (BLOCKS): each converges on its own instead of all
+    solved as one QP per station (`_by_station`): each converges on its own instead of all
     waiting for the slowest, and a station without constraints keeps Π_k."""
     qp = _Problem.assemble(original, current, rows, params, active)
     large = active.shape[1] > DENSE_PAIRS
-    # a large team's QP (10^4 variables) converges twice as fast to 0.1 mm, far inside the
-    # CLEARANCE_SLACK the half-planes ask beyond r + δ (the validator judges the result)
-    eps = 1e-4 if large else 1e-6
     iterations = params.max_iterations * 20
-    solution = np.clip(qp.target, qp.lbx, qp.ubx)
-    statuses = []
-    for variables, constraints in (qp.stations() if large else [qp.whole()]):
-        moved, status = qp.solve_block(variables, constraints, eps, iterations)
-        solution[variables] = moved
-        statuses.append(status)
-    moved = solution[:qp.n_x]
+    if large:
+        moved, status = _by_station(qp, STATION_TOLERANCE, iterations)
+    else:
+        moved, status = qp.solve_block(*qp.whole(), (1e-6, 1e-6), iterations)
+    moved = moved[:qp.n_x]
     if not np.isfinite(moved).all():
         return current, "failed: non-finite solution"
     out = current.reshape(-1).copy()
     out[qp.free] = moved
-    failed = [s for s in statuses if s != "solved"]
-    hard = [s for s in failed if s != "failed: solved inaccurate"]
-    return out.reshape(original.shape), (hard or failed or ["solved"])[0]
+    return out.reshape(original.shape), status
+
+
+def _by_station(qp: _Problem, eps: tuple[float, float],
+                iterations: int) -> tuple[np.ndarray, str]:
+    """The QP one station at a time. A station's QP that ends inaccurate or at its
+    iteration limit does not stop the others' rounds: its last iterate is kept (as an
+    inaccurate solution is, to be linearized again), or, where not finite, where the
+    station stands."""
+    solution = np.clip(qp.target, qp.lbx, qp.ubx)
+    solved = True
+    for variables, constraints in qp.stations():
+        moved, status = qp.solve_block(variables, constraints, eps, iterations)
+        solution[variables] = moved if np.isfinite(moved).all() else qp.x0[variables]
+        solved = solved and status == "solved"
+    return solution, "solved" if solved else "failed: solved inaccurate"
 
 
 @frozen
@@ -360,8 +378,8 @@ class _Problem:
             yield (np.flatnonzero(self.variable_station == station),
                    np.flatnonzero(self.row_station == station))
 
-    def solve_block(self, variables: np.ndarray, constraints: np.ndarray, eps: float,
-                    iterations: int) -> tuple[np.ndarray, str]:
+    def solve_block(self, variables: np.ndarray, constraints: np.ndarray,
+                    eps: tuple[float, float], iterations: int) -> tuple[np.ndarray, str]:
         """The QP restricted to `variables` and `constraints` (no other variable appears in
         those rows): its solution, which OSQP may return inaccurate, and its status. Where
         Π_k itself meets every row, it is the solution and no solver is built."""
@@ -385,7 +403,7 @@ class _Problem:
         h = ca.DM(ca.Sparsity.diag(size), 2.0 * weights)
         solver = ca.conic("refine", "osqp", {"h": h.sparsity(), "a": a.sparsity()},
                           {"osqp": {"verbose": False, "max_iter": iterations,
-                                    "eps_abs": eps, "eps_rel": eps, "polish": True},
+                                    "eps_abs": eps[0], "eps_rel": eps[1], "polish": True},
                            "error_on_fail": False})
         with interrupts.native():  # the solve and the reading of its result
             sol = solver(h=h, g=-2.0 * weights * self.target[variables], a=a,

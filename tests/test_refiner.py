@@ -49,7 +49,7 @@ def test_a_large_team_s_qp_station_by_station_is_the_whole_qp():
         assert len(set(qp.row_station[constraints]) | set(qp.variable_station[variables])) == 1
         assert np.isin(qp.c_idx[np.isin(qp.r_idx, constraints)], variables).all()
     split, status = refiner.solve(x, x, rows, params, active)
-    whole, whole_status = qp.solve_block(*qp.whole(), 1e-6, params.max_iterations * 20)
+    whole, whole_status = qp.solve_block(*qp.whole(), (1e-6, 1e-6), params.max_iterations * 20)
     out = x.reshape(-1).copy()
     out[qp.free] = whole[:qp.n_x]
     assert status == whole_status == "solved"
@@ -58,9 +58,10 @@ def test_a_large_team_s_qp_station_by_station_is_the_whole_qp():
 
 
 def test_a_pair_that_came_close_keeps_its_half_plane_after_it_has_moved_apart():
-    """A pair remembered from an earlier round gets its row along that segment although it
-    now stands a metre apart; without the memory it gets none (and the next solve, free of
-    it, could take the pair back where it collided)."""
+    """A pair remembered from the round before gets its row along that segment although
+    it now stands a metre apart; without the memory it gets none (and the next solve, free
+    of it, could take the pair back where it collided). The keys a round hands on name
+    the pairs close in it."""
     problem = team_problem(2)
     x = np.array([[[6.0, 15.0], [6.0, 16.0]],
                   [[7.0, 15.0], [7.0, 16.0]],
@@ -80,4 +81,8 @@ def test_a_pair_that_came_close_keeps_its_half_plane_after_it_has_moved_apart():
     found, keys = pair_rows(segment_one)
     assert len(found) == 1  # at station 1 only: station 2 is the goal and stays fixed
     assert found[0] == [refiner.Constraints((3, 2)).index(1, r, a) for r in (0, 1) for a in (0, 1)]
-    assert list(keys) == list(segment_one)
+    assert list(keys) == []  # the keys name the pairs close now: a memory lasts a round
+    close = x.copy()
+    close[1, 1] = [7.0, 15.4]  # 0.4 m from r1: rows along both its segments
+    rows = refiner.Constraints.linearize(close, world, problem.team, params, active)
+    assert list(rows.pair_keys) == [(0 * n + 0) * n + 1, (1 * n + 0) * n + 1]
