@@ -13,10 +13,11 @@ is a hinge on the same half-planes out to Θ.refine.repulsion_range. The first a
 stations stay fixed; the trust region is measured from the candidate Π_k. While blocking
 violations remain and the validator's score falls, the refined plan is refined again
 (PASSES in all: linearized afresh, with the robots its violations name, still within δ_max
-of Π_k). In plans of
-more than WHOLE_PLAN waypoints only those near the blocking violations move (the robots
-they name over their stations and a few more, and the robots next to them), so the
-problem stays small for teams of 32; smaller plans are refined whole.
+of Π_k); a pass that did not lower the score is tried again with the pairs close in one
+round kept in the next. In plans of more than WHOLE_PLAN waypoints only those near the
+blocking violations move (the robots they name over their stations and a few more, and
+the robots next to them), so the problem stays small for teams of 32; smaller plans are
+refined whole. Above DENSE_PAIRS robots the QP is solved one station at a time.
 """
 
 from __future__ import annotations
