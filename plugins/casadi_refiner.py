@@ -184,7 +184,7 @@ class Constraints:
     def linearize(cls, x: np.ndarray, world: World, team, params, active: np.ndarray,
                   remembered: np.ndarray | None = None) -> Constraints:
         """The half-planes at x; pair rows for the pairs close along a segment and for
-        the `remembered` ones (pair keys of earlier rounds), wherever they are now."""
+        the `remembered` ones (pair keys of the round before), wherever they are now."""
         out = cls(x.shape[:2])
         moving = active[:-1] | active[1:]                          # (S-1, N) segments
         out._obstacles(x, world, team.clearance + CLEARANCE_SLACK, params.repulsion_range,
