@@ -176,9 +176,8 @@ def reachable_slots(problem: Problem) -> Problem | None:
     if task.positions is None or task.goal_heading is None or \
             team.formation.count > REACHED_SLOTS_MAX:
         return None
-    c, s = math.cos(task.goal_heading), math.sin(task.goal_heading)
     offsets = team.formation.array
-    slots = offsets @ np.array([[c, s], [-s, c]]) + np.asarray(task.goal, dtype=float)
+    slots = team.formation.placed(task.goal, task.goal_heading)
     here = np.array([task.positions[r] for r in team.robot_ids], dtype=float)
     nearby = obstacles_near(problem.obstacles, np.vstack([here, slots]), 2.0)
     cost = np.full((len(here), len(slots)), 1e6)
