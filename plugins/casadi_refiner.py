@@ -35,6 +35,7 @@ from eflux_core.numerics.metrics import DENSE_PAIRS, near_pairs
 
 ROUNDS = 3              # linearize-and-solve rounds
 SEGMENT_SAMPLES = 9     # points per segment used to find its closest approach
+NEAR_OWNERS = 3         # obstacle parts (or the boundary) per sample that may get a row
 CLEARANCE_SLACK = 0.01  # m beyond r + δ (and 2(r + δ)) the half-planes ask for
 FIXED_MARGIN = 1e-3     # m beyond a fixed station's pair distance asked of the moving end
 WINDOW = 4              # stations either side of a violation the refiner may move
@@ -195,28 +196,35 @@ class Constraints:
 
     def _obstacles(self, x: np.ndarray, world: World, clearance: float, reach: float,
                    moving: np.ndarray) -> None:
+        """A half-plane per moving segment and per owner (convex part or the boundary)
+        within `clearance + reach` of it, at the segment's closest sample to that owner: a
+        segment through a gap between two owners is held off both in the same solve,
+        where a row for the nearest alone pushes it into the other and the rounds swing."""
         tau = np.linspace(0.0, 1.0, SEGMENT_SAMPLES)
         k_all, i_all = np.nonzero(moving)
         if not len(k_all):
             return
         a, b = x[k_all, i_all], x[k_all + 1, i_all]               # (M, 2)
-        samples = a[:, None, :] + tau[:, None] * (b - a)[:, None, :]  # (M, T, 2)
-        value, owner = world.clearance(samples.reshape(-1, 2), reach=clearance + reach + 0.5)
-        value = value.reshape(len(a), SEGMENT_SAMPLES)
-        owner = owner.reshape(len(a), SEGMENT_SAMPLES)
-        worst = value.argmin(axis=1)
-        hit = np.flatnonzero(value[np.arange(len(a)), worst] < clearance + reach)
-        if not len(hit):
+        samples = (a[:, None, :] + tau[:, None] * (b - a)[:, None, :]).reshape(-1, 2)
+        owners, gaps = world.nearest_owners(samples, NEAR_OWNERS, clearance + reach)
+        sample = np.repeat(np.arange(len(samples)), NEAR_OWNERS)
+        owner, gap = owners.reshape(-1), gaps.reshape(-1)
+        hit = gap < clearance + reach
+        sample, owner, gap = sample[hit], owner[hit], gap[hit]
+        if not len(sample):
             return
-        k_idx, i_idx, w = k_all[hit], i_all[hit], worst[hit]
-        points = samples[hit, w]
-        owners = owner[hit, w]
-        closest = world.closest_points(points, owners)
-        inside = value[hit, w] < 0
+        segment = sample // SEGMENT_SAMPLES
+        order = np.lexsort((gap, owner, segment))                  # worst sample first
+        segment, owner, sample = segment[order], owner[order], sample[order]
+        first = np.ones(len(segment), dtype=bool)
+        first[1:] = (segment[1:] != segment[:-1]) | (owner[1:] != owner[:-1])
+        segment, owner, points = segment[first], owner[first], samples[sample[first]]
+        closest = world.closest_points(points, owner)
+        inside = world.owner_distances(points, owner) < 0
         direction = np.where(inside[:, None], closest - points, points - closest)
         normal = direction / np.maximum(np.linalg.norm(direction, axis=1, keepdims=True), 1e-12)
         offset = np.einsum("ij,ij->i", normal, closest)
-        for k, i, nv, off in zip(k_idx, i_idx, normal, offset):
+        for k, i, nv, off in zip(k_all[segment], i_all[segment], normal, offset):
             for station in (k, k + 1):
                 cols = [self.index(station, i, 0), self.index(station, i, 1)]
                 self.rows.append((cols, [nv[0], nv[1]], off + clearance))
