@@ -163,14 +163,39 @@ def _beside(x: np.ndarray, mask: np.ndarray) -> np.ndarray:
     return full
 
 
+@frozen
+class Rows:
+    """Rows a·x >= b of up to four coefficients each on the flattened positions (column
+    -1: none)."""
+
+    cols: np.ndarray    # (R, 4) int
+    coef: np.ndarray    # (R, 4)
+    bound: np.ndarray   # (R,)
+
+    @classmethod
+    def of(cls, parts: list[tuple[np.ndarray, np.ndarray, np.ndarray]]) -> Rows:
+        if not parts:
+            return cls(np.zeros((0, 4), dtype=np.int64), np.zeros((0, 4)), np.zeros(0))
+        return cls(*(np.concatenate(column) for column in zip(*parts)))
+
+    def __len__(self) -> int:
+        return len(self.bound)
+
+
+def _padded(cols: np.ndarray, coef: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Two-coefficient rows as four (the last two unused)."""
+    return (np.column_stack([cols, np.full((len(cols), 2), -1)]),
+            np.column_stack([coef, np.zeros((len(coef), 2))]))
+
+
 class Constraints:
     """Linear constraints a·x >= b (each with a slack) on the flattened positions, and the
-    repulsion hinges, in triplet form."""
+    repulsion hinges, as Rows."""
 
     def __init__(self, shape: tuple[int, int]) -> None:
         self.shape = shape
-        self.rows: list[tuple[list[int], list[float], float]] = []
-        self.repulsion: list[tuple[list[int], list[float], float]] = []
+        self.rows = Rows.of([])
+        self.repulsion = Rows.of([])
         #: (segment k, robot i, robot j) of every pair row, as k N² + i N + j
         self.pair_keys = np.zeros(0, dtype=np.int64)
 
@@ -178,7 +203,8 @@ class Constraints:
     def count(self) -> int:
         return len(self.rows)
 
-    def index(self, station: int, robot: int, axis: int) -> int:
+    def index(self, station, robot, axis):
+        """The flat coordinate of a waypoint's axis (arrays broadcast)."""
         return (station * self.shape[1] + robot) * 2 + axis
 
     @classmethod
@@ -188,22 +214,24 @@ class Constraints:
         the `remembered` ones (pair keys of the round before), wherever they are now."""
         out = cls(x.shape[:2])
         moving = active[:-1] | active[1:]                          # (S-1, N) segments
-        out._obstacles(x, world, team.clearance + CLEARANCE_SLACK, params.repulsion_range,
-                       moving)
-        out._pairs(x, team.separation + CLEARANCE_SLACK, active,
-                   np.zeros(0, dtype=np.int64) if remembered is None else remembered)
+        obstacle_rows, out.repulsion = out._obstacles(
+            x, world, team.clearance + CLEARANCE_SLACK, params.repulsion_range, moving)
+        pair_rows = out._pairs(x, team.separation + CLEARANCE_SLACK, active,
+                               np.zeros(0, dtype=np.int64) if remembered is None else remembered)
+        out.rows = Rows.of([(r.cols, r.coef, r.bound) for r in (obstacle_rows, pair_rows)])
         return out
 
     def _obstacles(self, x: np.ndarray, world: World, clearance: float, reach: float,
-                   moving: np.ndarray) -> None:
+                   moving: np.ndarray) -> tuple[Rows, Rows]:
         """A half-plane per moving segment and per owner (convex part or the boundary)
         within `clearance + reach` of it, at the segment's closest sample to that owner: a
         segment through a gap between two owners is held off both in the same solve,
-        where a row for the nearest alone pushes it into the other and the rounds swing."""
+        where a row for the nearest alone pushes it into the other and the rounds swing.
+        The rows, and the repulsion hinges on the same lines."""
         tau = np.linspace(0.0, 1.0, SEGMENT_SAMPLES)
         k_all, i_all = np.nonzero(moving)
         if not len(k_all):
-            return
+            return Rows.of([]), Rows.of([])
         a, b = x[k_all, i_all], x[k_all + 1, i_all]               # (M, 2)
         samples = (a[:, None, :] + tau[:, None] * (b - a)[:, None, :]).reshape(-1, 2)
         owners, gaps = world.nearest_owners(samples, NEAR_OWNERS, clearance + reach)
@@ -212,7 +240,7 @@ class Constraints:
         hit = gap < clearance + reach
         sample, owner, gap = sample[hit], owner[hit], gap[hit]
         if not len(sample):
-            return
+            return Rows.of([]), Rows.of([])
         segment = sample // SEGMENT_SAMPLES
         order = np.lexsort((gap, owner, segment))                  # worst sample first
         segment, owner, sample = segment[order], owner[order], sample[order]
@@ -224,17 +252,21 @@ class Constraints:
         direction = np.where(inside[:, None], closest - points, points - closest)
         normal = direction / np.maximum(np.linalg.norm(direction, axis=1, keepdims=True), 1e-12)
         offset = np.einsum("ij,ij->i", normal, closest)
-        for k, i, nv, off in zip(k_all[segment], i_all[segment], normal, offset):
-            for station in (k, k + 1):
-                cols = [self.index(station, i, 0), self.index(station, i, 1)]
-                self.rows.append((cols, [nv[0], nv[1]], off + clearance))
-                self.repulsion.append((cols, [nv[0], nv[1]], off + clearance + reach))
+        k, i = k_all[segment], i_all[segment]
+        station = np.column_stack([k, k + 1]).reshape(-1)          # both ends, in turn
+        robot = np.repeat(i, 2)
+        cols, coef = _padded(np.column_stack([self.index(station, robot, 0),
+                                              self.index(station, robot, 1)]),
+                             np.repeat(normal, 2, axis=0))
+        bound = np.repeat(offset, 2)
+        return (Rows(cols, coef, bound + clearance),
+                Rows(cols, coef, bound + clearance + reach))
 
     def _pairs(self, x: np.ndarray, separation: float, active: np.ndarray,
-               remembered: np.ndarray) -> None:
+               remembered: np.ndarray) -> Rows:
         s, n = x.shape[:2]
         if n < 2:
-            return
+            return Rows.of([])
         i, j = near_pairs(x, separation + 0.1)
         if remembered.size:
             keys = np.union1d(i * n + j, remembered % (n * n))
@@ -253,33 +285,36 @@ class Constraints:
         if remembered.size:
             close[remembered // (n * n), np.searchsorted(i * n + j, remembered % (n * n))] = True
             ks, ps = np.nonzero(close)
-        for k, p in zip(ks, ps):
-            moves = bool(pair_active[k, p]), bool(pair_active[k + 1, p])
-            nv, bound = _pair_line(closest[k, p], d0[k, p], d1[k, p], separation, *moves)
-            for station, moving in zip((k, k + 1), moves):
-                if not moving:
-                    continue  # a fixed end keeps what it has
-                cols = [self.index(station, i[p], 0), self.index(station, i[p], 1),
-                        self.index(station, j[p], 0), self.index(station, j[p], 1)]
-                self.rows.append((cols, [nv[0], nv[1], -nv[0], -nv[1]], bound))
+        moves = np.column_stack([pair_active[ks, ps], pair_active[ks + 1, ps]])
+        normal, bound = _pair_lines(closest[ks, ps], d0[ks, ps], d1[ks, ps], separation, moves)
+        station = np.column_stack([ks, ks + 1])[moves]             # a fixed end keeps what it has
+        row = np.nonzero(moves)[0]
+        a, b = i[ps[row]], j[ps[row]]
+        cols = np.column_stack([self.index(station, a, 0), self.index(station, a, 1),
+                                self.index(station, b, 0), self.index(station, b, 1)])
+        nv = normal[row]
+        return Rows(cols, np.column_stack([nv, -nv]), bound[row])
 
 
-def _pair_line(closest: np.ndarray, d0: np.ndarray, d1: np.ndarray, separation: float,
-               first_moves: bool, second_moves: bool) -> tuple[np.ndarray, float]:
-    """The line a pair's relative position keeps to along a segment (its normal, and the
-    distance asked of the moving ends): at the closest approach, `separation` from it; or,
-    where one end is fixed (the start, the goal, a station the refiner does not move),
-    square to the pair there and FIXED_MARGIN beyond where it stands (at most
+def _pair_lines(closest: np.ndarray, d0: np.ndarray, d1: np.ndarray, separation: float,
+                moves: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The lines (P, 2) normals and (P,) distances that pairs' relative positions keep to
+    along a segment, asked of the moving ends: at the closest approach, `separation` from
+    it; or, where one end is fixed (the start, the goal, a station the refiner does not
+    move), square to the pair there and FIXED_MARGIN beyond where it stands (at most
     `separation`), so the whole segment keeps the fixed end's distance. A formation whose
     neighbours start or end exactly 2(r + δ) apart can then still turn on its first or
     last segment; a line at the closest approach plus the slack would ask the fixed end
     for more than it has."""
-    fixed = d0 if not first_moves else d1 if not second_moves else None
-    if fixed is not None and np.linalg.norm(fixed) > 1e-6:
-        length = float(np.linalg.norm(fixed))
-        return fixed / length, min(separation, length + FIXED_MARGIN)
-    v = closest if np.linalg.norm(closest) > 1e-6 else d0
-    return v / max(float(np.linalg.norm(v)), 1e-12), separation
+    fixed = np.where(moves[:, :1], d1, d0)
+    length = np.linalg.norm(fixed, axis=1)
+    use_fixed = ~moves.all(axis=1) & (length > 1e-6)
+    v = np.where((np.linalg.norm(closest, axis=1) > 1e-6)[:, None], closest, d0)
+    v_length = np.maximum(np.linalg.norm(v, axis=1), 1e-12)
+    normal = np.where(use_fixed[:, None], fixed / np.maximum(length, 1e-12)[:, None],
+                      v / v_length[:, None])
+    bound = np.where(use_fixed, np.minimum(separation, length + FIXED_MARGIN), separation)
+    return normal, bound
 
 
 def solve(original: np.ndarray, current: np.ndarray, rows: Constraints, params,
@@ -347,27 +382,26 @@ class _Problem:
         fixed = current.reshape(-1)
         per_station = 2 * original.shape[1]
         n_x, n_t, n_e = len(free), len(rows.repulsion), rows.count
-        r_idx, c_idx, vals, lba, row_station = [], [], [], [], []
-        for r, (cols, coef, bound) in enumerate(rows.rows + rows.repulsion):
-            own = n_x + n_t + r if r < n_e else n_x + (r - n_e)    # its slack or hinge
-            for c, a in zip(cols, coef):
-                if column[c] >= 0:
-                    r_idx.append(r)
-                    c_idx.append(int(column[c]))
-                    vals.append(a)
-                else:
-                    bound -= a * fixed[c]
-            r_idx.append(r)
-            c_idx.append(own)
-            vals.append(1.0)
-            lba.append(bound)
-            row_station.append(cols[0] // per_station)
-        station_of_row = np.array(row_station, dtype=int)
+        cols = np.concatenate([rows.rows.cols, rows.repulsion.cols])
+        coef = np.concatenate([rows.rows.coef, rows.repulsion.coef])
+        lba = np.concatenate([rows.rows.bound, rows.repulsion.bound])
+        used = cols >= 0
+        moved = np.where(used, column[np.where(used, cols, 0)], -1)
+        # a fixed coordinate's term moves to the bound
+        lba = lba - np.where(used & (moved < 0), coef * fixed[np.where(used, cols, 0)],
+                             0.0).sum(axis=1)
+        r, k = np.nonzero(moved >= 0)
+        count = len(lba)
+        own = np.where(np.arange(count) < n_e, n_x + n_t + np.arange(count),
+                       n_x + np.arange(count) - n_e)               # each row's slack or hinge
+        r_idx = np.concatenate([r, np.arange(count)])
+        c_idx = np.concatenate([moved[r, k], own])
+        vals = np.concatenate([coef[r, k], np.ones(count)])
+        station_of_row = cols[:, 0] // per_station
         flat = original.reshape(-1)[free]
         zeros = np.zeros(n_t + n_e)
         return cls(
-            n_x=n_x, free=free, r_idx=np.array(r_idx, dtype=int),
-            c_idx=np.array(c_idx, dtype=int), vals=np.array(vals), lba=np.array(lba),
+            n_x=n_x, free=free, r_idx=r_idx, c_idx=c_idx, vals=vals, lba=lba,
             weights=np.concatenate([np.ones(n_x), np.full(n_t, params.repulsion_weight),
                                     np.full(n_e, params.slack_weight)]),
             target=np.concatenate([flat, zeros]),

@@ -73,7 +73,8 @@ def test_a_pair_that_came_close_keeps_its_half_plane_after_it_has_moved_apart():
 
     def pair_rows(remembered):
         rows = refiner.Constraints.linearize(x, world, problem.team, params, active, remembered)
-        return [cols for cols, coef, _ in rows.rows if len(cols) == 4], rows.pair_keys
+        pairs = (rows.rows.cols >= 0).all(axis=1)
+        return [list(cols) for cols in rows.rows.cols[pairs]], rows.pair_keys
 
     assert pair_rows(None)[0] == []
     n = 2
