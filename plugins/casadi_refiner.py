@@ -3,8 +3,8 @@
     min  J_track(Π, Π_k) + λ_rep J_rep(Π) + λ_ε ||ε||²
     s.t. g_sep, g_obs, g_seg >= -ε,   ||Π - Π_k||_∞ <= δ_max
 
-solved with CasADi as a sequence of convex QPs (OSQP). Each round linearizes the
-constraints at the current plan as half-planes: a robot's segment near an obstacle must
+solved with CasADi as a sequence of convex QPs (OSQP; DAQP in blocks). Each round
+linearizes the constraints at the current plan as half-planes: a robot's segment near an obstacle must
 keep both its stations on the far side of the line at distance r + δ from the obstacle's
 closest point (which keeps the whole segment clear, the obstacle being convex); a pair
 of robots close along a segment must keep their relative position on one side of a line
@@ -17,7 +17,8 @@ of Π_k); a pass that did not lower the score is tried again with the pairs clos
 round kept in the next. In plans of more than WHOLE_PLAN waypoints only those near the
 blocking violations move (the robots they name over their stations and a few more, and
 the robots next to them), so the problem stays small for teams of 32; smaller plans are
-refined whole. Above DENSE_PAIRS robots the QP is solved one station at a time.
+refined whole. Above DENSE_PAIRS robots the QP is solved in blocks: the sets of rows that
+share a variable, each a few neighbours at one station.
 """
 
 from __future__ import annotations
@@ -45,10 +46,8 @@ WHOLE_PLAN = 2000       # waypoints up to which a plan is refined whole
 #: the validator's score falls: the last blocking violations of a large team often need a
 #: second look, at the robots they name then
 PASSES = 6
-#: OSQP's (absolute, relative) tolerance for a station's QP: at 1e-4 the 256 robots of
-#: the hall's doors kept 30-38 blocking violations where the whole QP at 1e-4 left 3
-#: (rows met to 0.1 mm of coordinates 40 m from the origin); 1e-6 costs twice the time
-STATION_TOLERANCE = (1e-5, 1e-5)
+#: OSQP's (absolute, relative) tolerance for the whole QP of a small team
+WHOLE_TOLERANCE = (1e-6, 1e-6)
 
 
 @hookimpl
@@ -320,16 +319,15 @@ def _pair_lines(closest: np.ndarray, d0: np.ndarray, d1: np.ndarray, separation:
 def solve(original: np.ndarray, current: np.ndarray, rows: Constraints, params,
           active: np.ndarray) -> tuple[np.ndarray, str]:
     """The convex QP over the active waypoints (the others fixed where they are), hinge
-    variables t and slacks ε. No constraint couples two stations, so a large team's QP is
-    solved as one QP per station (`_by_station`): each converges on its own instead of all
-    waiting for the slowest, and a station without constraints keeps Π_k."""
+    variables t and slacks ε. A large team's QP falls apart into blocks that share no
+    variable (`_in_blocks`): each is solved on its own, and a waypoint in no row keeps
+    Π_k."""
     qp = _Problem.assemble(original, current, rows, params, active)
     large = active.shape[1] > DENSE_PAIRS
-    iterations = params.max_iterations * 20
     if large:
-        moved, status = _by_station(qp, STATION_TOLERANCE, iterations)
+        moved, status = _in_blocks(qp)
     else:
-        moved, status = qp.solve_block(*qp.whole(), (1e-6, 1e-6), iterations)
+        moved, status = qp.solve_block(*qp.whole(), params.max_iterations * 20)
     moved = moved[:qp.n_x]
     if not np.isfinite(moved).all():
         return current, "failed: non-finite solution"
@@ -338,16 +336,15 @@ def solve(original: np.ndarray, current: np.ndarray, rows: Constraints, params,
     return out.reshape(original.shape), status
 
 
-def _by_station(qp: _Problem, eps: tuple[float, float],
-                iterations: int) -> tuple[np.ndarray, str]:
-    """The QP one station at a time. A station's QP that ends inaccurate or at its
-    iteration limit does not stop the others' rounds: its last iterate is kept (as an
-    inaccurate solution is, to be linearized again), or, where not finite, where the
-    station stands."""
+def _in_blocks(qp: _Problem) -> tuple[np.ndarray, str]:
+    """The QP block by block, each with DAQP's dual active set: exact where OSQP on a
+    station's QP of 128 robots took 1,000-4,000 iterations and still left rows 1-4 mm
+    short. A block whose QP fails does not stop the others' rounds: its last iterate is
+    kept (to be linearized again), or, where not finite, where it stands."""
     solution = np.clip(qp.target, qp.lbx, qp.ubx)
     solved = True
-    for variables, constraints in qp.stations():
-        moved, status = qp.solve_block(variables, constraints, eps, iterations)
+    for variables, constraints in qp.blocks():
+        moved, status = qp.solve_block(variables, constraints)
         solution[variables] = moved if np.isfinite(moved).all() else qp.x0[variables]
         solved = solved and status == "solved"
     return solution, "solved" if solved else "failed: solved inaccurate"
@@ -370,8 +367,6 @@ class _Problem:
     lbx: np.ndarray
     ubx: np.ndarray
     x0: np.ndarray
-    row_station: np.ndarray
-    variable_station: np.ndarray
 
     @classmethod
     def assemble(cls, original: np.ndarray, current: np.ndarray, rows: Constraints, params,
@@ -380,7 +375,6 @@ class _Problem:
         column = np.full(original.size, -1)
         column[free] = np.arange(len(free))
         fixed = current.reshape(-1)
-        per_station = 2 * original.shape[1]
         n_x, n_t, n_e = len(free), len(rows.repulsion), rows.count
         cols = np.concatenate([rows.rows.cols, rows.repulsion.cols])
         coef = np.concatenate([rows.rows.coef, rows.repulsion.coef])
@@ -397,7 +391,6 @@ class _Problem:
         r_idx = np.concatenate([r, np.arange(count)])
         c_idx = np.concatenate([moved[r, k], own])
         vals = np.concatenate([coef[r, k], np.ones(count)])
-        station_of_row = cols[:, 0] // per_station
         flat = original.reshape(-1)[free]
         zeros = np.zeros(n_t + n_e)
         return cls(
@@ -408,24 +401,39 @@ class _Problem:
             lbx=np.concatenate([flat - params.trust_region, zeros]),
             ubx=np.concatenate([flat + params.trust_region, np.full(n_t + n_e, np.inf)]),
             x0=np.concatenate([current.reshape(-1)[free], zeros]),
-            row_station=station_of_row,
-            variable_station=np.concatenate([free // per_station, station_of_row[n_e:],
-                                             station_of_row[:n_e]]))
+        )
 
     def whole(self) -> tuple[np.ndarray, np.ndarray]:
         return np.arange(len(self.target)), np.arange(len(self.lba))
 
-    def stations(self):
-        """(variables, rows) of every station that has a constraint."""
-        for station in np.unique(self.row_station):
-            yield (np.flatnonzero(self.variable_station == station),
-                   np.flatnonzero(self.row_station == station))
+    def blocks(self):
+        """(variables, rows) of every set of rows that share variables, through their
+        triplets (no row couples two stations, and at a station rows couple only robots
+        close to each other): independent QPs, solved one by one. A variable in no row
+        is in no block."""
+        from scipy.sparse import coo_matrix
+        from scipy.sparse.csgraph import connected_components
+
+        n_rows, n_vars = len(self.lba), len(self.target)
+        incidence = coo_matrix((np.ones(len(self.r_idx)), (self.r_idx, n_rows + self.c_idx)),
+                               shape=(n_rows + n_vars,) * 2)
+        _, label = connected_components(incidence, directed=False)
+        row_label, variable_label = label[:n_rows], label[n_rows:]
+        used = np.zeros(n_vars, dtype=bool)
+        used[self.c_idx] = True
+        variables = np.flatnonzero(used)
+        by_rows, by_variables = np.argsort(row_label, kind="stable"), \
+            variables[np.argsort(variable_label[variables], kind="stable")]
+        row_split = np.flatnonzero(np.diff(row_label[by_rows])) + 1
+        variable_split = np.flatnonzero(np.diff(variable_label[by_variables])) + 1
+        yield from zip(np.split(by_variables, variable_split), np.split(by_rows, row_split))
 
     def solve_block(self, variables: np.ndarray, constraints: np.ndarray,
-                    eps: tuple[float, float], iterations: int) -> tuple[np.ndarray, str]:
+                    iterations: int | None = None) -> tuple[np.ndarray, str]:
         """The QP restricted to `variables` and `constraints` (no other variable appears in
-        those rows): its solution, which OSQP may return inaccurate, and its status. Where
-        Π_k itself meets every row, it is the solution and no solver is built."""
+        those rows): its solution and status, from OSQP within `iterations` (its solution
+        may be inaccurate), or from DAQP without them. Where Π_k itself meets every row,
+        it is the solution and no solver is built."""
         import casadi as ca
 
         local = np.full(len(self.target), -1)
@@ -444,10 +452,12 @@ class _Problem:
                           n_rows, size)
         weights = self.weights[variables]
         h = ca.DM(ca.Sparsity.diag(size), 2.0 * weights)
-        solver = ca.conic("refine", "osqp", {"h": h.sparsity(), "a": a.sparsity()},
-                          {"osqp": {"verbose": False, "max_iter": iterations,
-                                    "eps_abs": eps[0], "eps_rel": eps[1], "polish": True},
-                           "error_on_fail": False})
+        options = {} if iterations is None else {"osqp": {
+            "verbose": False, "max_iter": iterations, "eps_abs": WHOLE_TOLERANCE[0],
+            "eps_rel": WHOLE_TOLERANCE[1], "polish": True}}
+        solver = ca.conic("refine", "daqp" if iterations is None else "osqp",
+                          {"h": h.sparsity(), "a": a.sparsity()},
+                          {**options, "error_on_fail": False})
         with interrupts.native():  # the solve and the reading of its result
             sol = solver(h=h, g=-2.0 * weights * self.target[variables], a=a,
                          lba=self.lba[constraints], uba=np.full(n_rows, np.inf),
