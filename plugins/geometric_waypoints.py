@@ -65,6 +65,10 @@ FIT_SMOOTHING = 1.2    # m of γ over which the sideways shift is averaged
 REPLAN_SEGMENTS = 12   # stations at least of a replan's short γ (spaced no closer than 0.1 m)
 ROUTE_SLACK = (0.06, 0.03)  # m beyond r + δ a survivor's way into the plan keeps, tried in turn
 SUBGROUP_RAMP = 0.5    # fraction of the lead-in a subgroup uses to deform in its channel
+#: robots above which the first attempt builds both layouts: a large team's rigid shapes
+#: in a hall or a field left 630-730 blocking violations where its streams left 124-158,
+#: and refining the rigid ones first cost a third to a half of the refiner's time
+LARGE_TEAM = 48
 
 
 @hookimpl
@@ -84,7 +88,9 @@ def generate(request: WaypointRequest, ctx: StageContext) -> WaypointPlan:
     adaptations, note = tuned_adaptations(request, s)
     frame = Frame(path, problem)
     ids = problem.team.robot_ids
-    if request.attempt > 1:  # retries try both layouts and keep the one the validator scores better
+    if request.attempt > 1 or len(ids) > LARGE_TEAM:
+        # retries, and a large team's first attempt, try both layouts and keep the one the
+        # validator scores better
         layout = "both"
     else:
         layout = "rigid" if rigid_fits(adaptations) else "stream"
@@ -99,8 +105,9 @@ def generate(request: WaypointRequest, ctx: StageContext) -> WaypointPlan:
     if layout in ("both", "stream"):
         # the first retry of a rigid attempt streams A as given: each robot already takes
         # its own lane, which the rigid shapes' escalation (longer ramps, narrower
-        # targets) only pushes into the walls round a maze's turns
-        plain = layout == "both" and request.attempt == 2 and \
+        # targets) only pushes into the walls round a maze's turns (a large team's first
+        # attempt has streamed A already)
+        plain = layout == "both" and request.attempt == 2 and len(ids) <= LARGE_TEAM and \
             rigid_fits(list(request.strategy.adaptations))
         streamed = list(request.strategy.adaptations) if plain else adaptations
         x, groups = stream_stations(problem, frame, streamed, request.records, ctx, spacing)
@@ -120,10 +127,13 @@ def _refine_again(request: WaypointRequest) -> bool:
     nearly feasible (local-fix) and came from the last attempt, so its trust region was
     centred on the candidate before it; a large team's refined plan often ends a few
     millimetres short, and a fresh trust region clears it where a new layout starts
-    over. Offered once per improvement: when it did not improve, Π* is older and not
+    over (so a large team's Π* is offered after a full replan too: on MRPB's mall its
+    streams refined to 16 blocking violations, the escalations had 640-790). Offered
+    once per improvement: when it did not improve, Π* is older and not
     offered again (nor without the refiner, which alone could make anything of it)."""
     return (request.best is not None and bool(request.feedback) and
-            request.feedback[-1].mode == "local-fix" and
+            (request.feedback[-1].mode == "local-fix" or
+             len(request.problem.team.robot_ids) > LARGE_TEAM) and
             request.best.attempt == request.attempt - 1)
 
 
