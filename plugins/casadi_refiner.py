@@ -48,6 +48,11 @@ WHOLE_PLAN = 2000       # waypoints up to which a plan is refined whole
 PASSES = 6
 #: OSQP's (absolute, relative) tolerance for the whole QP of a small team
 WHOLE_TOLERANCE = (1e-6, 1e-6)
+#: variables up to which a block of a large team's QP goes to DAQP, whose dense
+#: factorization of a block of 52,000 (256 robots of a degenerate candidate piled up at
+#: one station, every pair of them close) ran out of memory; larger blocks go to OSQP
+DAQP_VARIABLES = 4000
+LARGE_BLOCK_ITERATIONS = 4000
 
 
 @hookimpl
@@ -339,12 +344,15 @@ def solve(original: np.ndarray, current: np.ndarray, rows: Constraints, params,
 def _in_blocks(qp: _Problem) -> tuple[np.ndarray, str]:
     """The QP block by block, each with DAQP's dual active set: exact where OSQP on a
     station's QP of 128 robots took 1,000-4,000 iterations and still left rows 1-4 mm
-    short. A block whose QP fails does not stop the others' rounds: its last iterate is
-    kept (to be linearized again), or, where not finite, where it stands."""
+    short; a block of more than DAQP_VARIABLES (DAQP is dense) with OSQP. A block whose
+    QP fails does not stop the others' rounds: its last iterate is kept (to be
+    linearized again), or, where not finite, where it stands."""
     solution = np.clip(qp.target, qp.lbx, qp.ubx)
     solved = True
     for variables, constraints in qp.blocks():
-        moved, status = qp.solve_block(variables, constraints)
+        large = len(variables) > DAQP_VARIABLES
+        moved, status = qp.solve_block(variables, constraints,
+                                       LARGE_BLOCK_ITERATIONS if large else None)
         solution[variables] = moved if np.isfinite(moved).all() else qp.x0[variables]
         solved = solved and status == "solved"
     return solution, "solved" if solved else "failed: solved inaccurate"
@@ -458,13 +466,16 @@ class _Problem:
         solver = ca.conic("refine", "daqp" if iterations is None else "osqp",
                           {"h": h.sparsity(), "a": a.sparsity()},
                           {**options, "error_on_fail": False})
-        with interrupts.native():  # the solve and the reading of its result
-            sol = solver(h=h, g=-2.0 * weights * self.target[variables], a=a,
-                         lba=self.lba[constraints], uba=np.full(n_rows, np.inf),
-                         lbx=self.lbx[variables], ubx=self.ubx[variables],
-                         x0=self.x0[variables])
-            stats = solver.stats()
-            moved = np.asarray(sol["x"]).reshape(-1)
+        try:
+            with interrupts.native():  # the solve and the reading of its result
+                sol = solver(h=h, g=-2.0 * weights * self.target[variables], a=a,
+                             lba=self.lba[constraints], uba=np.full(n_rows, np.inf),
+                             lbx=self.lbx[variables], ubx=self.ubx[variables],
+                             x0=self.x0[variables])
+                stats = solver.stats()
+                moved = np.asarray(sol["x"]).reshape(-1)
+        except RuntimeError as error:  # the solver's own failure (memory): this block stays
+            return self.x0[variables], f"failed: {str(error).splitlines()[-1][:80]}"
         status = ("solved" if stats.get("success", False)
                   else f"failed: {stats.get('return_status', 'unknown')}")
         return moved, status

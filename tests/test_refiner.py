@@ -11,13 +11,13 @@ from eflux_core.numerics.geometry import World
 from eflux_plugins import casadi_refiner as refiner
 
 
-def team_problem(count: int):
+def team_problem(count: int, size: float = 4.0):
     """`count` robots as a grid in an open room with a block beside their way."""
     return scenario.loads(
         'name = "open-room"\n[workspace]\nsize = [30.0, 30.0]\n'
         '[[obstacles]]\nid = "block"\nrectangle = { center = [15.0, 17.6], size = [1.0, 0.6] }\n'
         f'[team]\nrobot_radius = 0.15\nsafety_margin = 0.1\nformation = "grid"\n'
-        f'size = 4.0\ncount = {count}\n[task]\nstart = [6.0, 15.0]\ngoal = [24.0, 15.0]\n')
+        f'size = {size}\ncount = {count}\n[task]\nstart = [6.0, 15.0]\ngoal = [24.0, 15.0]\n')
 
 
 def crowded_plan(problem, stations: int = 12, seed: int = 3) -> np.ndarray:
@@ -115,3 +115,27 @@ def test_a_segment_through_a_gap_gets_a_half_plane_from_either_side():
     clearance = world.segment_clearance(moved[:-1, 0], moved[1:, 0])[0]
     assert status == "solved"
     assert clearance.min() >= problem.team.clearance
+
+
+def test_a_team_piled_up_at_a_station_is_refined_without_running_out_of_memory():
+    """100 robots of a degenerate candidate piled within 0.3 m at one station: every pair
+    is close, so that station's block has some 5,000 rows, beyond what the dense DAQP
+    takes (at 256 robots it ran out of memory); it goes to OSQP, and the solve returns
+    finite positions that spread the pile."""
+    problem = team_problem(100, size=5.0)
+    rng = np.random.default_rng(5)
+    start = problem.start_positions()
+    x = np.stack([start, 15.0 + rng.uniform(-0.15, 0.15, start.shape),
+                  start + [18.0, 0.0]])
+    params = problem.params.refine
+    active = np.zeros(x.shape[:2], dtype=bool)
+    active[1] = True
+    rows = refiner.Constraints.linearize(x, World(problem.workspace, problem.obstacles),
+                                         problem.team, params, active)
+    qp = refiner._Problem.assemble(x, x, rows, params, active)
+    assert max(len(v) for v, _ in qp.blocks()) > refiner.DAQP_VARIABLES
+    moved, status = refiner.solve(x, x, rows, params, active)
+    assert np.isfinite(moved).all()
+    pile = moved[1]
+    spread = np.linalg.norm(pile - pile.mean(axis=0), axis=1).max()
+    assert spread > 0.3  # the trust region lets each robot move 0.3 m; the pile opens up
