@@ -52,7 +52,9 @@ WHOLE_TOLERANCE = (1e-6, 1e-6)
 #: factorization of a block of 52,000 (256 robots of a degenerate candidate piled up at
 #: one station, every pair of them close) ran out of memory; larger blocks go to OSQP
 DAQP_VARIABLES = 4000
-LARGE_BLOCK_ITERATIONS = 4000
+#: OSQP's iteration limit and (absolute, relative) tolerance for such a block, as for a
+#: station's QP before DAQP
+LARGE_BLOCK = (4000, (1e-5, 1e-5))
 
 
 @hookimpl
@@ -351,8 +353,7 @@ def _in_blocks(qp: _Problem) -> tuple[np.ndarray, str]:
     solved = True
     for variables, constraints in qp.blocks():
         large = len(variables) > DAQP_VARIABLES
-        moved, status = qp.solve_block(variables, constraints,
-                                       LARGE_BLOCK_ITERATIONS if large else None)
+        moved, status = qp.solve_block(variables, constraints, *(LARGE_BLOCK if large else ()))
         solution[variables] = moved if np.isfinite(moved).all() else qp.x0[variables]
         solved = solved and status == "solved"
     return solution, "solved" if solved else "failed: solved inaccurate"
@@ -437,11 +438,12 @@ class _Problem:
         yield from zip(np.split(by_variables, variable_split), np.split(by_rows, row_split))
 
     def solve_block(self, variables: np.ndarray, constraints: np.ndarray,
-                    iterations: int | None = None) -> tuple[np.ndarray, str]:
+                    iterations: int | None = None,
+                    tolerance: tuple[float, float] = WHOLE_TOLERANCE) -> tuple[np.ndarray, str]:
         """The QP restricted to `variables` and `constraints` (no other variable appears in
-        those rows): its solution and status, from OSQP within `iterations` (its solution
-        may be inaccurate), or from DAQP without them. Where Π_k itself meets every row,
-        it is the solution and no solver is built."""
+        those rows): its solution and status, from OSQP within `iterations` and
+        `tolerance` (its solution may be inaccurate), or from DAQP without them. Where
+        Π_k itself meets every row, it is the solution and no solver is built."""
         import casadi as ca
 
         local = np.full(len(self.target), -1)
@@ -461,8 +463,8 @@ class _Problem:
         weights = self.weights[variables]
         h = ca.DM(ca.Sparsity.diag(size), 2.0 * weights)
         options = {} if iterations is None else {"osqp": {
-            "verbose": False, "max_iter": iterations, "eps_abs": WHOLE_TOLERANCE[0],
-            "eps_rel": WHOLE_TOLERANCE[1], "polish": True}}
+            "verbose": False, "max_iter": iterations, "eps_abs": tolerance[0],
+            "eps_rel": tolerance[1], "polish": True}}
         solver = ca.conic("refine", "daqp" if iterations is None else "osqp",
                           {"h": h.sparsity(), "a": a.sparsity()},
                           {**options, "error_on_fail": False})
