@@ -180,10 +180,12 @@ class Rows:
     bound: np.ndarray   # (R,)
 
     @classmethod
-    def of(cls, parts: list[tuple[np.ndarray, np.ndarray, np.ndarray]]) -> Rows:
+    def of(cls, *parts: Rows) -> Rows:
+        """The rows of `parts` in turn (none: no rows)."""
         if not parts:
             return cls(np.zeros((0, 4), dtype=np.int64), np.zeros((0, 4)), np.zeros(0))
-        return cls(*(np.concatenate(column) for column in zip(*parts)))
+        return cls(*(np.concatenate([getattr(p, name) for p in parts])
+                     for name in ("cols", "coef", "bound")))
 
     def __len__(self) -> int:
         return len(self.bound)
@@ -201,8 +203,8 @@ class Constraints:
 
     def __init__(self, shape: tuple[int, int]) -> None:
         self.shape = shape
-        self.rows = Rows.of([])
-        self.repulsion = Rows.of([])
+        self.rows = Rows.of()
+        self.repulsion = Rows.of()
         #: (segment k, robot i, robot j) of every pair row, as k N² + i N + j
         self.pair_keys = np.zeros(0, dtype=np.int64)
 
@@ -225,7 +227,7 @@ class Constraints:
             x, world, team.clearance + CLEARANCE_SLACK, params.repulsion_range, moving)
         pair_rows = out._pairs(x, team.separation + CLEARANCE_SLACK, active,
                                np.zeros(0, dtype=np.int64) if remembered is None else remembered)
-        out.rows = Rows.of([(r.cols, r.coef, r.bound) for r in (obstacle_rows, pair_rows)])
+        out.rows = Rows.of(obstacle_rows, pair_rows)
         return out
 
     def _obstacles(self, x: np.ndarray, world: World, clearance: float, reach: float,
@@ -238,7 +240,7 @@ class Constraints:
         tau = np.linspace(0.0, 1.0, SEGMENT_SAMPLES)
         k_all, i_all = np.nonzero(moving)
         if not len(k_all):
-            return Rows.of([]), Rows.of([])
+            return Rows.of(), Rows.of()
         a, b = x[k_all, i_all], x[k_all + 1, i_all]               # (M, 2)
         samples = (a[:, None, :] + tau[:, None] * (b - a)[:, None, :]).reshape(-1, 2)
         owners, gaps = world.nearest_owners(samples, NEAR_OWNERS, clearance + reach)
@@ -247,7 +249,7 @@ class Constraints:
         hit = gap < clearance + reach
         sample, owner, gap = sample[hit], owner[hit], gap[hit]
         if not len(sample):
-            return Rows.of([]), Rows.of([])
+            return Rows.of(), Rows.of()
         segment = sample // SEGMENT_SAMPLES
         order = np.lexsort((gap, owner, segment))                  # worst sample first
         segment, owner, sample = segment[order], owner[order], sample[order]
@@ -273,7 +275,7 @@ class Constraints:
                remembered: np.ndarray) -> Rows:
         s, n = x.shape[:2]
         if n < 2:
-            return Rows.of([])
+            return Rows.of()
         i, j = near_pairs(x, separation + 0.1)
         if remembered.size:
             keys = np.union1d(i * n + j, remembered % (n * n))
@@ -390,16 +392,16 @@ class _Problem:
         coef = np.concatenate([rows.rows.coef, rows.repulsion.coef])
         lba = np.concatenate([rows.rows.bound, rows.repulsion.bound])
         used = cols >= 0
-        moved = np.where(used, column[np.where(used, cols, 0)], -1)
+        flat_cols = np.where(used, cols, 0)
+        variable = np.where(used, column[flat_cols], -1)          # -1: fixed or none
         # a fixed coordinate's term moves to the bound
-        lba = lba - np.where(used & (moved < 0), coef * fixed[np.where(used, cols, 0)],
-                             0.0).sum(axis=1)
-        r, k = np.nonzero(moved >= 0)
+        lba = lba - np.where(used & (variable < 0), coef * fixed[flat_cols], 0.0).sum(axis=1)
+        r, k = np.nonzero(variable >= 0)
         count = len(lba)
         own = np.where(np.arange(count) < n_e, n_x + n_t + np.arange(count),
                        n_x + np.arange(count) - n_e)               # each row's slack or hinge
         r_idx = np.concatenate([r, np.arange(count)])
-        c_idx = np.concatenate([moved[r, k], own])
+        c_idx = np.concatenate([variable[r, k], own])
         vals = np.concatenate([coef[r, k], np.ones(count)])
         flat = original.reshape(-1)[free]
         zeros = np.zeros(n_t + n_e)
@@ -410,8 +412,7 @@ class _Problem:
             target=np.concatenate([flat, zeros]),
             lbx=np.concatenate([flat - params.trust_region, zeros]),
             ubx=np.concatenate([flat + params.trust_region, np.full(n_t + n_e, np.inf)]),
-            x0=np.concatenate([current.reshape(-1)[free], zeros]),
-        )
+            x0=np.concatenate([current.reshape(-1)[free], zeros]))
 
     def whole(self) -> tuple[np.ndarray, np.ndarray]:
         return np.arange(len(self.target)), np.arange(len(self.lba))
@@ -432,8 +433,8 @@ class _Problem:
         used = np.zeros(n_vars, dtype=bool)
         used[self.c_idx] = True
         variables = np.flatnonzero(used)
-        by_rows, by_variables = np.argsort(row_label, kind="stable"), \
-            variables[np.argsort(variable_label[variables], kind="stable")]
+        by_rows = np.argsort(row_label, kind="stable")
+        by_variables = variables[np.argsort(variable_label[variables], kind="stable")]
         row_split = np.flatnonzero(np.diff(row_label[by_rows])) + 1
         variable_split = np.flatnonzero(np.diff(variable_label[by_variables])) + 1
         yield from zip(np.split(by_variables, variable_split), np.split(by_rows, row_split))
