@@ -6,11 +6,11 @@
 solved with CasADi as a sequence of convex QPs (OSQP; DAQP in blocks). Each round
 linearizes the constraints at the current plan as half-planes: a robot's segment near an
 obstacle part must keep both its stations on the far side of the line at distance r + δ
-from the part's closest point (which keeps the whole segment clear, the part being
-convex), one line per part near it; a pair of robots close along a segment must keep
-their relative position on one side of a line at distance 2(r + δ) at both stations
-(which keeps the swept approach clear). Repulsion is a hinge on the same half-planes out
-to Θ.refine.repulsion_range. The first and last stations stay fixed; the trust region is
+from the nearest part's closest point (which keeps the whole segment clear of it, the
+part being convex); a pair of robots close along a segment must keep their relative
+position on one side of a line at distance 2(r + δ) at both stations (which keeps the
+swept approach clear). Repulsion is a hinge on the same half-planes out to
+Θ.refine.repulsion_range. The first and last stations stay fixed; the trust region is
 measured from the candidate Π_k. While blocking violations remain and the validator's
 score falls, the refined plan is refined again (PASSES in all: linearized afresh, with
 the robots its violations name, still within δ_max of Π_k); a pass that did not lower
@@ -37,7 +37,6 @@ from eflux_core.numerics.metrics import DENSE_PAIRS, near_pairs
 
 ROUNDS = 3              # linearize-and-solve rounds
 SEGMENT_SAMPLES = 9     # points per segment used to find its closest approach
-NEAR_OWNERS = 3         # obstacle parts (or the boundary) per sample that may get a row
 CLEARANCE_SLACK = 0.01  # m beyond r + δ (and 2(r + δ)) the half-planes ask for
 FIXED_MARGIN = 1e-3     # m beyond a fixed station's pair distance asked of the moving end
 WINDOW = 4              # stations either side of a violation the refiner may move
@@ -232,29 +231,30 @@ class Constraints:
 
     def _obstacles(self, x: np.ndarray, world: World, clearance: float, reach: float,
                    moving: np.ndarray) -> tuple[Rows, Rows]:
-        """A half-plane per moving segment and per owner (convex part or the boundary)
-        within `clearance + reach` of it, at the segment's closest sample to that owner: a
-        segment through a gap between two owners is held off both in the same solve,
-        where a row for the nearest alone pushes it into the other and the rounds swing.
-        The rows, and the repulsion hinges on the same lines."""
+        """A half-plane per moving segment within `clearance + reach` of an owner (convex
+        part or the boundary), at its worst sample against the owner nearest there: the
+        rows, and the repulsion hinges on the same lines. (A row for every owner near a
+        segment let a replan through a gap between a failed robot and a comb's tooth
+        succeed, but broke two replans by a goal, even when taken only in a pass after one
+        that did not help.)"""
         tau = np.linspace(0.0, 1.0, SEGMENT_SAMPLES)
         k_all, i_all = np.nonzero(moving)
         if not len(k_all):
             return Rows.of(), Rows.of()
         a, b = x[k_all, i_all], x[k_all + 1, i_all]               # (M, 2)
         samples = (a[:, None, :] + tau[:, None] * (b - a)[:, None, :]).reshape(-1, 2)
-        owners, gaps = world.nearest_owners(samples, NEAR_OWNERS, clearance + reach)
-        sample = np.repeat(np.arange(len(samples)), NEAR_OWNERS)
+        owners, gaps = world.nearest_owners(samples, 1, clearance + reach)
+        sample = np.arange(len(samples))
         owner, gap = owners.reshape(-1), gaps.reshape(-1)
         hit = gap < clearance + reach
         sample, owner, gap = sample[hit], owner[hit], gap[hit]
         if not len(sample):
             return Rows.of(), Rows.of()
         segment = sample // SEGMENT_SAMPLES
-        order = np.lexsort((gap, owner, segment))                  # worst sample first
+        order = np.lexsort((gap, segment))                         # worst sample first
         segment, owner, sample = segment[order], owner[order], sample[order]
         first = np.ones(len(segment), dtype=bool)
-        first[1:] = (segment[1:] != segment[:-1]) | (owner[1:] != owner[:-1])
+        first[1:] = segment[1:] != segment[:-1]
         segment, owner, points = segment[first], owner[first], samples[sample[first]]
         closest = world.closest_points(points, owner)
         inside = world.owner_distances(points, owner) < 0
