@@ -37,6 +37,7 @@ from eflux_core.numerics.metrics import DENSE_PAIRS, near_pairs
 
 ROUNDS = 3              # linearize-and-solve rounds
 SEGMENT_SAMPLES = 9     # points per segment used to find its closest approach
+NEAR_OWNERS = 3         # obstacle parts (or the boundary) per sample a large team's row may name
 CLEARANCE_SLACK = 0.01  # m beyond r + δ (and 2(r + δ)) the half-planes ask for
 FIXED_MARGIN = 1e-3     # m beyond a fixed station's pair distance asked of the moving end
 WINDOW = 4              # stations either side of a violation the refiner may move
@@ -223,38 +224,43 @@ class Constraints:
         out = cls(x.shape[:2])
         moving = active[:-1] | active[1:]                          # (S-1, N) segments
         obstacle_rows, out.repulsion = out._obstacles(
-            x, world, team.clearance + CLEARANCE_SLACK, params.repulsion_range, moving)
+            x, world, team.clearance + CLEARANCE_SLACK, params.repulsion_range, moving,
+            every_part=x.shape[1] > DENSE_PAIRS)
         pair_rows = out._pairs(x, team.separation + CLEARANCE_SLACK, active,
                                np.zeros(0, dtype=np.int64) if remembered is None else remembered)
         out.rows = Rows.of(obstacle_rows, pair_rows)
         return out
 
     def _obstacles(self, x: np.ndarray, world: World, clearance: float, reach: float,
-                   moving: np.ndarray) -> tuple[Rows, Rows]:
+                   moving: np.ndarray, every_part: bool) -> tuple[Rows, Rows]:
         """A half-plane per moving segment within `clearance + reach` of an owner (convex
-        part or the boundary), at its worst sample against the owner nearest there: the
-        rows, and the repulsion hinges on the same lines. (A row for every owner near a
-        segment let a replan through a gap between a failed robot and a comb's tooth
-        succeed, but broke two replans by a goal, even when taken only in a pass after one
-        that did not help.)"""
+        part or the boundary), at its worst sample against the owner nearest there; with
+        `every_part` (teams above DENSE_PAIRS), one per owner within reach, at the sample
+        closest to it, so a segment between two owners is held off both in one solve: the
+        128 robots of MRPB's mall plan in 2 attempts with them and in none without. The
+        rows, and the repulsion hinges on the same lines. (For small teams every part's
+        rows let a replan through a gap between a failed robot and a comb's tooth
+        succeed, but broke two replans by a goal.)"""
         tau = np.linspace(0.0, 1.0, SEGMENT_SAMPLES)
         k_all, i_all = np.nonzero(moving)
         if not len(k_all):
             return Rows.of(), Rows.of()
         a, b = x[k_all, i_all], x[k_all + 1, i_all]               # (M, 2)
         samples = (a[:, None, :] + tau[:, None] * (b - a)[:, None, :]).reshape(-1, 2)
-        owners, gaps = world.nearest_owners(samples, 1, clearance + reach)
-        sample = np.arange(len(samples))
+        near = NEAR_OWNERS if every_part else 1
+        owners, gaps = world.nearest_owners(samples, near, clearance + reach)
+        sample = np.repeat(np.arange(len(samples)), near)
         owner, gap = owners.reshape(-1), gaps.reshape(-1)
         hit = gap < clearance + reach
         sample, owner, gap = sample[hit], owner[hit], gap[hit]
         if not len(sample):
             return Rows.of(), Rows.of()
         segment = sample // SEGMENT_SAMPLES
-        order = np.lexsort((gap, segment))                         # worst sample first
-        segment, owner, sample = segment[order], owner[order], sample[order]
+        key = owner if every_part else np.zeros_like(owner)        # rows per segment
+        order = np.lexsort((gap, key, segment))                    # worst sample first
+        segment, owner, sample, key = segment[order], owner[order], sample[order], key[order]
         first = np.ones(len(segment), dtype=bool)
-        first[1:] = segment[1:] != segment[:-1]
+        first[1:] = (segment[1:] != segment[:-1]) | (key[1:] != key[:-1])
         segment, owner, points = segment[first], owner[first], samples[sample[first]]
         closest = world.closest_points(points, owner)
         inside = world.owner_distances(points, owner) < 0

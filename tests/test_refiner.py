@@ -1,6 +1,6 @@
 """The CasADi refiner's QP: split into independent blocks for large teams (and a pile-up
-that DAQP cannot take), and half-planes that outlast the round in which their pair came
-close."""
+that DAQP cannot take), half-planes that outlast the round in which their pair came
+close, and a large team's segment through a gap held off both sides at once."""
 
 from __future__ import annotations
 
@@ -89,6 +89,39 @@ def test_a_pair_that_came_close_keeps_its_half_plane_after_it_has_moved_apart():
     close[1, 1] = [7.0, 15.4]  # 0.4 m from r1: rows along both its segments
     rows = refiner.Constraints.linearize(close, world, problem.team, params, active)
     assert list(rows.pair_keys) == [(0 * n + 0) * n + 1, (1 * n + 0) * n + 1]
+
+
+def test_a_large_team_s_segment_through_a_gap_gets_a_half_plane_from_either_side():
+    """A robot's segment through a 0.6 m gap between two blocks (r + δ = 0.25 m each
+    side), 0.24 m from the south one: its rows name the south block alone for a small
+    team, both blocks for a large one (every part near a segment), and the solve leaves
+    it clear of both."""
+    problem = scenario.loads(
+        'name = "gap"\n[workspace]\nsize = [12.0, 8.0]\n'
+        '[[obstacles]]\nid = "south"\nrectangle = { center = [6.0, 2.0], size = [0.4, 4.0] }\n'
+        '[[obstacles]]\nid = "north"\nrectangle = { center = [6.0, 6.3], size = [0.4, 3.4] }\n'
+        '[team]\nrobot_radius = 0.15\nsafety_margin = 0.1\nformation = "line"\n'
+        'size = 1.0\ncount = 2\n[task]\nstart = [2.0, 4.24]\ngoal = [10.0, 4.24]\n')
+    world = World(problem.workspace, problem.obstacles)
+    way = np.array([[2.0, 4.24], [4.5, 4.24], [7.5, 4.24], [10.0, 4.24]])
+    x = np.stack([way, np.tile([1.0, 7.0], (4, 1))], axis=1)  # r2 stands aside
+    moving = np.zeros((3, 2), dtype=bool)
+    moving[:, 0] = True
+    clearance = problem.team.clearance + refiner.CLEARANCE_SLACK
+    reach = problem.params.refine.repulsion_range
+    rows = refiner.Constraints(x.shape[:2])
+    nearest, _ = rows._obstacles(x, world, clearance, reach, moving, every_part=False)
+    assert set(np.sign(nearest.coef[:, 1])) == {1.0}  # the south block's alone
+    every, _ = rows._obstacles(x, world, clearance, reach, moving, every_part=True)
+    assert set(np.sign(every.coef[:, 1])) == {1.0, -1.0}  # up off the south, down off the north
+    active = np.zeros(x.shape[:2], dtype=bool)
+    active[1:3, 0] = True
+    both = refiner.Constraints(x.shape[:2])
+    both.rows, both.repulsion = refiner.Rows.of(every), refiner.Rows.of()
+    moved, status = refiner.solve(x, x, both, problem.params.refine, active)
+    assert status == "solved"
+    assert world.segment_clearance(moved[:-1, 0], moved[1:, 0])[0].min() >= \
+        problem.team.clearance
 
 
 def test_a_team_piled_up_at_a_station_is_refined_without_running_out_of_memory():
