@@ -7,19 +7,19 @@ solved with CasADi as a sequence of convex QPs (OSQP; DAQP in blocks). Each roun
 linearizes the constraints at the current plan as half-planes: a robot's segment near an
 obstacle part must keep both its stations on the far side of the line at distance r + δ
 from the nearest part's closest point (which keeps the whole segment clear of it, the
-part being convex); a pair of robots close along a segment must keep their relative
-position on one side of a line at distance 2(r + δ) at both stations (which keeps the
-swept approach clear). Repulsion is a hinge on the same half-planes out to
-Θ.refine.repulsion_range. The first and last stations stay fixed; the trust region is
-measured from the candidate Π_k. While blocking violations remain and the validator's
-score falls, the refined plan is refined again (PASSES in all: linearized afresh, with
-the robots its violations name, still within δ_max of Π_k); a pass that did not lower
-the score is tried again with the pairs close in one round kept in the next. In plans of
-more than WHOLE_PLAN waypoints only those near the blocking violations move (the robots
-they name over their stations and a few more, and the robots next to them), so the
-problem stays small for teams of 32; smaller plans are refined whole. Above DENSE_PAIRS
-robots the QP is solved in blocks: the sets of rows that share a variable, each a few
-neighbours at one station.
+part being convex; above DENSE_PAIRS robots, a line for every part near the segment); a
+pair of robots close along a segment must keep their relative position on one side of a
+line at distance 2(r + δ) at both stations (which keeps the swept approach clear).
+Repulsion is a hinge on the same half-planes out to Θ.refine.repulsion_range. The first
+and last stations stay fixed; the trust region is measured from the candidate Π_k. While
+blocking violations remain and the validator's score falls, the refined plan is refined
+again (PASSES in all: linearized afresh, with the robots its violations name, still
+within δ_max of Π_k); a pass that did not lower the score is tried again with the pairs
+close in one round kept in the next. In plans of more than WHOLE_PLAN waypoints only
+those near the blocking violations move (the robots they name over their stations and a
+few more, and the robots next to them), so the problem stays small for teams of 32;
+smaller plans are refined whole. Above DENSE_PAIRS robots the QP is solved in blocks:
+the sets of rows that share a variable, each a few neighbours at one station.
 """
 
 from __future__ import annotations
