@@ -236,11 +236,10 @@ class Constraints:
         """A half-plane per moving segment within `clearance + reach` of an owner (convex
         part or the boundary), at its worst sample against the owner nearest there; with
         `every_part` (teams above DENSE_PAIRS), one per owner within reach, at the sample
-        closest to it, so a segment between two owners is held off both in one solve: the
-        128 robots of MRPB's mall plan in 2 attempts with them and in none without. The
-        rows, and the repulsion hinges on the same lines. (For small teams every part's
-        rows let a replan through a gap between a failed robot and a comb's tooth
-        succeed, but broke two replans by a goal.)"""
+        closest to it, so a segment between two owners is held off both in one solve
+        instead of being pushed off each into the other in turn. Small teams keep the
+        one row: theirs changed tested replans for the worse. The rows, and the
+        repulsion hinges on the same lines."""
         tau = np.linspace(0.0, 1.0, SEGMENT_SAMPLES)
         k_all, i_all = np.nonzero(moving)
         if not len(k_all):

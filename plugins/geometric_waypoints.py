@@ -48,6 +48,7 @@ from eflux_core.model.path import CentroidPath
 from eflux_core.model.plan import WaypointPlan
 from eflux_core.model.problem import Obstacle, Problem
 from eflux_core.model.strategy import Adaptation, Deformation, Subgroup
+from eflux_core.numerics.metrics import DENSE_PAIRS
 from eflux_core.numerics.shapes import LINE_SLACK, deformed, line_offsets
 from eflux_core.numerics.shortest_path import FreeSpace, obstacles_near
 from eflux_core.numerics.streams import MAX_WINDOW, SmoothCurve, smoothstep
@@ -65,10 +66,10 @@ FIT_SMOOTHING = 1.2    # m of γ over which the sideways shift is averaged
 REPLAN_SEGMENTS = 12   # stations at least of a replan's short γ (spaced no closer than 0.1 m)
 ROUTE_SLACK = (0.06, 0.03)  # m beyond r + δ a survivor's way into the plan keeps, tried in turn
 SUBGROUP_RAMP = 0.5    # fraction of the lead-in a subgroup uses to deform in its channel
-#: robots above which the first attempt builds both layouts: a large team's rigid shapes
-#: in a hall or a field left 630-730 blocking violations where its streams left 124-158,
-#: and refining the rigid ones first cost a third to a half of the refiner's time
-LARGE_TEAM = 48
+#: robots above which the first attempt builds both layouts (a large team's rigid shapes
+#: often fit far worse than its streams) and Π* is refined on after a full replan too:
+#: the size at which the validator and the refiner take their large-team paths
+LARGE_TEAM = DENSE_PAIRS
 
 
 @hookimpl
@@ -127,10 +128,9 @@ def _refine_again(request: WaypointRequest) -> bool:
     nearly feasible (local-fix) and came from the last attempt, so its trust region was
     centred on the candidate before it; a large team's refined plan often ends a few
     millimetres short, and a fresh trust region clears it where a new layout starts
-    over (so a large team's Π* is offered after a full replan too: on MRPB's mall its
-    streams refined to 16 blocking violations, the escalations had 640-790). Offered
-    once per improvement: when it did not improve, Π* is older and not
-    offered again (nor without the refiner, which alone could make anything of it)."""
+    over (so a large team's Π* is offered after a full replan too, where escalating
+    every adaptation of hundreds of robots only starts further off). Offered once per
+    improvement: when it did not improve, Π* is older and not offered again (nor without the refiner, which alone could make anything of it)."""
     return (request.best is not None and bool(request.feedback) and
             (request.feedback[-1].mode == "local-fix" or
              len(request.problem.team.robot_ids) > LARGE_TEAM) and
