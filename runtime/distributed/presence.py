@@ -12,6 +12,7 @@ from __future__ import annotations
 import os
 import socket
 import time
+from collections.abc import Callable
 
 from eflux_core.kernel.errors import InputError
 from eflux_runtime.distributed.messages import Keys, NodeInfo
@@ -68,14 +69,16 @@ def wait_connected(transport: Transport, timeout: float = CONNECT_WAIT) -> bool:
     return True
 
 
-def others(transport: Transport, pattern: str, window: float = 0.0) -> list[str]:
-    """Live tokens matching `pattern` that are not this process's own, asked QUERIES times
-    and for at least `window` seconds before "none" is the answer."""
+def others(transport: Transport, pattern: str, window: float = 0.0,
+           wanted: Callable[[str], bool] | None = None) -> list[str]:
+    """Live tokens matching `pattern` (and `wanted`) that are not this process's own,
+    asked QUERIES times and for at least `window` seconds before "none" is the answer."""
     own = transport.session_id
     deadline = time.monotonic() + window
     attempt = 0
     while True:
-        found = [k for k in transport.tokens(pattern, QUERY_WAIT) if Keys.session_of(k) != own]
+        found = [k for k in transport.tokens(pattern, QUERY_WAIT) if Keys.session_of(k) != own
+                 and (wanted is None or wanted(k))]
         attempt += 1
         if found or (attempt >= QUERIES and time.monotonic() >= deadline):
             return found
@@ -116,7 +119,10 @@ def refuse_second(transport: Transport, keys: Keys, role: str, what: str, fix: s
 
 def refuse_served(transport: Transport, keys: Keys, robots: tuple[str, ...]) -> None:
     """InputError when a robot of `robots` already has a live tracker."""
-    served = others(transport, keys.alive(), connected_window(transport))
+    # only these robots' tokens end the asking: an answer that holds other robots'
+    # tokens but not yet the one a loaded router has still to pass on is no "none"
+    served = others(transport, keys.alive(), connected_window(transport),
+                    wanted=lambda key: keys.robot_of(key) in robots)
     for robot in robots:
         found = [k for k in served if keys.robot_of(k) == robot]
         if not found:
