@@ -7,7 +7,8 @@ solved with CasADi as a sequence of convex QPs (OSQP; DAQP in blocks). Each roun
 linearizes the constraints at the current plan as half-planes: a robot's segment near an
 obstacle part must keep both its stations on the far side of the line at distance r + δ
 from the nearest part's closest point (which keeps the whole segment clear of it, the
-part being convex; above DENSE_PAIRS robots, a line for every part near the segment); a
+part being convex; above DENSE_PAIRS robots, or where one line per segment leaves the plan
+inadmissible, a line for every part near the segment); a
 pair of robots close along a segment must keep their relative position on one side of a
 line at distance 2(r + δ) at both stations (which keeps the swept approach clear).
 Repulsion is a hinge on the same half-planes out to Θ.refine.repulsion_range. The first
@@ -73,15 +74,37 @@ def refine(request: RefineRequest, ctx: StageContext) -> RefineResult:
     world = World(problem.workspace, problem.obstacles)
     started = time.perf_counter()
     candidate = plan.array[:, order]
-    x, verdict, status = candidate, request.verdict, "unchanged"
+    every_part = candidate.shape[1] > DENSE_PAIRS
+    x, verdict, status = _passes(candidate, candidate, request.verdict, world, problem.team,
+                                 params, every_part, lambda a: request.validator.validate(
+                                     plan.with_array(a[:, inverse])))
+    if not verdict.admissible and not every_part:
+        # a segment squeezed between two parts may be pushed off each into the other in
+        # turn; a row for every near part holds it off both, but is kept only where it
+        # makes the plan admissible: as the default it changed tested replans for the worse
+        y, y_verdict, again = _passes(candidate, x, verdict, world, problem.team, params,
+                                      True, lambda a: request.validator.validate(
+                                          plan.with_array(a[:, inverse])))
+        if y_verdict.admissible:
+            x, status = y, again
+    refined = plan.with_array(x[:, inverse], note=(plan.note + "; refined").lstrip("; "))
+    return RefineResult(plan=refined, status=status, solve_time=time.perf_counter() - started)
+
+
+def _passes(candidate: np.ndarray, x: np.ndarray, verdict, world: World, team, params,
+            every_part: bool, validate) -> tuple[np.ndarray, object, str]:
+    """Up to PASSES passes from `x` while the score falls: the refined plan, its verdict
+    and the last solver status. A pass that did not lower the score is tried again with
+    the pairs of one round remembered in the next."""
+    status = "unchanged"
     for _ in range(PASSES):
-        active = active_entries(verdict, problem.team.robot_ids, x)
+        active = active_entries(verdict, team.robot_ids, x)
         for remember in (False, True):
-            moved, status = _rounds(candidate, x, world, problem.team, params, active,
+            moved, status = _rounds(candidate, x, world, team, params, active, every_part,
                                     remember)
             if moved is x:
                 break
-            moved_verdict = request.validator.validate(plan.with_array(moved[:, inverse]))
+            moved_verdict = validate(moved)
             if moved_verdict.score < verdict.score:
                 break
         if moved is x or moved_verdict.score >= verdict.score:
@@ -89,12 +112,12 @@ def refine(request: RefineRequest, ctx: StageContext) -> RefineResult:
         x, verdict = moved, moved_verdict
         if verdict.admissible:
             break
-    refined = plan.with_array(x[:, inverse], note=(plan.note + "; refined").lstrip("; "))
-    return RefineResult(plan=refined, status=status, solve_time=time.perf_counter() - started)
+    return x, verdict, status
 
 
 def _rounds(candidate: np.ndarray, start: np.ndarray, world: World, team, params,
-            active: np.ndarray, remember: bool = False) -> tuple[np.ndarray, str]:
+            active: np.ndarray, every_part: bool,
+            remember: bool = False) -> tuple[np.ndarray, str]:
     """One pass from `start`: ROUNDS of linearizing and solving, the objective and the
     trust region always measured from the candidate Π_k. An inaccurate OSQP solution is
     kept (the validator judges it) and linearized again; `start` itself when nothing
@@ -106,7 +129,7 @@ def _rounds(candidate: np.ndarray, start: np.ndarray, world: World, team, params
     x, status = start, "unchanged"
     remembered = np.zeros(0, dtype=np.int64)
     for _ in range(ROUNDS):
-        rows = Constraints.linearize(x, world, team, params, active, remembered)
+        rows = Constraints.linearize(x, world, team, params, active, remembered, every_part)
         remembered = rows.pair_keys if remember else remembered
         if not rows.count:
             status = status if status != "unchanged" else "no active constraints"
@@ -218,14 +241,17 @@ class Constraints:
 
     @classmethod
     def linearize(cls, x: np.ndarray, world: World, team, params, active: np.ndarray,
-                  remembered: np.ndarray | None = None) -> Constraints:
+                  remembered: np.ndarray | None = None,
+                  every_part: bool | None = None) -> Constraints:
         """The half-planes at x; pair rows for the pairs close along a segment and for
-        the `remembered` ones (pair keys of the round before), wherever they are now."""
+        the `remembered` ones (pair keys of the round before), wherever they are now.
+        `every_part` (by default for teams above DENSE_PAIRS): see `_obstacles`."""
+        every_part = x.shape[1] > DENSE_PAIRS if every_part is None else every_part
         out = cls(x.shape[:2])
         moving = active[:-1] | active[1:]                          # (S-1, N) segments
         obstacle_rows, out.repulsion = out._obstacles(
             x, world, team.clearance + CLEARANCE_SLACK, params.repulsion_range, moving,
-            every_part=x.shape[1] > DENSE_PAIRS)
+            every_part)
         pair_rows = out._pairs(x, team.separation + CLEARANCE_SLACK, active,
                                np.zeros(0, dtype=np.int64) if remembered is None else remembered)
         out.rows = Rows.of(obstacle_rows, pair_rows)
@@ -237,9 +263,9 @@ class Constraints:
         part or the boundary), at its worst sample against the owner nearest there; with
         `every_part` (teams above DENSE_PAIRS), one per owner within reach, at the sample
         closest to it, so a segment between two owners is held off both in one solve
-        instead of being pushed off each into the other in turn. Small teams keep the
-        one row: theirs changed tested replans for the worse. The rows, and the
-        repulsion hinges on the same lines."""
+        instead of being pushed off each into the other in turn. Small teams take these
+        rows only where the one row leaves the plan inadmissible (`refine`). The rows,
+        and the repulsion hinges on the same lines."""
         tau = np.linspace(0.0, 1.0, SEGMENT_SAMPLES)
         k_all, i_all = np.nonzero(moving)
         if not len(k_all):
