@@ -27,6 +27,9 @@ from eflux_core.numerics.geometry import World
 MIN_TREND_RUN = 0.3  # m from a region's start to its narrowest point before a trend is fitted
 WIDTH_TIE = 1e-3     # m: widths this close to the minimum count as the minimum
 MARGIN_REACH = 1.0   # m beyond r + δ up to which formation margins are exact (lower bounds beyond)
+SQUARE_TURN = 30.0   # degrees off γ's normal a cross-section may turn to meet the walls square
+SQUARE_STEP = 1.0    # degrees between the turns tried
+SLANT = 30.0         # degrees within which a section leaving an obstacle runs along its face
 
 
 @hookimpl
@@ -204,12 +207,70 @@ def width_trend(s: np.ndarray, widths: np.ndarray, first: int, at_min: int) -> f
 
 def cross_section(world: World, path: CentroidPath, s: float, half_range: float,
                   separation: float) -> CrossSection:
-    """Free intervals of the line through γ(s) perpendicular to γ, within half_range."""
-    from shapely.geometry import LineString
-
+    """Free intervals of the line through γ(s) perpendicular to γ, within half_range.
+    Where that line leaves a wall through the face it runs along into an interval open at
+    the range's end, γ crosses the wall at a slant (a door taken at an angle): the line
+    would measure the next door as wide as the room behind the wall. There the section is
+    turned (up to SQUARE_TURN) to meet the walls square, if a turn closes every interval."""
     point = path.at(s)
     tangent = path.tangent(s)
-    normal = np.array([-tangent[1], tangent[0]])
+    heading = float(np.arctan2(tangent[1], tangent[0]))
+    channels = _channels(world, point, heading, half_range, separation)
+    if _leaves_a_wall_at_a_slant(world, point, heading, channels):
+        heading, channels = _squared(world, point, heading, half_range, separation, channels)
+    return CrossSection(s=round(s, 6), point=point.round(6).tolist(), heading=round(heading, 6),
+                        half_range=half_range, channels=channels)
+
+
+def _leaves_a_wall_at_a_slant(world: World, point: np.ndarray, heading: float,
+                              channels: list[Channel]) -> bool:
+    """Whether an interval open at the range's end starts where the line leaves an
+    obstacle through a face it meets within SLANT of parallel (it ran along the wall)."""
+    along = np.array([-math.sin(heading), math.cos(heading)])
+    ends = []
+    for c in channels:
+        owners = (c.right_obstacle, c.left_obstacle)
+        if owners.count("open") == 1 and "boundary" not in owners:
+            ends.append(c.offset_max if c.right_obstacle == "open" else c.offset_min)
+    if not ends:
+        return False
+    a, b = world.edges.a, world.edges.b
+    face = b - a
+    for offset in ends:
+        at = point + offset * along
+        t = np.clip(((at - a) * face).sum(axis=1) / np.maximum((face * face).sum(axis=1), 1e-18),
+                    0.0, 1.0)
+        k = int(np.linalg.norm(a + t[:, None] * face - at, axis=1).argmin())
+        sine = abs(face[k, 0] * along[1] - face[k, 1] * along[0]) / max(
+            float(np.linalg.norm(face[k])), 1e-18)
+        if sine < math.sin(math.radians(SLANT)):
+            return True
+    return False
+
+
+def _squared(world: World, point: np.ndarray, heading: float, half_range: float,
+             separation: float, channels: list[Channel]) -> tuple[float, list[Channel]]:
+    """The section turned by up to SQUARE_TURN that closes every interval and keeps γ's
+    own the narrowest; (heading, channels) as given when no turn closes them all."""
+    best = (heading, channels, math.inf)
+    steps = np.arange(SQUARE_STEP, SQUARE_TURN + 0.5 * SQUARE_STEP, SQUARE_STEP)
+    for turn in np.deg2rad(np.column_stack([-steps, steps]).reshape(-1)):  # the least first
+        turned = _channels(world, point, heading + turn, half_range, separation)
+        if any("open" in (c.left_obstacle, c.right_obstacle) for c in turned):
+            continue
+        own = [c.width for c in turned if c.offset_min <= 0.0 <= c.offset_max]
+        width = own[0] if own else math.inf
+        if width < best[2] - 1e-9:
+            best = (heading + float(turn), turned, width)
+    return best[0], best[1]
+
+
+def _channels(world: World, point: np.ndarray, heading: float, half_range: float,
+              separation: float) -> list[Channel]:
+    """The free intervals, left to right of `heading`, of the line through `point` across it."""
+    from shapely.geometry import LineString
+
+    normal = np.array([-math.sin(heading), math.cos(heading)])
     line = LineString([point - half_range * normal, point + half_range * normal])
     pieces = line.intersection(world.free_space)
     segments = [g for g in getattr(pieces, "geoms", [pieces]) if g.geom_type == "LineString"
@@ -227,9 +288,7 @@ def cross_section(world: World, path: CentroidPath, s: float, half_range: float,
             width=round(float(hi - lo), 6), traversable=bool(hi - lo >= separation),
             left_obstacle=owners[2 * k + 1], right_obstacle=owners[2 * k]))
     channels.sort(key=lambda c: c.offset_min)
-    return CrossSection(s=round(s, 6), point=point.round(6).tolist(),
-                        heading=round(float(np.arctan2(tangent[1], tangent[0])), 6),
-                        half_range=half_range, channels=channels)
+    return channels
 
 
 def _what_is_at(world: World, ends: np.ndarray, offsets: np.ndarray, half_range: float) -> list[str]:

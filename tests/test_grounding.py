@@ -113,6 +113,38 @@ def test_a_block_in_the_middle_of_a_corridor_gives_two_channels():
     assert {channels[0].left_obstacle, channels[1].right_obstacle} == {"block"}
 
 
+def doors_text(thickness: float) -> str:
+    """A wall across a room with two 1.5 m doors, centred 2 m above and below y = 8."""
+    walls = [(0.0, 5.25), (6.75, 9.25), (10.75, 16.0)]
+    blocks = "".join(f'[[obstacles]]\nid = "wall{k + 1}"\nrectangle = {{ center = [10.0, '
+                     f'{(a + b) / 2}], size = [{thickness}, {b - a}] }}\n'
+                     for k, (a, b) in enumerate(walls))
+    return (f'name = "doors"\n[workspace]\nsize = [20.0, 16.0]\n{blocks}'
+            '[team]\nrobot_radius = 0.15\nsafety_margin = 0.1\nformation = "square"\n'
+            'size = 1.2\n[task]\nstart = [3.0, 10.0]\ngoal = [17.0, 10.0]\n')
+
+
+@settings(max_examples=12, deadline=None)
+@given(slant=st.floats(0.0, 25.0), thickness=st.floats(0.8, 1.2), side=st.sampled_from([-1, 1]))
+def test_a_door_crossed_at_a_slant_measures_both_doors_square_to_the_wall(slant, thickness,
+                                                                          side):
+    """γ through the upper door at a slant: a section perpendicular to γ would leave the
+    wall through its face into the room behind and take the lower door for a channel as
+    wide as the room; the section meets the wall square instead, and both doors measure
+    1.5 m, each between the walls either side of it."""
+    problem = scenario.loads(doors_text(thickness))
+    turn = np.radians(side * slant)
+    along = np.array([np.cos(turn), np.sin(turn)])
+    path = CentroidPath.from_points([(10.0, 10.0) - 7 * along, (10.0, 10.0) + 7 * along],
+                                    clearance=0.25)
+    region = min(analyse(AnalysisRequest(problem, path), context(problem)).regions,
+                 key=lambda r: r.min_width)
+    channels = region.cross_section.channels
+    assert [(c.right_obstacle, c.left_obstacle) for c in channels] == [("wall1", "wall2"),
+                                                                       ("wall2", "wall3")]
+    assert [c.width for c in channels] == pytest.approx([1.5, 1.5], abs=0.01)
+
+
 WALL_END = scenario_text("wall-end")
 
 
