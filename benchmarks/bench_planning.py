@@ -23,6 +23,10 @@ in a field of obstacles 1.2 m apart and on MRPB's shopping mall scaled to hold t
 its split, whether the plan is admissible, peak memory and memory per robot (peak over
 the imports' own, measured in a process that plans 4 robots on the same map, divided by
 N). Targets: 128 robots under 10 s, 256 under 60 s.
+
+With --halls: the hall family, seeded (`large_team_maps.hall(count, seed)`: the wall's
+thickness, where its doors are and how high the start and goal lie, so γ crosses the wall
+at a slant), for teams of 49 to 128 robots: which halls plan admissibly (target: all).
 """
 
 from __future__ import annotations
@@ -30,10 +34,11 @@ from __future__ import annotations
 import statistics
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 from benchlib import Report, arguments
-from large_team_maps import MAPS
+from large_team_maps import MAPS, hall
 
 from eflux_core.inputs import scenario
 from eflux_core.kernel.events import EventBus
@@ -59,8 +64,15 @@ def main() -> int:
     parser.add_argument("--large", nargs="?", const="128,256",
                         help="teams of these sizes (default 128,256) on the challenge map, "
                              "in a hall, a field and MRPB's mall instead of the scenarios")
+    parser.add_argument("--halls", nargs="?", const="49,56,64,72,80,96,112,128",
+                        help="seeded halls (large_team_maps.hall: doors and ends drawn per "
+                             "seed) for these team sizes: which plan admissibly")
+    parser.add_argument("--seeds", default="0,1,2,3", help="--halls: seeds (0: the plain hall)")
     args = parser.parse_args()
     registry = load_registry(autoload=False)
+    if args.halls:
+        return halls(registry, [int(n) for n in args.halls.split(",")],
+                     [int(k) for k in args.seeds.split(",")], args)
     if args.large:
         return large(registry, [int(n) for n in args.large.split(",")], args)
     if args.robots:
@@ -144,6 +156,26 @@ def large(registry, counts: list[int], args) -> int:
             report.add(f"{kind}, N={n}: MB per robot", (memory - floor) / n / 1000)
     print()
     failed = report.print(unit="s", scale=1.0)
+    report.save(args.save)
+    return 1 if failed else 0
+
+
+def halls(registry, counts: list[int], seeds: list[int], args) -> int:
+    """Every seeded hall of `counts` robots planned once: CPU time, attempts, admissible;
+    the count of halls without an admissible plan against a target of none."""
+    report = Report("planning pipeline, seeded halls", args.baseline)
+    print(f"{'seed':>4s} {'N':>4s} {'CPU s':>7s} {'N_att':>5s} admissible")
+    missed = 0
+    for seed in seeds:
+        for n in counts:
+            started = time.process_time()
+            result = plan_once(registry, scenario.loads(hall(n, seed)))
+            missed += not result.admissible
+            print(f"{seed:4d} {n:4d} {time.process_time() - started:7.1f} {result.attempts:5d} "
+                  f"{'yes' if result.admissible else 'NO'}", flush=True)
+    report.add("halls without an admissible plan", float(missed), target=0.0)
+    print()
+    failed = report.print(unit="halls", scale=1.0)
     report.save(args.save)
     return 1 if failed else 0
 

@@ -28,25 +28,37 @@ def _room(count: int) -> tuple[float, float, float]:
 
 
 def _text(name: str, length: float, height: float, blocks: list[str], count: int,
-          size: float) -> str:
+          size: float, shift: tuple[float, float] = (0.0, 0.0)) -> str:
     return (f'name = "{name}"\n[workspace]\nsize = [{length:.2f}, {height:.2f}]\n'
             + "".join(blocks)
             + f"[team]\n{TEAM}size = {size}\ncount = {count}\n"
-            f"[task]\nstart = [{size / 2 + 3.0:.2f}, {height / 2:.2f}]\n"
-            f"goal = [{length - size / 2 - 3.0:.2f}, {height / 2:.2f}]\n")
+            f"[task]\nstart = [{size / 2 + 3.0:.2f}, {height / 2 + shift[0]:.2f}]\n"
+            f"goal = [{length - size / 2 - 3.0:.2f}, {height / 2 + shift[1]:.2f}]\n")
 
 
-def hall(count: int) -> str:
+def hall(count: int, seed: int = 0) -> str:
     """A wall across the room's middle, 0.4 m thick, with two DOOR-wide doors 2 m either
-    side of the centre line."""
+    side of the centre line. A seed above 0 draws the wall's thickness (0.3-0.6 m), each
+    door's distance from the centre line (1.6-3 m) and the start's and goal's heights
+    (up to 2 m off it, so γ crosses the wall at a slant)."""
+    import numpy as np
+
     length, height, size = _room(count)
     x, middle = length / 2, height / 2
-    low, high = middle - 1.25 - DOOR, middle + 1.25 + DOOR
-    spans = [(0.0, low), (middle - 1.25, middle + 1.25), (high, height)]
+    thickness, below, above, shift = 0.4, 2.0, 2.0, (0.0, 0.0)
+    if seed:
+        rng = np.random.default_rng([count, seed])
+        thickness = float(rng.uniform(0.3, 0.6))
+        below, above = (float(d) for d in rng.uniform(1.6, 3.0, 2))
+        room = max(0.0, (height - size) / 2 - 3.0)
+        shift = tuple(float(d) for d in rng.uniform(-min(2.0, room), min(2.0, room), 2))
+    low, high = middle - below - DOOR / 2, middle + above + DOOR / 2
+    spans = [(0.0, low), (low + DOOR, high - DOOR), (high, height)]
     blocks = [f'[[obstacles]]\nid = "wall{k + 1}"\nrectangle = {{ center = [{x:.2f}, '
-              f'{(a + b) / 2:.3f}], size = [0.4, {b - a:.3f}] }}\n'
+              f'{(a + b) / 2:.3f}], size = [{thickness:.3f}, {b - a:.3f}] }}\n'
               for k, (a, b) in enumerate(spans)]
-    return _text(f"hall-{count}", length, height, blocks, count, size)
+    name = f"hall-{count}" + (f"-seed{seed}" if seed else "")
+    return _text(name, length, height, blocks, count, size, shift)
 
 
 def obstacle_field(count: int, seed: int = 1, obstacles: int = 24, gap: float = 1.2) -> str:
