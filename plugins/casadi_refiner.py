@@ -48,6 +48,9 @@ WHOLE_PLAN = 2000       # waypoints up to which a plan is refined whole
 #: the validator's score falls: the last blocking violations of a large team often need a
 #: second look, at the robots they name then
 PASSES = 6
+#: the violations a half-plane for every near obstacle part can mend (no other kind: a
+#: small team whose refinement ends with none of these left is not refined again)
+OBSTACLE_KINDS = ("obstacle_clearance", "segment_clearance", "boundary")
 #: OSQP's (absolute, relative) tolerance for the whole QP of a small team
 WHOLE_TOLERANCE = (1e-6, 1e-6)
 #: variables up to which a block of a large team's QP goes to DAQP, whose dense
@@ -78,7 +81,8 @@ def refine(request: RefineRequest, ctx: StageContext) -> RefineResult:
     x, verdict, status = _passes(candidate, candidate, request.verdict, world, problem.team,
                                  params, every_part, lambda a: request.validator.validate(
                                      plan.with_array(a[:, inverse])))
-    if not verdict.admissible and not every_part:
+    if not verdict.admissible and not every_part and any(
+            v.kind in OBSTACLE_KINDS for v in verdict.blocking_violations):
         # a segment squeezed between two parts may be pushed off each into the other in
         # turn; a row for every near part holds it off both, but is kept only where it
         # makes the plan admissible: as the default it changed tested replans for the worse
