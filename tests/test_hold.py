@@ -6,8 +6,20 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from eflux_core.numerics.hold import failed_track, hold_times, team_braking_time
-from eflux_core.numerics.reference import Reference, braked, braking_time
+from eflux_core.numerics.hold import (
+    failed_track,
+    followed,
+    hold_times,
+    plan_hold,
+    team_braking_time,
+)
+from eflux_core.numerics.reference import (
+    Reference,
+    braked,
+    braking_time,
+    held_speed,
+    stopped_at_limit,
+)
 
 A_MAX, GAP = 1.0, 0.5
 
@@ -42,3 +54,38 @@ def test_a_robot_dead_in_the_way_is_a_standing_track():
     assert np.allclose(track, [[1.0, 2.0]] * 3)
     braking = failed_track((0.0, 0.0, 0.0), 1.0, A_MAX, np.array([0.0, 1.0, 5.0]))
     assert np.allclose(braking[:, 0], [0.0, 0.5, 0.5])
+
+
+def accelerating(y: float, x0: float, speed: float, a: float = 1.0) -> Reference:
+    times = np.linspace(0.0, 6.0, 121)
+    return Reference(times, np.column_stack([x0 + speed * times + 0.5 * a * times ** 2,
+                                             np.full_like(times, y)]))
+
+
+def test_behind_a_failed_robot_while_the_plan_speeds_up_the_stop_is_at_a_max_along_the_path():
+    """The plan speeds both robots of a file up at a_max when the leader fails: the team's
+    slowed plan time would ask the follower to brake harder than a_max at the end (it
+    would run 0.25 m past that stop and touch the leader); it brakes hard along its path
+    instead, and keeps its distance to the leader braking straight on."""
+    at, v = 1.0, 1.8
+    follower = accelerating(0.0, -0.65, v - at)          # 0.65 m behind, v at `at`
+    lead = (float(follower.position(at)[0]) + 0.65, 0.0, 0.0)
+    common = braking_time(v, A_MAX)
+    slowed = braked(follower, at, common)
+    t = at + np.arange(0.0, 3.0, 0.05)
+    overshoot = followed(slowed, at, v, A_MAX, t)[-1, 0] - slowed.position(t[-1])[0]
+    assert overshoot > 0.1                               # the robot cannot keep to that stop
+    hold = plan_hold({"r2": follower}, at, {"r2": v}, [(lead, v)], A_MAX, GAP)
+    assert hold.hard == {"r2"}
+    stop = stopped_at_limit(follower, at, v, A_MAX)
+    run = stop.position(t[-1])[0] - follower.position(at)[0]
+    assert run == pytest.approx(v * v / (2 * A_MAX), abs=1e-6)      # at a_max, from v
+    apart = np.linalg.norm(stop.position(t) - failed_track(lead, v, A_MAX, t - at), axis=1)
+    assert apart.min() >= 0.65 - 1e-6
+
+
+def test_a_held_speed_follows_the_slowed_reference_as_far_as_a_max_allows():
+    assert held_speed(1.85, 1.6, 1.8, A_MAX, 0.1) == pytest.approx(1.7)
+    assert held_speed(1.85, 1.75, 1.8, A_MAX, 0.1) == pytest.approx(1.75)
+    assert held_speed(1.2, 1.75, 1.8, A_MAX, 0.1) == pytest.approx(1.2)
+    assert held_speed(-1.85, 1.6, -1.8, A_MAX, 0.1) == pytest.approx(-1.7)

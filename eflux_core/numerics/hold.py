@@ -18,8 +18,9 @@ import math
 from collections.abc import Mapping, Sequence
 
 import numpy as np
+from attrs import frozen
 
-from eflux_core.numerics.reference import Reference, braked, braking_time
+from eflux_core.numerics.reference import Reference, braked, braking_time, stopped_at_limit
 
 #: how a failed robot moves once nothing commands it
 FAILURE_MODELS = ("brake", "dead")
@@ -44,13 +45,30 @@ def failed_track(pose, speed: float, a_max: float, times: np.ndarray,
     return np.asarray(pose[:2], dtype=float) + run[:, None] * heading
 
 
+@frozen
+class Hold:
+    """Each survivor's braking time, and those that brake as hard as they can along their
+    path (`reference.stopped_at_limit`) rather than on the team's common stop."""
+
+    durations: dict[str, float]
+    hard: frozenset[str]
+
+
 def hold_times(references: Mapping[str, Reference], at: float, speeds: Mapping[str, float],
                failed: Sequence[tuple[Sequence[float], float]], a_max: float, gap: float,
                model: str = "brake", common: float | None = None) -> dict[str, float]:
-    """Each survivor's braking time (see the module): the common stop (`common`, or the
-    one `speeds` give), or its own where the common one would close in on a failed
-    robot's track (poses (x, y, θ) and speeds in `failed`) or on a survivor that brakes
-    on its own; `gap` is the team's separation."""
+    """Each survivor's braking time (`plan_hold`)."""
+    return plan_hold(references, at, speeds, failed, a_max, gap, model, common).durations
+
+
+def plan_hold(references: Mapping[str, Reference], at: float, speeds: Mapping[str, float],
+              failed: Sequence[tuple[Sequence[float], float]], a_max: float, gap: float,
+              model: str = "brake", common: float | None = None) -> Hold:
+    """The hold (see the module): the common stop (`common`, or the one `speeds` give)
+    for each survivor, or its own, as hard as it can, where the common one would close in
+    on a failed robot's track (poses (x, y, θ) and speeds in `failed`) or on a survivor
+    that brakes on its own; `gap` is the team's separation. A robot is predicted to
+    follow its slowed reference no harder than a_max (`followed`)."""
     robots = list(references)
     common = max(team_braking_time(speeds, a_max), common or 0.0)
     own = {r: braking_time(float(speeds[r]), a_max) for r in robots}
@@ -58,12 +76,20 @@ def hold_times(references: Mapping[str, Reference], at: float, speeds: Mapping[s
     longest = max([common, *(abs(float(v)) / a_max for _, v in failed)], default=common)
     t = at + np.arange(0.0, longest + 2 * STEP, STEP)
     tracks = [failed_track(p, v, a_max, t - at, model) for p, v in failed]
-    positions = {r: braked(references[r], at, common).position(t) for r in robots}
+    positions = {r: followed(braked(references[r], at, common), at, float(speeds[r]), a_max, t)
+                 for r in robots}
     together = _pair_minima(positions, robots)
+
+    hard: set[str] = set()
+
+    def brake_hard(r: str) -> np.ndarray:
+        durations[r] = own[r]
+        hard.add(r)
+        return stopped_at_limit(references[r], at, float(speeds[r]), a_max).position(t)
+
     for r in robots:
         if any(np.linalg.norm(positions[r] - f, axis=1).min() < gap for f in tracks):
-            durations[r] = own[r]
-            positions[r] = braked(references[r], at, own[r]).position(t)
+            positions[r] = brake_hard(r)
     for _ in range(len(robots)):
         changed = False
         apart = _pair_minima(positions, robots)
@@ -71,12 +97,39 @@ def hold_times(references: Mapping[str, Reference], at: float, speeds: Mapping[s
             if d >= min(gap, together[(a, b)]) - SLACK:
                 continue
             for r in (a, b):
-                if durations[r] != own[r]:
-                    durations[r], changed = own[r], True
-                    positions[r] = braked(references[r], at, own[r]).position(t)
+                if r not in hard:
+                    positions[r], changed = brake_hard(r), True
         if not changed:
             break
-    return durations
+    return Hold(durations, frozenset(hard))
+
+
+def followed(reference: Reference, at: float, speed: float, a_max: float,
+             times: np.ndarray) -> np.ndarray:
+    """Where a robot that follows `reference` from `speed` on, its speed changing by at
+    most a_max, is at `times` (from `at` on): where the slowed plan time brakes harder
+    than a_max (the plan speeds up there) the robot runs past the reference's stop."""
+    step = np.linalg.norm(np.diff(reference.positions, axis=0), axis=1)
+    arc = np.concatenate([[0.0], np.cumsum(step)])
+    goal = np.interp(times, reference.times, arc)
+    out = np.empty(len(times))
+    s, v = float(np.interp(at, reference.times, arc)), abs(float(speed))
+    for k in range(len(times)):
+        h = float(times[k] - times[k - 1]) if k else 0.0
+        if h > 0:
+            wanted = max((goal[k] - s) / h, 0.0)
+            v = min(max(wanted, v - a_max * h), v + a_max * h)
+            s += v * h
+        out[k] = s
+    keep = np.concatenate([[True], step > 1e-9])
+    points, arc = reference.positions[keep], arc[keep]
+    inside = np.column_stack([np.interp(out, arc, points[:, 0]),
+                              np.interp(out, arc, points[:, 1])])
+    if len(points) < 2:
+        return inside
+    last = (points[-1] - points[-2]) / max(float(arc[-1] - arc[-2]), 1e-12)
+    beyond = np.maximum(out - arc[-1], 0.0)[:, None]   # past the stop: straight on
+    return inside + beyond * last
 
 
 def _pair_minima(positions: Mapping[str, np.ndarray], robots: list[str]) -> dict:

@@ -152,6 +152,17 @@ def braking_time(speed: float, a_max: float) -> float:
     return max(BRAKING_SHARE * abs(speed) / a_max, MIN_BRAKING)
 
 
+def held_speed(v: float, reference_speed: float, last_speed: float, a_max: float,
+               dt: float) -> float:
+    """A held robot's commanded speed `v`, at most its slowed reference's speed over the
+    next step, or, where braking at a_max from `last_speed` cannot get down to that, what
+    that braking can: a tracker that weighs the stop against its other costs (an MPC
+    warm-started while it accelerated) would brake a step or two late and close in on a
+    failed robot ahead of it, which brakes straight on at a_max from the first instant."""
+    bound = max(abs(reference_speed), abs(last_speed) - a_max * dt, 0.0)
+    return math.copysign(min(abs(v), bound), v)
+
+
 def braked(reference: Reference, at: float, duration: float, step: float = 0.05) -> Reference:
     """The same path with its progress slowed linearly to a stop over `duration` from time
     `at`, sampled every `step` seconds and at the reference's own times: the reference's
@@ -167,6 +178,34 @@ def braked(reference: Reference, at: float, duration: float, step: float = 0.05)
     own = at + s - s ** 2 / (2 * duration)
     times = np.concatenate([before, at + s])
     return Reference(times, reference.position(np.concatenate([before, own])))
+
+
+def stopped_at_limit(reference: Reference, at: float, speed: float, a_max: float,
+                     step: float = 0.05) -> Reference:
+    """The same path from where the reference is at `at`, slowing from `speed` to rest at
+    exactly a_max by arc length: what a robot braking as hard as it can along its path
+    does (a slowed plan time, `braked`, brakes harder than a_max where the plan itself
+    speeds up, and the robot overshoots its stop). Sampled every `step` seconds and where
+    the path has corners."""
+    before = reference.times[reference.times < at]
+    step_lengths = np.linalg.norm(np.diff(reference.positions, axis=0), axis=1)
+    arc = np.concatenate([[0.0], np.cumsum(step_lengths)])
+    start = float(np.interp(at, reference.times, arc))
+    v = abs(float(speed))
+    stop = v / a_max
+    reach = min(v * v / (2.0 * a_max), float(arc[-1]) - start)
+    keep = np.concatenate([[True], step_lengths > STILL])
+    arc, points = arc[keep], reference.positions[keep]
+    corners = arc[(arc > start) & (arc < start + reach)] - start
+    tau = np.union1d(np.arange(0.0, stop + step / 2, step),
+                     (v - np.sqrt(np.maximum(v * v - 2.0 * a_max * corners, 0.0))) / a_max)
+    tau = tau[np.concatenate([[True], np.diff(tau) > 1e-9])]
+    braking = np.minimum(tau, stop)
+    at_arc = start + np.minimum(v * braking - 0.5 * a_max * braking ** 2, reach)
+    moved = np.column_stack([np.interp(at_arc, arc, points[:, 0]),
+                             np.interp(at_arc, arc, points[:, 1])])
+    return Reference(np.concatenate([before, at + tau]),
+                     np.concatenate([reference.position(before).reshape(-1, 2), moved]))
 
 
 def robot_references(timed: TimedPlan) -> dict[str, Reference]:

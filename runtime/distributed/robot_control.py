@@ -28,6 +28,7 @@ from collections.abc import Callable
 from typing import Any
 
 import numpy as np
+from attrs import evolve
 
 from eflux_core.model.params import Params
 from eflux_runtime.distributed.messages import (
@@ -196,17 +197,16 @@ class RobotControl:
         (`reference.clear_of_braking`): then it need not steer round where it stops."""
         if self.reference is None or self.own is None:
             return False
-        from eflux_core.numerics.hold import hold_times
+        from eflux_core.numerics.hold import plan_hold
         from eflux_core.numerics.reference import Reference, clear_of_braking
 
         limits = self.params.limits
         own = Reference.from_stations(self.reference.times, self.reference.positions)
         at, speed = failed.t - self.reference.t0, reported_speed(self.own.v, limits)
-        common = self.common_stop(at)
-        held = hold_times({self.robot: own}, at, {self.robot: speed},
-                          [(failed.pose, reported_speed(failed.v, limits))], limits.a_max, gap,
-                          common=common)
-        if held[self.robot] >= common:
+        held = plan_hold({self.robot: own}, at, {self.robot: speed},
+                         [(failed.pose, reported_speed(failed.v, limits))], limits.a_max, gap,
+                         common=self.common_stop(at))
+        if self.robot not in held.hard:
             return True  # the team's common stop keeps it clear (`numerics.hold`)
         self.brake_hard, self._braking = True, None
         return clear_of_braking(own, failed.t - self.reference.t0,
@@ -336,24 +336,37 @@ class RobotControl:
         """Give the tracker its reference slowed to a stop from when the hold began."""
         if self._braking is not None and self._braking[0] == self.hold_began:
             return
-        from eflux_core.numerics.reference import Reference, braked, braking_time
+        from eflux_core.numerics.reference import (
+            Reference,
+            braked,
+            braking_time,
+            stopped_at_limit,
+        )
 
         limits = self.params.limits
         own = Reference.from_stations(self.reference.times, self.reference.positions)
         speed = reported_speed(self.own.v, limits) if self.own is not None else limits.v_max
         at = self.hold_began - self.reference.t0
-        duration = braking_time(speed, limits.a_max)
-        if not self.brake_hard:  # together with the team, over the fastest robot's stop
-            duration = max(duration, self.common_stop(at))
-        slowed = braked(own, at, duration)
+        if self.brake_hard:  # as hard as it can along its path (`numerics.hold`)
+            slowed = stopped_at_limit(own, at, speed, limits.a_max)
+        else:  # together with the team, over the fastest robot's stop
+            slowed = braked(own, at, max(braking_time(speed, limits.a_max),
+                                         self.common_stop(at)))
         self.tracker.set_reference(slowed.times, slowed.positions)
         self._braking = (self.hold_began, slowed)
 
     def stop_along(self, state: RobotState, world: str, neighbours, tracker, reference,
                    braking, *, status: str, note: str = "") -> RobotCommand | None:
-        """The command on a slowed reference; None once the robot stands where it stops."""
+        """The command on a slowed reference, never faster than it where a_max allows
+        (`reference.held_speed`); None once the robot stands where it stops."""
+        from eflux_core.numerics.reference import held_speed
+
         slowed = braking[1]
         if abs(state.v) <= STANDING and slowed.speed(state.t - reference.t0) <= STANDING:
             return None  # stopped where the reference stops (or never moved): stand
-        return self.track(state, world, neighbours, status=status, note=note, tracker=tracker,
-                          reference=reference)
+        cmd = self.track(state, world, neighbours, status=status, note=note, tracker=tracker,
+                         reference=reference)
+        dt = 1.0 / self.params.tracking.rate
+        v = held_speed(cmd.v, float(slowed.speed(state.t - reference.t0 + dt)), state.v,
+                       self.params.limits.a_max, dt)
+        return cmd if v == cmd.v else evolve(cmd, v=v)

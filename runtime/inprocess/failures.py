@@ -17,7 +17,7 @@ import re
 from collections.abc import Callable, Sequence
 
 import numpy as np
-from attrs import define, field, frozen
+from attrs import define, evolve, field, frozen
 
 from eflux_core.kernel.contracts import Selection, TrackerRequest
 from eflux_core.kernel.errors import PARTIAL_EXIT, EfluxError, InputError
@@ -26,14 +26,15 @@ from eflux_core.kernel.pipeline import Planner, PlanningResult
 from eflux_core.model.execution import TrackerCommand
 from eflux_core.model.plan import TimedPlan, WaypointPlan
 from eflux_core.model.problem import Problem
-from eflux_core.numerics.hold import hold_times
+from eflux_core.numerics.hold import plan_hold
 from eflux_core.numerics.reference import (
     Reference,
     braked,
     braking_lane,
-    braking_time,
     clear_of_braking,
+    held_speed,
     robot_references,
+    stopped_at_limit,
 )
 from eflux_core.numerics.replanning import (
     Trigger,
@@ -221,9 +222,10 @@ def _stop(problem: Problem, timed: TimedPlan, trackers: dict, episode: Episode,
     survivors = [r for r in robots if r not in failed]
     t = float(episode.times[-1])
     tracks = [(last[i], v) for i, v in failed.values()]
-    braking = hold_times({r: references[r] for r in survivors}, t - t0,
-                         {r: float(speed[robots.index(r)]) for r in survivors},
-                         tracks, limits.a_max, problem.team.separation)
+    held = plan_hold({r: references[r] for r in survivors}, t - t0,
+                     {r: float(speed[robots.index(r)]) for r in survivors},
+                     tracks, limits.a_max, problem.team.separation)
+    braking = held.durations
     hold_time = max(HOLD, max(braking.values(), default=0.0) + 1.0,
                     max(v for _, v in tracks) / limits.a_max + 1.0)
     plan = WaypointPlan.from_array(robots, np.stack([last[:, :2], last[:, :2]]),
@@ -231,7 +233,7 @@ def _stop(problem: Problem, timed: TimedPlan, trackers: dict, episode: Episode,
     hold_plan = TimedPlan(plan=plan, duration=hold_time, peak_speed=0.0, peak_turn_rate=0.0)
     for r in survivors:  # round where a failed robot comes to rest, unless they stop clear
         avoid = getattr(trackers[r], "avoid", None)
-        own = braking[r] == braking_time(float(speed[robots.index(r)]), limits.a_max)
+        own = r in held.hard
         lanes = [braking_lane(last[i], v, limits.a_max, problem.team.robot_radius,
                               f"where {name} brakes to rest")
                  for name, (i, v) in failed.items()
@@ -240,7 +242,11 @@ def _stop(problem: Problem, timed: TimedPlan, trackers: dict, episode: Episode,
                                                  limits.a_max, problem.team.separation)]
         if avoid is not None and lanes:
             avoid(lanes)
-    holders: dict = {r: HeldTracker(trackers[r], braked(references[r], t - t0, braking[r]), t0)
+    holders: dict = {r: HeldTracker(trackers[r], _slowed(references[r], t - t0, braking[r],
+                                                         r in held.hard,
+                                                         float(speed[robots.index(r)]),
+                                                         limits.a_max),
+                                    t0, float(speed[robots.index(r)]), limits.a_max, dt)
                      for r in survivors}
     for name, (_, v) in failed.items():
         holders[name] = Braking(v, limits.a_max, dt)
@@ -251,18 +257,38 @@ def _stop(problem: Problem, timed: TimedPlan, trackers: dict, episode: Episode,
     return poses, hold
 
 
+def _slowed(reference: Reference, at: float, duration: float, hard: bool, speed: float,
+            a_max: float) -> Reference:
+    """A survivor's reference for the hold: on the team's common stop, or as hard as it can."""
+    return stopped_at_limit(reference, at, speed, a_max) if hard else braked(reference, at,
+                                                                             duration)
+
+
 class HeldTracker:
     """A robot's tracker on its reference slowed to a stop (times from `t0` on), whatever
-    reference the hold's own plan would give it."""
+    reference the hold's own plan would give it, its speed never above the slowed
+    reference's where a_max allows (`reference.held_speed`); it is told the speed and turn
+    rate it last commanded, as a robot reports them."""
 
-    def __init__(self, tracker, slowed: Reference, t0: float) -> None:
+    def __init__(self, tracker, slowed: Reference, t0: float, speed: float, a_max: float,
+                 dt: float) -> None:
         self.tracker, self.slowed, self.t0 = tracker, slowed, t0
+        self.a_max, self.dt = a_max, dt
+        self.last: tuple[float, float] | None = None
+        self.speed = speed
 
     def set_reference(self, times: np.ndarray, positions: np.ndarray) -> None:
         self.tracker.set_reference(self.slowed.times + self.t0, self.slowed.positions)
 
     def step(self, t: float, state: np.ndarray, neighbours: np.ndarray) -> TrackerCommand:
-        return self.tracker.step(t, state, neighbours)
+        state = np.asarray(state, dtype=float).reshape(-1)[:3]
+        if self.last is not None:
+            state = np.concatenate([state, self.last])
+        cmd = self.tracker.step(t, state, neighbours)
+        v = held_speed(float(cmd.v), float(self.slowed.speed(t - self.t0 + self.dt)),
+                       self.speed, self.a_max, self.dt)
+        self.speed, self.last = v, (v, float(cmd.omega))
+        return cmd if v == cmd.v else evolve(cmd, v=v)
 
 
 class Braking:
