@@ -22,6 +22,7 @@ from eflux_core.kernel.pipeline import Planner
 from eflux_core.model.problem import Obstacle, Workspace
 from eflux_core.numerics.reference import robot_references
 from eflux_core.numerics.shortest_path import (
+    disc_path_lengths,
     rest_to_rest_time,
     shortest_disc_path,
     traversal_bound,
@@ -79,6 +80,27 @@ def test_a_gap_narrower_than_the_disc_has_no_path_and_a_blocked_start_is_flagged
     assert shortest_disc_path(ROOM, walls, (1.0, 5.0), (9.0, 5.0), 0.15) is not None
     inside = shortest_disc_path(ROOM, walls, (5.0, 2.0), (9.0, 5.0), 0.25)
     assert not inside.exact and inside.length == pytest.approx(5.0)
+
+
+def test_the_lengths_from_one_graph_are_those_of_one_path_at_a_time():
+    """From every start to every goal at once (the goal slots a replan hands out): the
+    same lengths as path by path, a walled-off goal unreachable (inf), a start inside
+    an obstacle the straight line."""
+    walls = [Obstacle.from_rectangle("south", (5.0, 2.4), (1.0, 4.8)),
+             Obstacle.from_rectangle("north", (5.0, 7.7), (1.0, 4.6)),
+             Obstacle.from_circle("disc", (2.5, 7.0), 0.6),
+             Obstacle.from_rectangle("pen-w", (8.0, 1.5), (0.2, 3.0)),
+             Obstacle.from_rectangle("pen-n", (9.0, 3.0), (2.0, 0.2))]
+    rng = np.random.default_rng(3)
+    starts = np.array([[1.0, 1.0], [1.0, 9.0], [3.5, 5.0], [7.0, 6.0], [9.0, 9.0], [5.0, 2.0]])
+    goals = np.vstack([rng.uniform(0.5, 9.5, (5, 2)), [[9.2, 1.0]]])
+    lengths = disc_path_lengths(ROOM, walls, starts, goals, 0.25)
+    for i, a in enumerate(starts):
+        for j, b in enumerate(goals):
+            one = shortest_disc_path(ROOM, walls, a, b, 0.25)
+            assert lengths[i, j] == pytest.approx(math.inf if one is None else one.length)
+    assert np.isinf(lengths[:-1, -1]).all()          # the pen in the corner is closed
+    assert lengths[-1, 0] == pytest.approx(np.linalg.norm(goals[0] - starts[-1]))
 
 
 def test_too_many_corners_give_the_straight_line_not_a_memory_blow_up():

@@ -170,7 +170,7 @@ def reachable_slots(problem: Problem) -> Problem | None:
     goal heading to place the slots with)."""
     from scipy.optimize import linear_sum_assignment
 
-    from eflux_core.numerics.shortest_path import obstacles_near, shortest_disc_path
+    from eflux_core.numerics.shortest_path import disc_path_lengths, obstacles_near
 
     team, task = problem.team, problem.task
     if task.positions is None or task.goal_heading is None or \
@@ -180,12 +180,8 @@ def reachable_slots(problem: Problem) -> Problem | None:
     slots = team.formation.placed(task.goal, task.goal_heading)
     here = np.array([task.positions[r] for r in team.robot_ids], dtype=float)
     nearby = obstacles_near(problem.obstacles, np.vstack([here, slots]), 2.0)
-    cost = np.full((len(here), len(slots)), 1e6)
-    for i, start in enumerate(here):
-        for j, slot in enumerate(slots):
-            way = shortest_disc_path(problem.workspace, nearby, start, slot, team.clearance)
-            if way is not None:
-                cost[i, j] = way.length
+    lengths = disc_path_lengths(problem.workspace, nearby, here, slots, team.clearance)
+    cost = np.where(np.isfinite(lengths), lengths, 1e6)
     rows, cols = linear_sum_assignment(cost)
     order = cols[np.argsort(rows)]
     if np.array_equal(order, np.arange(len(here))):

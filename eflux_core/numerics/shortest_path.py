@@ -125,8 +125,31 @@ def shortest_disc_path(workspace: Workspace, obstacles: Sequence[Obstacle], star
     if (len(space.circles()[0]) > MAX_CIRCLES
             or not space.points_free(np.stack([s, g])).all()):
         return DiscPath(float(np.linalg.norm(g - s)), np.stack([s, g]), exact=False)
-    graph = TangentGraph(space, s, g)
+    graph = TangentGraph(space, np.stack([s, g]))
     return graph.shortest()
+
+
+def disc_path_lengths(workspace: Workspace, obstacles: Sequence[Obstacle], starts, goals,
+                      rho: float) -> np.ndarray:
+    """(S, G): the length of `shortest_disc_path` from every start to every goal (inf where
+    none exists, the straight line where an end is not free or the map has more than
+    MAX_CIRCLES corners), from one tangent graph over all of them: the circles' tangents
+    are found once, not once per pair."""
+    space = FreeSpace(workspace, obstacles, rho)
+    a = np.asarray(starts, dtype=float).reshape(-1, 2)
+    b = np.asarray(goals, dtype=float).reshape(-1, 2)
+    out = np.linalg.norm(a[:, None] - b[None], axis=-1)
+    if len(space.circles()[0]) > MAX_CIRCLES:
+        return out
+    free = space.points_free(np.concatenate([a, b]))
+    fa, fb = np.flatnonzero(free[:len(a)]), np.flatnonzero(free[len(a):])
+    if not len(fa) or not len(fb):
+        return out
+    graph = TangentGraph(space, np.concatenate([a[fa], b[fb]]))
+    for row, i in enumerate(fa):
+        reached = graph.distances(row)
+        out[i, fb] = [reached.get(len(fa) + k, math.inf) for k in range(len(fb))]
+    return out
 
 
 def obstacles_near(obstacles: Sequence[Obstacle], points: np.ndarray, reach: float
@@ -139,17 +162,20 @@ def obstacles_near(obstacles: Sequence[Obstacle], points: np.ndarray, reach: flo
 
 
 class TangentGraph:
-    """Nodes: 0 the start, 1 the goal, then tangent points on circles."""
+    """Nodes: the terminals (0 the start, 1 the goal of one path), then tangent points on
+    circles."""
 
-    def __init__(self, space: FreeSpace, start: np.ndarray, goal: np.ndarray) -> None:
+    def __init__(self, space: FreeSpace, terminals: np.ndarray) -> None:
         self.space = space
         self.centres, self.radii = space.circles()
-        self.points: list[np.ndarray] = [start, goal]
-        self.circle_of: list[int] = [-1, -1]
-        self.angle_of: list[float] = [0.0, 0.0]
+        self.terminals = np.asarray(terminals, dtype=float).reshape(-1, 2)
+        count = len(self.terminals)
+        self.points: list[np.ndarray] = list(self.terminals)
+        self.circle_of: list[int] = [-1] * count
+        self.angle_of: list[float] = [0.0] * count
         self.edges: dict[int, list[tuple[int, float]]] = {}
         self.sweeps: dict[tuple[int, int], float] = {}  # arcs: signed angle from u to v
-        self._segments(start, goal)
+        self._segments()
         self._arcs()
 
     # ---- building -------------------------------------------------------------------------
@@ -165,17 +191,19 @@ class TangentGraph:
         self.edges.setdefault(i, []).append((j, length))
         self.edges.setdefault(j, []).append((i, length))
 
-    def _segments(self, start: np.ndarray, goal: np.ndarray) -> None:
+    def _segments(self) -> None:
         """Every candidate tangent segment, checked at once; the free ones become edges.
-        An end is a node (start 0, goal 1) or a tangent point (circle, angle)."""
+        An end is a terminal k (encoded as circle -1 - k) or a tangent point (circle, angle)."""
+        count = len(self.terminals)
+        i, j = np.triu_indices(count, 1)
         ends: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = [
-            (np.array([-1]), np.array([0.0]), np.array([-2]), np.array([0.0]))]
-        for node, p in ((0, start), (1, goal)):
+            (-1 - i, np.zeros(len(i)), -1 - j, np.zeros(len(j)))]
+        for node, p in enumerate(self.terminals):
             circle, angle = _point_tangents(p, self.centres, self.radii)
             ends.append((np.full(len(circle), -1 - node), np.zeros(len(circle)), circle, angle))
         ends.append(_circle_tangents(self.centres, self.radii))
         ca, aa, cb, ab = (np.concatenate(column) for column in zip(*ends))
-        pa, pb = self._ends(ca, aa, start, goal), self._ends(cb, ab, start, goal)
+        pa, pb = self._ends(ca, aa), self._ends(cb, ab)
         free = np.flatnonzero(self.space.points_free(pa) & self.space.points_free(pb))
         free = free[self.space.segments_free(pa[free], pb[free])]
         lengths = np.linalg.norm(pb - pa, axis=1)
@@ -183,13 +211,13 @@ class TangentGraph:
             self._link(self._as_node(int(ca[k]), float(aa[k])),
                        self._as_node(int(cb[k]), float(ab[k])), float(lengths[k]))
 
-    def _ends(self, circle: np.ndarray, angle: np.ndarray, start, goal) -> np.ndarray:
+    def _ends(self, circle: np.ndarray, angle: np.ndarray) -> np.ndarray:
         on = np.flatnonzero(circle >= 0)
         points = np.empty((len(circle), 2))
         points[on] = self.centres[circle[on]] + self.radii[circle[on], None] * np.column_stack(
             [np.cos(angle[on]), np.sin(angle[on])])
-        points[circle == -1] = start
-        points[circle == -2] = goal
+        off = np.flatnonzero(circle < 0)
+        points[off] = self.terminals[-1 - circle[off]]
         return points
 
     def _as_node(self, circle: int, angle: float) -> int:
@@ -227,27 +255,38 @@ class TangentGraph:
     # ---- searching ------------------------------------------------------------------------
 
     def shortest(self) -> DiscPath | None:
-        best = {0: 0.0}
-        previous: dict[int, int] = {}
-        queue = [(0.0, 0)]
-        done: set[int] = set()
-        while queue:
-            d, u = heapq.heappop(queue)
-            if u in done:
-                continue
-            done.add(u)
-            if u == 1:
-                break
-            for v, w in self.edges.get(u, ()):
-                if d + w < best.get(v, math.inf):
-                    best[v], previous[v] = d + w, u
-                    heapq.heappush(queue, (d + w, v))
+        """The shortest path from terminal 0 to terminal 1."""
+        best, previous, done = self._dijkstra(0, 1)
         if 1 not in done:
             return None
         chain = [1]
         while chain[-1] != 0:
             chain.append(previous[chain[-1]])
         return DiscPath(best[1], self._polyline(chain[::-1]))
+
+    def distances(self, source: int) -> dict[int, float]:
+        """The shortest distance from node `source` to every node it reaches."""
+        best, _, done = self._dijkstra(source, None)
+        return {v: best[v] for v in done}
+
+    def _dijkstra(self, source: int, target: int | None
+                  ) -> tuple[dict[int, float], dict[int, int], set[int]]:
+        best = {source: 0.0}
+        previous: dict[int, int] = {}
+        queue = [(0.0, source)]
+        done: set[int] = set()
+        while queue:
+            d, u = heapq.heappop(queue)
+            if u in done:
+                continue
+            done.add(u)
+            if u == target:
+                break
+            for v, w in self.edges.get(u, ()):
+                if d + w < best.get(v, math.inf):
+                    best[v], previous[v] = d + w, u
+                    heapq.heappush(queue, (d + w, v))
+        return best, previous, done
 
     def _polyline(self, chain: list[int]) -> np.ndarray:
         out = [self.points[chain[0]]]
