@@ -159,6 +159,8 @@ def replanning_problems(problem: Problem, snapshot: Snapshot):
 
 #: teams up to this size may have their goal slots handed out by the ways to them
 REACHED_SLOTS_MAX = 16
+#: 1/m: the weight of the squared ways beside their sum in that hand-out (a tie-break)
+EVEN_WAYS = 1e-4
 
 
 def reachable_slots(problem: Problem) -> Problem | None:
@@ -181,7 +183,9 @@ def reachable_slots(problem: Problem) -> Problem | None:
     here = np.array([task.positions[r] for r in team.robot_ids], dtype=float)
     nearby = obstacles_near(problem.obstacles, np.vstack([here, slots]), 2.0)
     lengths = disc_path_lengths(problem.workspace, nearby, here, slots, team.clearance)
-    cost = np.where(np.isfinite(lengths), lengths, 1e6)
+    # several hand-outs often tie in total (robots in a row swapping slots): the one with
+    # the most even ways wins, not whichever rounding of the lengths comes first
+    cost = np.where(np.isfinite(lengths), lengths + EVEN_WAYS * lengths ** 2, 1e6)
     rows, cols = linear_sum_assignment(cost)
     order = cols[np.argsort(rows)]
     if np.array_equal(order, np.arange(len(here))):
