@@ -18,7 +18,9 @@ time-optimal one under, for every robot i with step L_ik on segment k:
 
 - a reversal: where a robot's next motion turns from its last one by more than CUSP (a
   cusp of its path, which a unicycle can only take standing), the team comes to rest at
-  that station and waits there φ_ik / (f ω_max) while the robot turns in place;
+  that station and waits there φ_ik / (f ω_max) while the robot turns in place; so at the
+  first station where a robot stands facing more than CUSP away from its first motion (a
+  replan from where the team stopped, which gives the headings);
 
 - failure-safe spacing (the setting `failure_spacing`): where a robot failing there would
   rest where another's hold cannot stop clear of it, the team slows
@@ -96,8 +98,11 @@ def parameterize(request: TimingRequest, ctx: StageContext) -> TimedPlan:
     spacing = Spacing(2 * team.robot_radius
                       + 2 * team.safety_margin * ctx.settings.failure_spacing_share,
                       limits.a_max, GUARDS[ctx.settings.failure_spacing])
+    given = request.problem.task.headings or {}
+    headings = np.array([given.get(r, np.nan) for r in plan.robots], dtype=float)
     law = TimingLaw(plan.array, v=f * limits.v_max, omega=f * limits.omega_max,
-                    a=f * limits.a_max, spacing=spacing)
+                    a=f * limits.a_max, spacing=spacing,
+                    headings=headings if np.isfinite(headings).any() else None)
     times = law.station_times()
     timed = WaypointPlan.from_array(plan.robots, plan.array, [s.groups for s in plan.stations],
                                     times=times, attempt=plan.attempt, note=plan.note)
@@ -122,7 +127,7 @@ class TimingLaw:
     within the failure-safe spacing if one is given."""
 
     def __init__(self, x: np.ndarray, v: float, omega: float, a: float,
-                 spacing: Spacing | None = None) -> None:
+                 spacing: Spacing | None = None, headings: np.ndarray | None = None) -> None:
         self.x = np.asarray(x, dtype=float)
         self.v, self.omega, self.a = v, omega, a
         self.step = np.linalg.norm(np.diff(self.x, axis=0), axis=-1)        # (S-1, N): L_ik
@@ -134,6 +139,8 @@ class TimingLaw:
         self.segment = np.repeat(np.arange(len(self.lead)), self.parts)
         self.sigma = np.concatenate([[0.0], self.segment + _within(self.parts)])
         self.reversal = self.reversals()                                      # (S,) rad
+        if headings is not None and len(self.reversal):
+            self.reversal[0] = self.initial_turn(headings)
         self.rate = self._passes()
         if spacing is not None and spacing.models:
             self.rate = self._passes(self._spacing_caps(spacing))
@@ -175,6 +182,19 @@ class TimingLaw:
             sharp = turn > CUSP
             np.maximum.at(out, segments[1:][sharp], turn[sharp])
         return out
+
+    def initial_turn(self, headings: np.ndarray) -> float:
+        """The largest turn beyond CUSP some robot makes from its heading at the start
+        (`headings` (N,), NaN where not given) to its first motion; 0 where none does."""
+        step = np.diff(self.x, axis=0)
+        moving = np.linalg.norm(step, axis=-1) > STILL
+        turns = [0.0]
+        for robot in np.flatnonzero(np.isfinite(headings) & moving.any(axis=0)):
+            first = step[int(np.argmax(moving[:, robot])), robot]
+            turn = abs(float(np.angle(np.exp(1j * (np.arctan2(first[1], first[0])
+                                                   - headings[robot])))))
+            turns.append(turn if turn > CUSP else 0.0)
+        return max(turns)
 
     def _corner_caps(self) -> np.ndarray:
         """(S-2,): σ̇ at which every robot's turn rate and speed change at each inner

@@ -204,6 +204,21 @@ def test_a_station_where_nobody_moves_is_a_wait_at_rest():
     assert law.station_times()[-1] == pytest.approx(expected, abs=0.01)
 
 
+def test_a_robot_that_stands_facing_away_from_its_first_motion_turns_before_the_team_moves():
+    """A replan from where the team stopped gives the robots' headings: one facing 150°
+    away from where it goes first turns in place before the team sets off (a unicycle
+    cannot take that turn moving; tracking it moving ran two survivors together); 90° away
+    it turns on the way, as at a corner."""
+    v, a, omega = 2.2, 1.0, 2.0
+    plain = TimingLaw(_line(4.0), v=v, omega=omega, a=a).station_times()
+    turned = TimingLaw(_line(4.0), v=v, omega=omega, a=a,
+                       headings=np.radians([150.0])).station_times()
+    assert turned[1:] - plain[1:] == pytest.approx(np.full(len(plain) - 1,
+                                                           math.radians(150.0) / omega))
+    aside = TimingLaw(_line(4.0), v=v, omega=omega, a=a, headings=np.radians([90.0]))
+    assert aside.station_times() == pytest.approx(plain)
+
+
 def test_a_sharp_corner_slows_the_team_to_the_turn_rate():
     run = np.linspace(0.0, 4.0, 11)                                      # 0.4 m steps
     corner = np.concatenate([np.stack([run, 0 * run], axis=1),
