@@ -7,9 +7,11 @@ to zero over the time the robot with the least braking room needs (the fastest o
 stations. The failed robots are moving obstacles predicted from their last state
 (`failed_track`: braking straight on at a_max, or stopped dead). A survivor whose common
 stop would bring it within the separation of a failed robot's track brakes as hard as it
-can instead (its own `reference.braking_time`), and so does, in turn, any survivor that
-would then close in on it (`hold_times`). Used by the in-process failures and by the
-tracker processes alike.
+can instead (at a_max along its path, `reference.stopped_at_limit`), and so does, in
+turn, any survivor that would then close in on it (`plan_hold`). Each robot is predicted
+as following its slowed reference no harder than a_max (`followed`): where the plan
+speeds up, the slowed plan time asks for more at the end. Used by the in-process failures
+and by the tracker processes alike.
 """
 
 from __future__ import annotations
