@@ -106,6 +106,15 @@ def plan_hold(references: Mapping[str, Reference], at: float, speeds: Mapping[st
     return Hold(durations, frozenset(hard))
 
 
+def held_reference(reference: Reference, at: float, speed: float, a_max: float,
+                   duration: float, hard: bool) -> Reference:
+    """A survivor's reference for the hold from `at`: as hard as it can along its path
+    (`hard`), or its plan time slowed to a stop over `duration` (the common stop)."""
+    if hard:
+        return stopped_at_limit(reference, at, speed, a_max)
+    return braked(reference, at, duration)
+
+
 def followed(reference: Reference, at: float, speed: float, a_max: float,
              times: np.ndarray) -> np.ndarray:
     """Where a robot that follows `reference` from `speed` on, its speed changing by at

@@ -336,22 +336,17 @@ class RobotControl:
         """Give the tracker its reference slowed to a stop from when the hold began."""
         if self._braking is not None and self._braking[0] == self.hold_began:
             return
-        from eflux_core.numerics.reference import (
-            Reference,
-            braked,
-            braking_time,
-            stopped_at_limit,
-        )
+        from eflux_core.numerics.hold import held_reference
+        from eflux_core.numerics.reference import Reference, braking_time
 
         limits = self.params.limits
         own = Reference.from_stations(self.reference.times, self.reference.positions)
         speed = reported_speed(self.own.v, limits) if self.own is not None else limits.v_max
         at = self.hold_began - self.reference.t0
-        if self.brake_hard:  # as hard as it can along its path (`numerics.hold`)
-            slowed = stopped_at_limit(own, at, speed, limits.a_max)
-        else:  # together with the team, over the fastest robot's stop
-            slowed = braked(own, at, max(braking_time(speed, limits.a_max),
-                                         self.common_stop(at)))
+        # as hard as it can along its path, or with the team over the fastest robot's stop
+        slowed = held_reference(own, at, speed, limits.a_max,
+                                max(braking_time(speed, limits.a_max), self.common_stop(at)),
+                                self.brake_hard)
         self.tracker.set_reference(slowed.times, slowed.positions)
         self._braking = (self.hold_began, slowed)
 

@@ -26,15 +26,13 @@ from eflux_core.kernel.pipeline import Planner, PlanningResult
 from eflux_core.model.execution import TrackerCommand
 from eflux_core.model.plan import TimedPlan, WaypointPlan
 from eflux_core.model.problem import Problem
-from eflux_core.numerics.hold import plan_hold
+from eflux_core.numerics.hold import held_reference, plan_hold
 from eflux_core.numerics.reference import (
     Reference,
-    braked,
     braking_lane,
     clear_of_braking,
     held_speed,
     robot_references,
-    stopped_at_limit,
 )
 from eflux_core.numerics.replanning import (
     Trigger,
@@ -242,10 +240,10 @@ def _stop(problem: Problem, timed: TimedPlan, trackers: dict, episode: Episode,
                                                  limits.a_max, problem.team.separation)]
         if avoid is not None and lanes:
             avoid(lanes)
-    holders: dict = {r: HeldTracker(trackers[r], _slowed(references[r], t - t0, braking[r],
-                                                         r in held.hard,
-                                                         float(speed[robots.index(r)]),
-                                                         limits.a_max),
+    holders: dict = {r: HeldTracker(trackers[r],
+                                    held_reference(references[r], t - t0,
+                                                   float(speed[robots.index(r)]), limits.a_max,
+                                                   braking[r], r in held.hard),
                                     t0, float(speed[robots.index(r)]), limits.a_max, dt)
                      for r in survivors}
     for name, (_, v) in failed.items():
@@ -255,13 +253,6 @@ def _stop(problem: Problem, timed: TimedPlan, trackers: dict, episode: Episode,
                      until=t + hold_time, t0=t, failed=frozenset(failed)).run()
     poses = {r: tuple(float(v) for v in hold.poses[-1][i]) for i, r in enumerate(robots)}
     return poses, hold
-
-
-def _slowed(reference: Reference, at: float, duration: float, hard: bool, speed: float,
-            a_max: float) -> Reference:
-    """A survivor's reference for the hold: on the team's common stop, or as hard as it can."""
-    return stopped_at_limit(reference, at, speed, a_max) if hard else braked(reference, at,
-                                                                             duration)
 
 
 class HeldTracker:
