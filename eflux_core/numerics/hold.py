@@ -120,8 +120,7 @@ def followed(reference: Reference, at: float, speed: float, a_max: float,
     """Where a robot that follows `reference` from `speed` on, its speed changing by at
     most a_max, is at `times` (from `at` on): where the slowed plan time brakes harder
     than a_max (the plan speeds up there) the robot runs past the reference's stop."""
-    step = np.linalg.norm(np.diff(reference.positions, axis=0), axis=1)
-    arc = np.concatenate([[0.0], np.cumsum(step)])
+    arc = reference.arc
     goal = np.interp(times, reference.times, arc)
     out = np.empty(len(times))
     s, v = float(np.interp(at, reference.times, arc)), abs(float(speed))
@@ -132,15 +131,7 @@ def followed(reference: Reference, at: float, speed: float, a_max: float,
             v = min(max(wanted, v - a_max * h), v + a_max * h)
             s += v * h
         out[k] = s
-    keep = np.concatenate([[True], step > 1e-9])
-    points, arc = reference.positions[keep], arc[keep]
-    inside = np.column_stack([np.interp(out, arc, points[:, 0]),
-                              np.interp(out, arc, points[:, 1])])
-    if len(points) < 2:
-        return inside
-    last = (points[-1] - points[-2]) / max(float(arc[-1] - arc[-2]), 1e-12)
-    beyond = np.maximum(out - arc[-1], 0.0)[:, None]   # past the stop: straight on
-    return inside + beyond * last
+    return reference.at_arc(out, beyond=True)   # past the stop: straight on
 
 
 def _pair_minima(positions: Mapping[str, np.ndarray], robots: list[str]) -> dict:

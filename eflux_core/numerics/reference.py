@@ -89,6 +89,24 @@ class Reference:
         k = np.searchsorted(self.times, t, side="right") - 1
         return np.clip(k, 0, len(self.times) - 2)
 
+    @cached_property
+    def arc(self) -> np.ndarray:
+        """(S,): the path's length from its start to each of its positions."""
+        return np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(self.positions, axis=0),
+                                                              axis=1))])
+
+    def at_arc(self, s, beyond: bool = False) -> np.ndarray:
+        """Positions (K, 2) at arc lengths s (K,) along the path; past its end held there,
+        or with `beyond` straight on along its last piece."""
+        s = np.asarray(s, dtype=float).reshape(-1)
+        keep = np.concatenate([[True], np.diff(self.arc) > STILL])
+        arc, points = self.arc[keep], self.positions[keep]
+        out = np.column_stack([np.interp(s, arc, points[:, 0]), np.interp(s, arc, points[:, 1])])
+        if not beyond or len(points) < 2:
+            return out
+        last = (points[-1] - points[-2]) / max(float(arc[-1] - arc[-2]), 1e-12)
+        return out + np.maximum(s - arc[-1], 0.0)[:, None] * last
+
     def position(self, t) -> np.ndarray:
         """Positions (..., 2) at times t (...)."""
         t = np.asarray(t, dtype=float)
@@ -188,22 +206,18 @@ def stopped_at_limit(reference: Reference, at: float, speed: float, a_max: float
     speeds up, and the robot overshoots its stop). Sampled every `step` seconds and where
     the path has corners."""
     before = reference.times[reference.times < at]
-    step_lengths = np.linalg.norm(np.diff(reference.positions, axis=0), axis=1)
-    arc = np.concatenate([[0.0], np.cumsum(step_lengths)])
+    arc = reference.arc
     start = float(np.interp(at, reference.times, arc))
     v = abs(float(speed))
     stop = v / a_max
     reach = min(v * v / (2.0 * a_max), float(arc[-1]) - start)
-    keep = np.concatenate([[True], step_lengths > STILL])
-    arc, points = arc[keep], reference.positions[keep]
     corners = arc[(arc > start) & (arc < start + reach)] - start
     tau = np.union1d(np.arange(0.0, stop + step / 2, step),
                      (v - np.sqrt(np.maximum(v * v - 2.0 * a_max * corners, 0.0))) / a_max)
     tau = tau[np.concatenate([[True], np.diff(tau) > 1e-9])]
     braking = np.minimum(tau, stop)
-    at_arc = start + np.minimum(v * braking - 0.5 * a_max * braking ** 2, reach)
-    moved = np.column_stack([np.interp(at_arc, arc, points[:, 0]),
-                             np.interp(at_arc, arc, points[:, 1])])
+    moved = reference.at_arc(start + np.minimum(v * braking - 0.5 * a_max * braking ** 2,
+                                                reach))
     return Reference(np.concatenate([before, at + tau]),
                      np.concatenate([reference.position(before).reshape(-1, 2), moved]))
 
