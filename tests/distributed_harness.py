@@ -127,7 +127,8 @@ class Team:
         self.plan_t0[plan.plan_id] = plan.t0
 
     def _on_mission(self, mission: MissionState, key: str, envelope=None) -> None:
-        self.mission = mission
+        if mission.supersedes(self.mission):  # they may come out of order (CI met a stale hold)
+            self.mission = mission
 
     def plan_time(self, t: float) -> float | None:
         """Time along the plan being executed at world time t (None when none is)."""

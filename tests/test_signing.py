@@ -10,6 +10,8 @@ import stat
 
 import pytest
 from conftest import free_port
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 from waiting import wait_until
 
 from eflux_core.kernel import codec
@@ -22,7 +24,7 @@ from eflux_runtime.distributed.keys import (
     member_keys,
     operator_keys,
 )
-from eflux_runtime.distributed.messages import Keys, RobotState
+from eflux_runtime.distributed.messages import Keys, MissionState, RobotState
 from eflux_runtime.distributed.signing import Refused, Security, SecurityLog, Signer, Verifier
 from eflux_runtime.distributed.transport import NetworkOptions, open_transport
 
@@ -167,6 +169,27 @@ def test_a_publisher_s_messages_out_of_order_are_taken_once_and_replays_still_re
     with pytest.raises(Refused, match="replay"):  # never seen, but older than the window
         verifier.open(key, *messages[3])
     assert verifier.open(key, *messages[-2]).seq == WINDOW + 4  # inside it: taken
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(order=st.permutations(range(5)), signed=st.booleans())
+def test_the_newest_mission_state_stands_whatever_order_the_states_arrive_in(team, order, signed):
+    """Taken out of order (as above), a hold arriving after the execution that follows it
+    would set the team going again, and a stale execution after a hold would undo it: a
+    tracker keeps the newest state, by sequence number, or unsigned by plan and time."""
+    signer = Signer(team.signing, "coordinator")
+    verifier = Verifier(team.team_public)
+    key = "eflux/demo/mission"
+    sent = [MissionState("demo", 1, "executing", 0.5), MissionState("demo", 1, "hold", 2.0),
+            MissionState("demo", 2, "executing", 2.0), MissionState("demo", 2, "hold", 3.1),
+            MissionState("demo", 2, "done", 3.1, outcome="success")]
+    seals = [signer.seal(key, codec.dumps(m)) for m in sent]
+    kept, kept_envelope = None, None
+    for k in order:
+        envelope = verifier.open(key, codec.dumps(sent[k]), seals[k]) if signed else None
+        if sent[k].supersedes(kept, envelope, kept_envelope):
+            kept, kept_envelope = sent[k], envelope
+    assert kept == sent[-1]
 
 
 def test_a_flood_of_one_publisher_s_messages_is_never_refused_but_a_replay_is(tmp_path):

@@ -153,6 +153,21 @@ class MissionState:
         tail = f" ({self.outcome}: {self.message})" if self.outcome else ""
         return f"{self.mode} with plan {self.plan_id} at t={self.t:.1f} s{tail}"
 
+    def supersedes(self, old: MissionState | None, envelope=None, old_envelope=None) -> bool:
+        """Whether this mission state is newer than `old` of the same coordinator: Zenoh
+        may deliver one publisher's messages out of order (a hold, then the execution it
+        stopped). By the signed sequence numbers of one session; unsigned, by plan id,
+        then by decision time (nothing follows `done`)."""
+        if old is None:
+            return True
+        if envelope is not None and old_envelope is not None and envelope.session == old_envelope.session:
+            return envelope.seq > old_envelope.seq
+        if self.plan_id != old.plan_id:
+            return self.plan_id > old.plan_id
+        if "done" in (self.mode, old.mode):
+            return old.mode != "done"
+        return self.t >= old.t
+
 
 @frozen
 class ControlRequest:

@@ -113,7 +113,7 @@ class SimulatedWorld:
         self.missing = 0  # ... of which no command answered in time
         self.misses: dict[str, int] = {}  # robot -> periods in a row it missed its command
         self.end_with_mission = end_with_mission
-        self.done: dict[str, MissionState] = {}  # coordinator session -> the mission it ended
+        self.done: dict[str, tuple] = {}  # coordinator session -> the mission it ended, its envelope
         self.ended: MissionState | None = None  # the mission this world ended with
 
     @property
@@ -139,19 +139,21 @@ class SimulatedWorld:
             return
         with self.cond:
             session = envelope.session if envelope is not None else ""
+            ended = self.done.get(session)
             if mission.mode == "done":
-                self.done[session] = mission
-            else:
-                self.done.pop(session, None)
+                self.done[session] = (mission, envelope)
+            elif ended is not None and mission.supersedes(ended[0], envelope, ended[1]):
+                del self.done[session]  # it goes on after all (a stale message would not)
 
     def _on_coordinator(self, key: str, alive: bool) -> None:
         """The world ends once a coordinator that said its mission is done has left (it
         says done, brings the team to rest, then goes: the two never cross)."""
         session = Keys.session_of(key)
         with self.cond:
-            mission = self.done.pop(session, None) or self.done.pop("", None)
-            if alive or mission is None or self.ended is not None:
+            ended = self.done.pop(session, None) or self.done.pop("", None)
+            if alive or ended is None or self.ended is not None:
                 return
+            mission = ended[0]
             self.ended = mission
             self.cond.notify_all()
         outcome = f" ({mission.outcome})" if mission.outcome else ""

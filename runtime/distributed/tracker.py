@@ -76,6 +76,7 @@ class TrackerProcess:
         self.declares_tokens = token  # False: the world link declares them (eflux_runtime.ros2)
         self.inbox: queue.Queue = queue.Queue()
         self.mission: MissionState | None = None
+        self.mission_envelope = None  # the signed envelope self.mission came in
         self.mission_wall = 0.0
         self.states: dict[str, tuple[RobotState, str]] = {}  # robot -> (latest state, world)
         self.coordinator: str | None = None  # the coordinator session followed
@@ -191,7 +192,7 @@ class TrackerProcess:
     def act(self, item: FromCoordinator) -> None:
         message = item.message
         if isinstance(item, MissionArrived):
-            self.on_mission(message)
+            self.on_mission(message, item.envelope)
             return
         if message.team != self.keys.team:
             for control in self.controls.values():
@@ -211,12 +212,12 @@ class TrackerProcess:
                 return
             control.accept_reference(message, self.keys.team)
 
-    def on_mission(self, mission: MissionState) -> None:
+    def on_mission(self, mission: MissionState, envelope=None) -> None:
         self.mission_wall = time.monotonic()
         old = self.mission
-        if old is not None and mission.plan_id < old.plan_id:
+        if not mission.supersedes(old, envelope, self.mission_envelope):
             return
-        self.mission = mission
+        self.mission, self.mission_envelope = mission, envelope
         if (old is None or mission.mode != old.mode) and mission.mode in ("hold", "done"):
             self.say(f"tracker: {mission.mode} (plan {mission.plan_id}; sent at "
                      f"t={mission.t:.2f} s)")
@@ -237,7 +238,7 @@ class TrackerProcess:
                 self._mission_over(self.mission)
             else:
                 self.say(f"tracker: the coordinator of team {self.keys.team} went away; holding")
-            self.coordinator, self.mission = None, None
+            self.coordinator, self.mission, self.mission_envelope = None, None, None
             for control in self.controls.values():
                 control.forget()
 
