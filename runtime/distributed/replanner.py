@@ -151,16 +151,22 @@ class Replanner:
         self.mission.set_mode("hold")
         since = self.view.now
 
+        # every robot's pose comes from a state sent since the hold, stale ones too: states
+        # lost while this process stood still (CI met it) leave a robot's latest state
+        # seconds old, at rest or moving, wherever the robot is by now
+        waited_for = sorted(r for r in involved if r in self.view.states)
+
         def stopped() -> bool:
             return all(self.view.state_mt[r] >= since and not self.view.states[r].moving
-                       for r in involved
-                       if r in self.view.states and self.view.now - self.view.state_mt[r] <= STALE)
+                       for r in waited_for)
 
         if not self.mission.wait_until(stopped, self.options.stop_timeout):
             if self.mission.ended is not None or self.stop.is_set():
                 return None
-            self.line(f"coordinator: the team did not stop within {self.options.stop_timeout:g} s; "
-                      f"replanning from the latest states")
+            unknown = [r for r in waited_for if self.view.state_mt[r] < since]
+            where = f" ({', '.join(unknown)} sent none since)" if unknown else ""
+            self.line(f"coordinator: the team did not stop within {self.options.stop_timeout:g} s"
+                      f"{where}; replanning from the latest states")
         return {r: self.view.states[r].pose for r in involved if r in self.view.states}
 
     def replan(self, problem: Problem, snapshot: Snapshot, parent: int, began: float,
