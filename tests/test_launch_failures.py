@@ -11,10 +11,11 @@ import re
 import signal
 import subprocess
 import sys
+import time
 
 import pytest
 from conftest import free_port
-from distributed_harness import OPEN_ROOM, WAIT, check_trajectories, plans, team_keys
+from distributed_harness import OPEN_ROOM, WAIT, check_trajectories, plans, stood, team_keys
 from waiting import wait_until
 
 from eflux_core.inputs import scenario
@@ -49,7 +50,8 @@ class PlanClock:
         self.duration = self.duration or plan.timed.duration
 
     def _mission(self, mission, key, envelope=None) -> None:
-        self.mission = mission
+        if mission.supersedes(self.mission):  # they may arrive out of order
+            self.mission = mission
 
     def _state(self, state, key, envelope=None) -> None:
         mission = self.mission
@@ -57,9 +59,11 @@ class PlanClock:
             self.now = state.t - self.t0[mission.plan_id]
 
 
-def launch_and_kill(tmp_path, room, trackers: int, robots: tuple[str, ...], fraction: float):
+def launch_and_kill(tmp_path, room, trackers: int, robots: tuple[str, ...], fraction: float,
+                    stall: float = 0.0):
     """`eflux launch ROOM --real-time --trackers K`, the tracker process serving `robots`
-    killed with SIGKILL at `fraction` of the first plan; (exit code, output, recording,
+    killed with SIGKILL at `fraction` of the first plan (with `stall`: while the
+    coordinator stands still, SIGSTOP, for that long); (exit code, output, recording,
     trajectory file) once the launch has ended, every process of the team gone."""
     team = f"kill-{os.getpid()}-{'-'.join(robots)}"
     port = free_port()
@@ -88,7 +92,17 @@ def launch_and_kill(tmp_path, room, trackers: int, robots: tuple[str, ...], frac
             clock.duration and clock.now is not None and clock.now >= fraction * clock.duration),
             WAIT, what=f"{fraction:.0%} of the plan", interval=0.01)
         assert launch.poll() is None, launch.communicate()[0]
-        os.kill(victim, signal.SIGKILL)
+        if stall:
+            coordinator = next(pid for pid, line in team_processes(team).items()
+                               if " coordinator " in line)
+            os.kill(coordinator, signal.SIGSTOP)
+            try:
+                os.kill(victim, signal.SIGKILL)
+                time.sleep(stall)  # the fault itself: the coordinator stands still meanwhile
+            finally:
+                os.kill(coordinator, signal.SIGCONT)
+        else:
+            os.kill(victim, signal.SIGKILL)
         out, _ = launch.communicate(timeout=WAIT)
     finally:
         if clock is not None:
@@ -141,3 +155,29 @@ def test_a_robot_lost_in_a_corridor_cuts_off_those_behind_and_the_others_arrive(
     assert run.last("run_finished").payload.outcome == "partial"
     check_trajectories(json.loads(trajectory.read_text()), scenario.load("corridor-0.7-square"),
                        final_team=arrived, goal=last.problem.task.goal)
+
+
+def test_a_tracker_killed_while_the_coordinator_stood_still_replans_from_where_the_robots_are(
+        tmp_path, write_scenario):
+    """A coordinator that stands still past its lease can lose the states sent meanwhile
+    (its links go and come back; a lock-step world running on made its latest state of a
+    robot seconds old, and the survivors drove into the failed robot). The snapshot it
+    replans from holds, for every robot, a state at rest sent since the hold."""
+    room = write_scenario(OPEN_ROOM, "open-room.toml")
+    code, out, recording, trajectory = launch_and_kill(tmp_path, room, 4, ("r2",), FRACTION,
+                                                       stall=1.5)
+    assert code == 0, out
+    run = read(recording)
+    trigger = run.of_kind("trigger")[0]
+    assert (trigger.payload.kind, trigger.payload.robot) == ("robot_failed", "r2")
+    held = next(e for e in run.of_kind("mission")
+                if e.seq > trigger.seq and e.payload.mode == "hold")
+    snapshot = next(e for e in run.of_kind("snapshot") if e.seq > trigger.seq)
+    for robot, pose in snapshot.payload.poses.items():
+        latest = [e.payload for e in run.of_kind("robot_state")
+                  if e.seq < snapshot.seq and e.payload.robot == robot][-1]
+        assert latest.pose == pose and not latest.moving and latest.t >= held.payload.t - 1e-9, \
+            (robot, latest, held.payload)
+    check_trajectories(json.loads(trajectory.read_text()), scenario.load(room),
+                       final_team=("r1", "r3", "r4"), stopped={"r2": stood(run, snapshot, "r2")})
+    assert run.last("run_finished").payload.outcome == "success"
