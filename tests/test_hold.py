@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from eflux_core.numerics.hold import (
     failed_track,
@@ -89,3 +91,54 @@ def test_a_held_speed_follows_the_slowed_reference_as_far_as_a_max_allows():
     assert held_speed(1.85, 1.75, 1.8, A_MAX, 0.1) == pytest.approx(1.75)
     assert held_speed(1.2, 1.75, 1.8, A_MAX, 0.1) == pytest.approx(1.2)
     assert held_speed(-1.85, 1.6, -1.8, A_MAX, 0.1) == pytest.approx(-1.7)
+
+
+def _drive(pose, speed, commands, dt):
+    """A unicycle under (v, ω) commands, each limited as the simulator limits it."""
+    x, y, th = pose
+    v, path = speed, []
+    for command in commands:
+        v = float(np.clip(command[0], v - A_MAX * dt, v + A_MAX * dt))
+        th += float(np.clip(command[1], -2.0, 2.0)) * dt
+        x, y = x + v * np.cos(th) * dt, y + v * np.sin(th) * dt
+        path.append((x, y))
+    return np.array(path)
+
+
+@settings(max_examples=40, deadline=None)
+@given(speed=st.floats(0.85, 0.95), offset=st.floats(-0.05, 0.05), wall_side=st.sampled_from([-1, 1]))
+def test_behind_a_robot_that_stops_dead_a_survivor_brakes_turning_aside_and_touches_nothing(
+        speed, offset, wall_side):
+    """In file 0.58 m behind a robot that stops dead (u-turn-12 met it at 0.96 m/s), braking
+    straight on touches it; braking while turning away from it, and from a wall 0.6 m to
+    one side, does not."""
+    from eflux_core.numerics.hold import escape
+
+    dt, radius = 0.1, 0.15
+    dead = np.array([[0.58, offset]])
+    wall_y = 0.6 * wall_side
+
+    def clearance(points):
+        return np.abs(np.asarray(points)[:, 1] - wall_y)
+
+    straight_on = _drive((0.0, 0.0, 0.0), speed, [(0.0, 0.0)] * 30, dt)
+    assert np.linalg.norm(straight_on - dead, axis=1).min() < 2 * radius
+    pose, v, path = np.array([0.0, 0.0, 0.0]), speed, []
+    for _ in range(30):
+        command = escape(pose, v, (max(v - A_MAX * dt, 0.0), 0.0), dead, np.empty((0, 2)),
+                         radius, A_MAX, 2.0, dt, clearance) or (max(v - A_MAX * dt, 0.0), 0.0)
+        step = _drive(pose, v, [command], dt)[-1]
+        v = float(np.clip(command[0], v - A_MAX * dt, v + A_MAX * dt))
+        pose = np.array([*step, pose[2] + float(np.clip(command[1], -2.0, 2.0)) * dt])
+        path.append(step)
+    path = np.array(path)
+    assert np.linalg.norm(path - dead, axis=1).min() >= 2 * radius
+    assert np.abs(path[:, 1] - wall_y).min() >= radius
+
+
+def test_an_escape_leaves_a_command_alone_that_stops_clear():
+    from eflux_core.numerics.hold import escape
+
+    far = np.array([[3.0, 0.0]])
+    assert escape((0.0, 0.0, 0.0), 1.0, (0.9, 0.0), far, np.empty((0, 2)), 0.15, A_MAX, 2.0,
+                  0.1) is None

@@ -141,3 +141,54 @@ def _pair_minima(positions: Mapping[str, np.ndarray], robots: list[str]) -> dict
     d = np.linalg.norm(stack[:, :, None] - stack[:, None], axis=-1).min(axis=0)
     return {(robots[i], robots[j]): float(d[i, j])
             for i in range(len(robots)) for j in range(i + 1, len(robots))}
+
+
+#: constant turn rates (fractions of ω_max) an escape tries, braking at a_max meanwhile
+ESCAPE_TURNS = np.linspace(-1.0, 1.0, 9)
+
+
+def _braking_turn(pose, speed: float, turn: float, a_max: float, dt: float) -> np.ndarray:
+    """Positions (K, 2) of a unicycle from `pose` at `speed`, braking at a_max to rest
+    while it turns at `turn` rad/s, one per control period."""
+    steps = int(math.ceil(abs(speed) / (a_max * dt))) + 1
+    v = np.maximum(abs(speed) - a_max * dt * np.arange(1, steps + 1), 0.0)
+    heading = pose[2] + turn * dt * np.arange(1, steps + 1)
+    moves = (v * dt)[:, None] * np.stack([np.cos(heading), np.sin(heading)], axis=1)
+    return np.asarray(pose[:2], dtype=float) + np.cumsum(moves, axis=0)
+
+
+def escape(pose, speed: float, command: tuple[float, float], standing: np.ndarray,
+           others: np.ndarray, radius: float, a_max: float, omega_max: float, dt: float,
+           clearance=None) -> tuple[float, float] | None:
+    """The command (v, ω) for a survivor that would touch a failed robot standing at one
+    of `standing` (M, 2) if it braked straight on after `command`: of the constant turns
+    ESCAPE_TURNS, braking at a_max, the one that keeps most room from the failed robots,
+    the others standing at `others` (K, 2) and obstacles (`clearance(points)`: distances
+    to the nearest obstacle or the boundary). None where the command keeps clear, or no
+    turn keeps more room: a robot in file behind one that stops dead cannot always stop
+    short of it, and can often pass beside it."""
+    if len(standing) == 0:
+        return None
+    v, omega = command
+    first = (float(pose[0]) + v * dt * math.cos(pose[2]), float(pose[1]) + v * dt * math.sin(pose[2]),
+             float(pose[2]) + omega * dt)
+
+    def room(points: np.ndarray, bodies: np.ndarray) -> float:
+        if len(bodies) == 0:
+            return math.inf
+        return float(np.linalg.norm(points[:, None] - bodies[None], axis=-1).min()) - 2 * radius
+
+    ahead = np.vstack([np.asarray(first[:2])[None], _braking_turn(first, v, 0.0, a_max, dt)])
+    if room(ahead, standing) >= 0.0:
+        return None
+
+    def margin(points: np.ndarray) -> float:
+        walls = math.inf if clearance is None else float(np.min(clearance(points))) - radius
+        return min(room(points, standing), room(points, others), walls)
+
+    best, chosen = margin(ahead), None
+    for turn in ESCAPE_TURNS * omega_max:
+        m = margin(_braking_turn(pose, speed, turn, a_max, dt))
+        if m > best + 1e-6:
+            best, chosen = m, (max(abs(speed) - a_max * dt, 0.0), float(turn))
+    return chosen

@@ -24,9 +24,11 @@ from eflux_core.kernel.errors import PARTIAL_EXIT, EfluxError, InputError
 from eflux_core.kernel.events import EventBus
 from eflux_core.kernel.pipeline import Planner, PlanningResult
 from eflux_core.model.execution import TrackerCommand
+from eflux_core.model.params import LimitParams
 from eflux_core.model.plan import TimedPlan, WaypointPlan
 from eflux_core.model.problem import Problem
-from eflux_core.numerics.hold import held_reference, plan_hold
+from eflux_core.numerics.geometry import World
+from eflux_core.numerics.hold import escape, held_reference, plan_hold
 from eflux_core.numerics.reference import (
     Reference,
     braking_lane,
@@ -240,11 +242,16 @@ def _stop(problem: Problem, timed: TimedPlan, trackers: dict, episode: Episode,
                                                  limits.a_max, problem.team.separation)]
         if avoid is not None and lanes:
             avoid(lanes)
+    dead = np.array([last[robots.index(f.robot), :2] for f in failures if f.model == "dead"])
+    world = World(problem.workspace, problem.obstacles) if len(dead) else None
+    stood_dead = Standing(dead.reshape(-1, 2), problem.team.robot_radius, limits,
+                          None if world is None else (lambda p: world.clearance(p)[0]))
     holders: dict = {r: HeldTracker(trackers[r],
                                     held_reference(references[r], t - t0,
                                                    float(speed[robots.index(r)]), limits.a_max,
                                                    braking[r], r in held.hard),
-                                    t0, float(speed[robots.index(r)]), limits.a_max, dt)
+                                    t0, float(speed[robots.index(r)]), limits.a_max, dt,
+                                    stood_dead)
                      for r in survivors}
     for name, (_, v) in failed.items():
         holders[name] = Braking(v, limits.a_max, dt)
@@ -255,18 +262,31 @@ def _stop(problem: Problem, timed: TimedPlan, trackers: dict, episode: Episode,
     return poses, hold
 
 
+@frozen(eq=False)
+class Standing:
+    """Failed robots that stopped dead where they stand (M, 2), and what an escape round
+    them needs (`hold.escape`): the robot radius, the drive limits, the obstacle clearance."""
+
+    points: np.ndarray
+    radius: float
+    limits: LimitParams
+    clearance: Callable[[np.ndarray], np.ndarray] | None = None
+
+
 class HeldTracker:
     """A robot's tracker on its reference slowed to a stop (times from `t0` on), whatever
     reference the hold's own plan would give it, its speed never above the slowed
     reference's where a_max allows (`reference.held_speed`); it is told the speed and turn
-    rate it last commanded, as a robot reports them."""
+    rate it last commanded, as a robot reports them. Where braking straight on would
+    touch a robot that stopped dead, it brakes turning aside (`hold.escape`)."""
 
     def __init__(self, tracker, slowed: Reference, t0: float, speed: float, a_max: float,
-                 dt: float) -> None:
+                 dt: float, standing: Standing | None = None) -> None:
         self.tracker, self.slowed, self.t0 = tracker, slowed, t0
         self.a_max, self.dt = a_max, dt
         self.last: tuple[float, float] | None = None
         self.speed = speed
+        self.standing = standing
 
     def set_reference(self, times: np.ndarray, positions: np.ndarray) -> None:
         self.tracker.set_reference(self.slowed.times + self.t0, self.slowed.positions)
@@ -278,8 +298,20 @@ class HeldTracker:
         cmd = self.tracker.step(t, state, neighbours)
         v = held_speed(float(cmd.v), float(self.slowed.speed(t - self.t0 + self.dt)),
                        self.speed, self.a_max, self.dt)
-        self.speed, self.last = v, (v, float(cmd.omega))
-        return cmd if v == cmd.v else evolve(cmd, v=v)
+        omega = float(cmd.omega)
+        aside = self._escape(state[:3], (v, omega), neighbours)
+        if aside is not None:
+            v, omega = aside
+        self.speed, self.last = v, (v, omega)
+        return cmd if (v, omega) == (cmd.v, cmd.omega) else evolve(cmd, v=v, omega=omega)
+
+    def _escape(self, pose, command, neighbours) -> tuple[float, float] | None:
+        standing = self.standing
+        if standing is None or len(standing.points) == 0:
+            return None
+        return escape(pose, self.speed, command, standing.points,
+                      np.asarray(neighbours, dtype=float).reshape(-1, 2), standing.radius,
+                      self.a_max, standing.limits.omega_max, self.dt, standing.clearance)
 
 
 class Braking:
