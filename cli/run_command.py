@@ -55,6 +55,7 @@ def run(args) -> int:
     prep = plan_command.prepare(args, "run")
     problem, record_to = prep.problem, prep.record_to
     failures = failures_of(args.fail, problem)
+    note_dead_spacing(failures, prep.stages, prep.reporter.line)
     live = common.live_view(args, f"eflux run {problem.name}")
     try:
         with plan_command.reporting_failures(record_to):
@@ -87,6 +88,18 @@ def failures_of(texts, problem):
             raise InputError(f"--fail {f.robot}@{f.t:g}: the team of {problem.name} has no robot "
                              f"{f.robot!r}; its robots are {', '.join(robots)}.")
     return failures
+
+
+def note_dead_spacing(failures, stages, line) -> None:
+    """A robot stopping dead under a timing spaced for robots that brake: one close behind
+    it in file may not stop short of it (no hold can make up for a missing braking
+    distance); say how to time the plan for it."""
+    spacing = getattr(stages.settings_of("timing"), "failure_spacing", None)
+    if spacing is None or "dead" in spacing or not any(f.model == "dead" for f in failures):
+        return
+    line(f"note: the plan is timed for failed robots that brake (failure_spacing={spacing}); "
+         f"a robot close behind one that stops dead, in file, may not stop short of it. "
+         f"Time it for both with --option time-optimal.failure_spacing=brake-or-dead.")
 
 
 def print_run(problem, done, args) -> None:

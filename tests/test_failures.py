@@ -229,6 +229,22 @@ def test_eflux_run_fail_says_why_when_nothing_can_pass_and_refuses_unknown_robot
         assert bad.stderr.startswith("eflux: error: ") and bad.stderr.count("\n") == 1
 
 
+def test_eflux_run_fail_dead_says_how_to_time_the_plan_for_robots_that_stop_dead(tmp_path):
+    """A robot in file close behind one that stops dead cannot always stop short of it
+    (the unseen sweep met it in necks, chicanes and funnels): under the default spacing
+    for robots that brake, `--fail R@T:dead` says which option times the plan for both."""
+    from conftest import run_eflux
+
+    args = ("run", "corridor-0.7-square", "--fail", "r1@3:dead", "--no-record")
+    default = run_eflux(*args, cwd=tmp_path)
+    assert default.returncode == 0, default.stderr
+    assert "--option time-optimal.failure_spacing=brake-or-dead" in default.stderr
+    both = run_eflux(*args, "--option", "time-optimal.failure_spacing=brake-or-dead",
+                     cwd=tmp_path)
+    assert both.returncode == 0, both.stderr
+    assert "failure_spacing" not in both.stderr and "stopped dead" in both.stdout
+
+
 def test_a_failure_in_a_twelve_robot_field_brakes_each_survivor_as_hard_as_it_can(registry):
     """Twelve robots in a seeded field; r1 fails at 25 % with r2 right behind it at about
     its speed while the team's fastest robot, on the outside of a turn, goes 1.8 m/s.
