@@ -48,6 +48,7 @@ from eflux_core.model.path import CentroidPath
 from eflux_core.model.plan import WaypointPlan
 from eflux_core.model.problem import Obstacle, Problem
 from eflux_core.model.strategy import Adaptation, Deformation, Subgroup
+from eflux_core.numerics.geometry import GEOMETRIC_TOLERANCE, World
 from eflux_core.numerics.metrics import DENSE_PAIRS
 from eflux_core.numerics.shapes import LINE_SLACK, deformed, line_offsets
 from eflux_core.numerics.shortest_path import FreeSpace, obstacles_near
@@ -65,6 +66,9 @@ FIT_RANGE = 4.0        # m looked across γ for room to shift into
 FIT_SMOOTHING = 1.2    # m of γ over which the sideways shift is averaged
 REPLAN_SEGMENTS = 12   # stations at least of a replan's short γ (spaced no closer than 0.1 m)
 ROUTE_SLACK = (0.06, 0.03)  # m beyond r + δ a survivor's way into the plan keeps, tried in turn
+STEP_OUT_STEP = 0.02        # m: the step-out's lengths, up to STEP_OUT_REACH
+STEP_OUT_REACH = 0.6        # m: how far a survivor stopped inside r + δ may step out
+STEP_OUT_DIRECTIONS = 72    # directions a step-out tries
 SUBGROUP_RAMP = 0.5    # fraction of the lead-in a subgroup uses to deform in its channel
 #: robots above which the first attempt builds both layouts (a large team's rigid shapes
 #: often fit far worse than its streams) and Π* is refined on after a full replan too:
@@ -181,8 +185,6 @@ class Frame(SmoothCurve):
     team's start heading onto γ over the first TURN_IN metres; and the world around it."""
 
     def __init__(self, path: CentroidPath, problem: Problem) -> None:
-        from eflux_core.numerics.geometry import World
-
         super().__init__(path, HEADING_WINDOW, problem.task.initial_heading(), TURN_IN,
                          problem.task.goal_heading)
         self.world = World(problem.workspace, problem.obstacles)
@@ -481,26 +483,55 @@ def _routed(plan: np.ndarray, s: np.ndarray, ease: np.ndarray, end: int,
     along γ as the way is long; None when no way that is not a detour round an obstacle
     keeps the slack."""
     start, ramp = plan[0], float(s[end])
+    world = World(problem.workspace, problem.obstacles)
     for slack in ROUTE_SLACK:
+        rho = problem.team.clearance + slack
+        out = stepped_out(world, start, rho)
         stop, route = end, None
         for _ in range(3):  # the way's length sets where it ends, which sets its length
-            nearby = obstacles_near(problem.obstacles, np.stack([start, plan[stop]]), 2.0)
-            route = way_round(problem.workspace, nearby, start, plan[stop],
-                              problem.team.clearance + slack)
+            nearby = obstacles_near(problem.obstacles, np.stack([out, plan[stop]]), 2.0)
+            route = way_round(problem.workspace, nearby, out, plan[stop], rho)
             if route is None:  # none at this slack, or only round the block
                 break
             if s[-1] <= 1e-9:
                 break  # the centroid stands at the goal: over the stations, as the others
-            longer = min(max(ramp, route.length), 0.5 * float(s[-1]))
+            longer = min(max(ramp, route.length + float(np.linalg.norm(out - start))),
+                         0.5 * float(s[-1]))
             wider = max(min(int(np.searchsorted(s, longer)), len(s) - 1), end)
             if wider == stop:
                 break
             stop = wider
         if route is not None:
             pace = ease[:stop + 1] if s[-1] <= 1e-9 else smoothstep(s[:stop + 1] / s[stop])
-            way = CentroidPath.from_points(route.points)
+            points = np.asarray(route.points, dtype=float)
+            if np.linalg.norm(out - start) > 1e-9:
+                points = np.vstack([start[None], points])
+            way = CentroidPath.from_points(points)
             return way.at(np.clip(pace, 0.0, 1.0) * way.length)
     return None
+
+
+def stepped_out(world: World, start: np.ndarray, rho: float) -> np.ndarray:
+    """Where a robot stopped within `rho` of an obstacle (braked to rest behind a robot
+    that stopped dead, by a wall) steps out to first: the nearest point that keeps `rho`,
+    reached straight without coming closer to anything than it stands (the validator lets
+    a start inside the margin rise, not sink). `start` itself where it keeps `rho`, or
+    where no step of up to STEP_OUT_REACH does."""
+    clearance = float(world.clearance(start[None])[0][0])
+    if clearance >= rho:
+        return start
+    angles = np.linspace(0.0, 2 * math.pi, STEP_OUT_DIRECTIONS, endpoint=False)
+    steps = np.arange(1, int(STEP_OUT_REACH / STEP_OUT_STEP) + 1) * STEP_OUT_STEP
+    ends = start + (steps[:, None, None] * np.stack([np.cos(angles), np.sin(angles)], axis=1)
+                    ).reshape(-1, 2)
+    at_end = world.clearance(ends)[0]
+    on_way = world.segment_clearance(np.broadcast_to(start, ends.shape), ends)[0]
+    fine = (at_end >= rho) & (on_way >= clearance - GEOMETRIC_TOLERANCE)
+    if not fine.any():
+        return start
+    first = int(np.argmax(fine.reshape(len(steps), -1).any(axis=1)))  # the shortest step
+    row = np.where(fine.reshape(len(steps), -1)[first], at_end.reshape(len(steps), -1)[first], -np.inf)
+    return ends.reshape(len(steps), -1, 2)[first, int(np.argmax(row))]
 
 
 # ---- feedback-driven escalation -------------------------------------------------------------

@@ -7,6 +7,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from eflux_core.inputs import scenario
 from eflux_core.kernel.events import EventBus
@@ -253,3 +255,25 @@ def test_a_survivor_stopped_inside_the_margin_is_not_cut_off():
     stopped = {"r2": (3.0 - 2 * r - 0.1, 4.0), "r3": (1.0, 1.0)}
     assert 2 * r < np.linalg.norm(np.subtract(stopped["r2"], (3.0, 4.0))) < r + clearance
     assert unreachable(world, clearance, stopped, problem.task.goal) == []
+
+
+@settings(max_examples=60, deadline=None)
+@given(wall=st.floats(0.16, 0.22), ahead=st.floats(0.42, 0.5), across=st.floats(-0.1, 0.1))
+def test_a_survivor_stopped_inside_the_margin_steps_out_without_coming_closer(wall, ahead, across):
+    """Braked to rest by a wall and a robot that stopped dead (comb-3 and bypasses-3 met
+    it), a survivor's way into the new plan first steps to the nearest point that keeps
+    the clearance, never closer to anything than it stood (the validator's rule for a
+    start inside the margin; the straight blend passed 0.169 m from the failed robot)."""
+    from eflux_core.model.problem import Obstacle, Workspace
+    from eflux_core.numerics.geometry import World
+    from eflux_plugins.geometric_waypoints import stepped_out
+
+    start = np.array([wall, 2.0])  # `wall` from the workspace's edge at x = 0
+    failed = Obstacle.from_circle("failed-r1", (wall + ahead, 2.0 + across), 0.15)
+    world = World(Workspace.from_size(6.0, 4.0), (failed,))
+    rho = 0.31
+    clearance = world.clearance(start[None])[0][0]
+    out = stepped_out(world, start, rho)
+    assert clearance < rho and world.clearance(out[None])[0][0] >= rho
+    assert world.segment_clearance(start[None], out[None])[0][0] >= clearance - 1e-9
+    assert np.linalg.norm(out - start) <= 0.6 + 1e-9
