@@ -152,9 +152,12 @@ class Replanner:
         since = self.view.now
 
         # every robot's pose comes from a state sent since the hold, stale ones too: states
-        # lost while this process stood still (CI met it) leave a robot's latest state
-        # seconds old, at rest or moving, wherever the robot is by now
-        waited_for = sorted(r for r in involved if r in self.view.states)
+        # lost while this process stood still leave a robot's latest state seconds old,
+        # wherever the robot is by now. Not waited for: a failed robot (no tracker) last
+        # seen at rest, which nothing commands to move (its driver may have gone with it)
+        driven = self.roster.driven()
+        waited_for = sorted(r for r in involved if r in self.view.states and
+                            (r in driven or self.view.states[r].moving))
 
         def stopped() -> bool:
             return all(self.view.state_mt[r] >= since and not self.view.states[r].moving

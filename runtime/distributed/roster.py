@@ -44,6 +44,10 @@ class Roster:
         """Robots with exactly one confirmed tracker."""
         return {r for r, sessions in self.confirmed.items() if len(sessions) == 1}
 
+    def driven(self) -> set[str]:
+        """Robots with a confirmed tracker, one or more (something may move them)."""
+        return {r for r, sessions in self.confirmed.items() if sessions}
+
     # ---- evidence -------------------------------------------------------------------------
 
     def heard_from(self, robot: str, session: str, mt: float, current: bool) -> None:
