@@ -11,7 +11,8 @@ can instead (at a_max along its path, `reference.stopped_at_limit`), and so does
 turn, any survivor that would then close in on it (`plan_hold`). Each robot is predicted
 as following its slowed reference no harder than a_max (`followed`): where the plan
 speeds up, the slowed plan time asks for more at the end. Used by the in-process failures
-and by the tracker processes alike.
+and by the tracker processes alike. A survivor that would touch a robot stopped dead
+brakes turning aside (`escape`; in process, where that failure model is simulated).
 """
 
 from __future__ import annotations
