@@ -176,13 +176,14 @@ def test_a_publisher_s_messages_out_of_order_are_taken_once_and_replays_still_re
 def test_the_newest_mission_state_stands_whatever_order_the_states_arrive_in(team, order, signed):
     """Taken out of order (as above), a hold arriving after the execution that follows it
     would set the team going again, and a stale execution after a hold would undo it: a
-    tracker keeps the newest state, by sequence number, or unsigned by plan and time."""
+    tracker keeps the newest state, by sequence number, or unsigned by plan and mode."""
     signer = Signer(team.signing, "coordinator")
     verifier = Verifier(team.team_public)
     key = "eflux/demo/mission"
     sent = [MissionState("demo", 1, "executing", 0.5), MissionState("demo", 1, "hold", 2.0),
-            MissionState("demo", 2, "executing", 2.0), MissionState("demo", 2, "hold", 3.1),
-            MissionState("demo", 2, "done", 3.1, outcome="success")]
+            MissionState("demo", 2, "executing", 2.0),
+            MissionState("demo", 2, "hold", 1.95),  # world time of the latest state, not monotone
+            MissionState("demo", 2, "done", 1.95, outcome="success")]
     seals = [signer.seal(key, codec.dumps(m)) for m in sent]
     kept, kept_envelope = None, None
     for k in order:

@@ -25,7 +25,7 @@ simulator's clock, or the robots'). A plan's station times count from its `t0`.
 
 from __future__ import annotations
 
-from typing import Literal
+from typing import Literal, get_args
 
 import attrs
 import numpy as np
@@ -41,7 +41,7 @@ from eflux_core.numerics.replanning import Trigger
 
 PlanKind = Literal["team", "rendezvous", "resume"]
 NodeCommandStatus = Literal["ok", "late", "failed", "hold", "idle"]
-MissionMode = Literal["waiting", "executing", "hold", "done"]
+MissionMode = Literal["waiting", "executing", "hold", "done"]  # in the order a plan goes through them
 ControlKind = Literal["goal", "formation"]
 
 
@@ -157,16 +157,16 @@ class MissionState:
         """Whether this mission state is newer than `old` of the same coordinator: Zenoh
         may deliver one publisher's messages out of order (a hold, then the execution it
         stopped). By the signed sequence numbers of one session; unsigned, by plan id,
-        then by decision time (nothing follows `done`)."""
+        then by mode, in the order a plan goes through them (a plan is executed, may be
+        held, and only a new plan executes again)."""
         if old is None:
             return True
         if envelope is not None and old_envelope is not None and envelope.session == old_envelope.session:
             return envelope.seq > old_envelope.seq
         if self.plan_id != old.plan_id:
             return self.plan_id > old.plan_id
-        if "done" in (self.mode, old.mode):
-            return old.mode != "done"
-        return self.t >= old.t
+        order = get_args(MissionMode)
+        return order.index(self.mode) >= order.index(old.mode)
 
 
 @frozen
