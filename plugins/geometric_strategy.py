@@ -232,9 +232,13 @@ def deformation_adaptation(k: int, cluster: Cluster, chosen, offsets: np.ndarray
     front_nom, back_nom = _extent(offsets)
     front, back = _extent(shape)
     s_hold = cluster.start + front_nom - front
-    if pattern == "funnel" and cluster.binding is cluster.regions[0]:
+    first = cluster.regions[0]
+    if pattern == "funnel" and cluster.binding is first and first.left_obstacles and \
+            first.right_obstacles:
         # a funnel may be entered nominal and reshaped where it is narrowest; not when
-        # earlier regions of the cluster need the shape first
+        # earlier regions of the cluster need the shape first, nor where a wall bounds it
+        # on one side only: there γ runs close to that wall, not between two that close
+        # in, and the shape is short of room from the region's start (maze-10)
         s_hold = max(s_hold, cluster.binding.min_width_s - front)
     s_release = cluster.end - back_nom + back
     s_hold, s_release = min(s_hold, s_release), max(s_hold, s_release)
