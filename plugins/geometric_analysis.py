@@ -29,6 +29,7 @@ WIDTH_TIE = 1e-3     # m: widths this close to the minimum count as the minimum
 MARGIN_REACH = 1.0   # m beyond r + δ up to which formation margins are exact (lower bounds beyond)
 SQUARE_TURN = 30.0   # degrees off γ's normal a cross-section may turn to meet the walls square
 SQUARE_STEP = 1.0    # degrees between the turns tried
+OPENING = 0.9       # an opening between two runs is this much narrower than either
 SLANT = 30.0         # degrees within which a section leaving an obstacle runs along its face
 
 
@@ -45,7 +46,8 @@ def analyse(request: AnalysisRequest, ctx: StageContext) -> EnvironmentRecords:
     team = problem.team
     world = World(problem.workspace, problem.obstacles)
     m = measure(world, team, path, params)
-    runs = narrow_runs(m.margins < team.safety_margin)
+    runs = straddled(narrow_runs(m.margins < team.safety_margin), m.s, m.widths,
+                     float(np.ptp(team.formation.array[:, 0])), team.nominal_width())
     regions = _with_relations([_region(k, run, problem, path, world, m, params)
                                for k, run in enumerate(runs)], params)
     return EnvironmentRecords(measure_step=params.measure_step, ray_pairs=params.ray_pairs,
@@ -118,6 +120,27 @@ def narrow_runs(mask: np.ndarray) -> list[tuple[int, int]]:
     starts = np.flatnonzero(edges == 1)
     ends = np.flatnonzero(edges == -1) - 1
     return list(zip(starts.tolist(), ends.tolist()))
+
+
+def straddled(runs: list[tuple[int, int]], s: np.ndarray, widths: np.ndarray,
+              depth: float, nominal: float) -> list[tuple[int, int]]:
+    """Runs joined across a gap shorter than the formation's depth where the corridor is
+    narrower than the nominal width W_nom and clearly narrower than in either run (by
+    the factor OPENING): an opening in a wall
+    thinner than the formation's rows, which the nominal formation straddles (its margin
+    clear) while its centroid is in the opening."""
+    joined: list[tuple[int, int]] = []
+    for run in runs:
+        if joined:
+            first, last = joined[-1]
+            gap = widths[last + 1:run[0]]
+            if len(gap) and s[run[0]] - s[last] < depth and gap.min() < min(
+                    nominal, OPENING * widths[first:last + 1].min(),
+                    OPENING * widths[run[0]:run[1] + 1].min()):
+                joined[-1] = (first, run[1])
+                continue
+        joined.append(run)
+    return joined
 
 
 # ---- one region ---------------------------------------------------------------------------------

@@ -40,25 +40,39 @@ def test_the_robots_failed_are_the_first_a_middle_and_the_last():
     assert map_kinds.moments(10.0) == (2.5, 5.5, 8.5)
 
 
-@pytest.mark.parametrize("seed", [10, 17])
-def test_a_maze_whose_path_runs_close_to_one_wall_is_shaped_from_where_that_begins(seed):
-    """γ hugging a maze wall, the other side open: the region is a 'funnel' by its width,
-    but the formation is short of room from its start, not only where it is narrowest.
-    Holding the shape from the narrowest point put a robot inside the wall (mazes 10 and
-    17 had no plan after five attempts; 26 of 30 mazes planned)."""
+def _plan(problem):
     from eflux_core.kernel.events import EventBus
     from eflux_core.kernel.pipeline import Planner
     from eflux_runtime.plugins import load_registry
 
-    problem = map_kinds.problem(map_kinds.generate("maze", seed))
-    result = Planner(problem, load_registry(autoload=False).select({}), EventBus(lambda e: None)).run()
+    return Planner(problem, load_registry(autoload=False).select({}), EventBus(lambda e: None))
+
+
+@pytest.mark.parametrize("seed", [4, 8, 10, 17])
+def test_a_maze_whose_path_hugs_a_wall_plans_whichever_end_of_the_region_binds(seed):
+    """γ hugging a maze wall, the other side open: the region is a 'funnel' by its width.
+    In mazes 10 and 17 the formation is short of room from the region's start, so the
+    attempt that holds the shape only from the narrowest point puts a robot inside the
+    wall, and the retry must hold it from before that hit; in mazes 4 and 8 holding it
+    from the region's start is what fails. Both kinds plan."""
+    result = _plan(map_kinds.problem(map_kinds.generate("maze", seed))).run()
     assert result.admissible, result.final.verdict.blocking_violations[:2]
-    regions = {r.id: r for r in result.records.regions}
-    reach = float(np.abs(problem.team.formation.array).max())  # the shape's extent along γ, at most
-    one_sided = 0
-    for a in result.strategy.adaptations:
-        first = regions[a.regions[0]]
-        if a.kind == "deformation" and not (first.left_obstacles and first.right_obstacles):
-            one_sided += 1
-            assert a.s_hold <= first.arc_range[0] + reach, (a, first.arc_range)
-    assert one_sided
+
+
+@pytest.mark.parametrize("seed", range(1, 31))
+def test_an_opening_in_a_wall_thinner_than_the_formation_is_its_narrowest_region(seed):
+    """A wall thinner than the formation's rows: centred in the opening, the nominal
+    formation straddles the wall and its margin is clear, which split the passage in two
+    regions as wide as the room before and after it (neck-19: 2.5 m for a 0.94 m
+    opening, and no plan). The records must see the opening's width."""
+    from eflux_core.kernel.contracts import AnalysisRequest, PathQuery
+
+    kind_map = map_kinds.generate("neck", seed)
+    problem = map_kinds.problem(kind_map)
+    below, above = (np.asarray(o.vertices)[:, 1] for o in problem.obstacles)
+    opening = above.min() - below.max()
+    planner = _plan(problem)
+    path = planner.call("path", PathQuery.for_centroid(problem))
+    records = planner.call("analysis", AnalysisRequest(problem, path))
+    narrowest = min(r.min_width for r in records.regions)
+    assert narrowest <= opening + 0.05, (narrowest, opening, [r.arc_range for r in records.regions])
