@@ -543,6 +543,8 @@ def tuned_adaptations(request: WaypointRequest, s: np.ndarray) -> tuple[list[Ada
     if not request.feedback:
         return adaptations, "attempt 1: A as given"
     levels = {a.id: 0 for a in adaptations}
+    reach = {a.id: _reach(a, request.records) for a in adaptations}
+    earliest: dict[str, float] = {}  # where, in each adaptation, the last attempt first hit
     patches: dict[float, int] = {}
     spacing = s[1] - s[0]
     for entry in request.feedback:
@@ -553,10 +555,13 @@ def tuned_adaptations(request: WaypointRequest, s: np.ndarray) -> tuple[list[Ada
             where = _arc_range(v, s)
             if where is None:
                 continue
-            owners = [a.id for a in adaptations if a.s_begin - spacing <= where[1] and
-                      where[0] <= a.s_end + spacing]
+            owners = [a.id for a in adaptations if reach[a.id][0] - spacing <= where[1] and
+                      where[0] <= reach[a.id][1] + spacing]
             if owners:
                 hit.update(owners)
+                if entry is request.feedback[-1]:
+                    for aid in owners:
+                        earliest[aid] = min(earliest.get(aid, math.inf), where[0])
             else:
                 key = round(0.5 * (where[0] + where[1]), 1)
                 patches[key] = patches.get(key, 0) + 1
@@ -566,13 +571,21 @@ def tuned_adaptations(request: WaypointRequest, s: np.ndarray) -> tuple[list[Ada
         for aid in levels:
             levels[aid] += 1
     length = float(s[-1])
-    tuned = [escalate(a, levels[a.id], request.problem, length) for a in adaptations]
+    tuned = [escalate(a, levels[a.id], request.problem, length, earliest.get(a.id))
+             for a in adaptations]
     tuned += [_patch(k, at, level, request.problem, s[-1]) for k, (at, level)
               in enumerate(sorted(patches.items()))]
     changed = [f"{a.id}+{levels[a.id]}" for a in adaptations if levels[a.id]]
     note = (f"attempt {request.attempt}: {request.feedback[-1].mode}; escalated "
             f"{', '.join(changed) or 'nothing'}" + (f"; {len(patches)} patch(es)" if patches else ""))
     return tuned, note
+
+
+def _reach(a: Adaptation, records) -> tuple[float, float]:
+    """The stretch of γ an adaptation answers for: its ramps and its narrow regions."""
+    ranges = [r.arc_range for r in records.regions if r.id in a.regions]
+    return (min([a.s_begin, *(r[0] for r in ranges)]),
+            max([a.s_end, *(r[1] for r in ranges)]))
 
 
 def _arc_range(v, s: np.ndarray) -> tuple[float, float] | None:
@@ -586,12 +599,18 @@ def _arc_range(v, s: np.ndarray) -> tuple[float, float] | None:
     return None
 
 
-def escalate(a: Adaptation, level: int, problem: Problem, length: float) -> Adaptation:
+def escalate(a: Adaptation, level: int, problem: Problem, length: float,
+             hit: float | None = None) -> Adaptation:
+    """`a` with longer ramps and a narrower shape; held from before `hit`, where the last
+    attempt first had a blocking violation, if that lies on its way in (a funnel entered
+    nominal whose wall is close long before its narrowest point)."""
     if level <= 0:
         return a
     stretch = 1.0 + 0.5 * level
     margin = 0.3 * level
     s_hold = max(a.s_begin, a.s_hold - margin)
+    if hit is not None and hit < s_hold:
+        s_hold = max(0.0, hit - margin)
     s_release = min(a.s_end, a.s_release + margin)
     s_begin = max(0.0, s_hold - (a.s_hold - a.s_begin) * stretch)
     s_end = min(length, a.s_release + (a.s_end - a.s_release) * stretch)
