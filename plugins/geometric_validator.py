@@ -46,6 +46,7 @@ REACH_MARGIN = 0.5  # m: clearances are exact up to required + this, lower bound
 SCHEMA_LIMIT = 20   # schema records kept per plan
 COORDINATE_LIMIT = 1e6  # m; beyond this a coordinate is garbage, not geometry
 TIME_LIMIT = 1e7  # s; beyond this a station time is garbage (and differences overflow)
+PROGRESS_SLACK = 1.0  # m: a robot's progress may jump this much beyond its move and shape
 LIMIT_SLACK = 1.001  # station times are written to the microsecond: limits hold to 0.1 %
 #: Station times give each segment's mean speed only. A profile within ω_max and a_max at
 #: every instant (the time-optimal timing slows into a corner and speeds up along a
@@ -360,7 +361,8 @@ class GeometricValidator:
         # the team's progress is its robots' mean progress along γ: in a U-turn a long
         # team's centroid lies between the legs, and its projection flips from one to the
         # other while every robot goes on along its own way
-        mean = self.path.project(x.reshape(-1, 2)).reshape(x.shape[:2]).mean(axis=1)
+        slack = float(np.abs(self.nominal).max(initial=0.0)) + PROGRESS_SLACK
+        mean = robot_progress(self.path, self.world, x, slack).mean(axis=1)
         behind = np.maximum.accumulate(mean) - mean
         for _, first, last in _runs((behind > tol)[:, None]):
             worst = float(behind[first:last + 1].max())
@@ -503,6 +505,47 @@ class GeometricValidator:
 
 
 # ---- helpers ---------------------------------------------------------------------------------
+
+
+def robot_progress(path: CentroidPath, world: World, x: np.ndarray, slack: float) -> np.ndarray:
+    """(S, N) each robot's arc length along γ at each station: its closest point of γ,
+    except where that jumps, through an obstacle, by more than the robot moved plus
+    `slack` since the last station; then the closest point in sight within that reach of
+    where it was (a robot beside a thin wall keeps to its own leg of γ, not the leg
+    behind the wall)."""
+    arc = path.project(x.reshape(-1, 2)).reshape(x.shape[:2])
+    reach = np.linalg.norm(np.diff(x, axis=0), axis=-1) + slack
+    for k in range(1, len(x)):
+        jumps = np.flatnonzero(np.abs(arc[k] - arc[k - 1]) > reach[k - 1])
+        if not len(jumps):
+            continue
+        jumps = jumps[~world.sees(x[k, jumps], path.at(arc[k, jumps]))]
+        if len(jumps):
+            arc[k, jumps] = _in_sight_near(path, world, x[k, jumps], arc[k - 1, jumps],
+                                           reach[k - 1, jumps], arc[k, jumps])
+    return arc
+
+
+def _in_sight_near(path: CentroidPath, world: World, points: np.ndarray, near: np.ndarray,
+                   reach: np.ndarray, otherwise: np.ndarray) -> np.ndarray:
+    """Arc length of the closest point of γ within `reach` of arc length `near` that
+    each point sees; `otherwise` where none does."""
+    a, b = path.array[:-1], path.array[1:]
+    ab = b - a
+    length = np.maximum(np.linalg.norm(ab, axis=1), 1e-12)
+    low = np.clip((near - reach)[:, None] - path.s[:-1], 0.0, length) / length   # (P, M)
+    high = np.clip((near + reach)[:, None] - path.s[:-1], 0.0, length) / length
+    f = np.einsum("pmj,mj->pm", points[:, None, :] - a, ab) / length ** 2
+    f = np.clip(f, low, high)
+    closest = a + f[..., None] * ab
+    d2 = np.sum((points[:, None, :] - closest) ** 2, axis=-1)
+    inside = (path.s[1:] >= (near - reach)[:, None]) & (path.s[:-1] <= (near + reach)[:, None])
+    seen = world.sees(np.repeat(points, len(a), axis=0), closest.reshape(-1, 2))
+    d2 = np.where(inside & seen.reshape(d2.shape), d2, np.inf)
+    k = np.argmin(d2, axis=1)
+    rows = np.arange(len(points))
+    found = np.isfinite(d2[rows, k])
+    return np.where(found, path.s[k] + f[rows, k] * length[k], otherwise)
 
 
 def _finite_array(value, shape: tuple[int, ...], name: str) -> np.ndarray:

@@ -476,3 +476,26 @@ def test_connectivity_by_components_agrees_with_lambda2():
         x[2, 1] = x[2, 0]  # two robots on one spot: their edge weighs nothing
         lam2 = np.linalg.eigvalsh(normalized_laplacian(x, adjacency))[:, 1]
         assert (disconnected(x, adjacency) == (lam2 <= 1e-9)).all()
+
+
+def test_a_robot_beside_a_thin_wall_keeps_to_its_own_leg_of_a_u_turn():
+    """γ round the end of a 0.4 m wall (y 4.0-4.4): out along y = 3.7 under it, back
+    along y = 5.9 over it. A robot on the return leg 0.3 m above the wall is nearer the
+    outward leg, through the wall, than its own (maze-8 and maze-19: "the team goes back
+    along γ by 2.9 m", no plan). Its progress is along the part of γ in its sight; a
+    team that really turns back still goes back."""
+    from eflux_plugins.geometric_validator import GeometricValidator
+    text = scenario_text("pair-in-the-open").replace(
+        "[task]", '[[obstacles]]\nid = "wall"\npolygon = [[0, 4.0], [15.5, 4.0], [15.5, 4.4], '
+        '[0, 4.4]]\n\n[task]')
+    problem = scenario.loads(text.replace("start = [2.0, 5.0]", "start = [1.0, 3.2]"))
+    path = CentroidPath.from_points([[1.0, 3.7], [16.0, 3.7], [16.0, 5.9], [1.0, 5.9]])
+    validator = GeometricValidator(problem, path)
+    lead = path.at(np.linspace(0.0, path.length, 80))
+    beside = lead.copy()
+    beside[:, 1] = np.where(lead[:, 1] > 4.7, 4.7, lead[:, 1] - 0.5)
+    x = np.stack([lead, beside], axis=1)
+    assert path.project(beside)[-1] < 2.0  # its nearest point of γ: back at the start
+    assert "progress" not in kinds(validator.validate(_team_plan(problem, x)))
+    back = np.concatenate([x, x[::-1][1:40]])
+    assert "progress" in kinds(validator.validate(_team_plan(problem, back)))
