@@ -134,13 +134,17 @@ def free_region(query: PathQuery):
 
     from eflux_core.numerics.geometry import grown_union
 
-    c = query.clearance * INFLATION + CHECK_MARGIN
+    c = _checked_clearance(query)
     region = Polygon(query.workspace.array).buffer(-c, quad_segs=QUAD_SEGMENTS, join_style="mitre")
     if query.obstacles:
         blocked = grown_union(query.obstacles, c, quad_segs=QUAD_SEGMENTS)
         region = region.difference(blocked)
     prepare(region)
     return region
+
+
+def _checked_clearance(query: PathQuery) -> float:
+    return query.clearance * INFLATION + CHECK_MARGIN
 
 
 def _check_endpoint(which: str, point, free, query: PathQuery) -> None:
@@ -157,7 +161,9 @@ def _check_endpoint(which: str, point, free, query: PathQuery) -> None:
     raise NoPathFound(
         f"no path: the {which} ({point[0]:g}, {point[1]:g}) of the team centroid is "
         f"{clearance[0]:.3f} m from {near}, but a single robot there needs a clearance of "
-        f"r+δ = {query.clearance:.3f} m. Move the {which} into open space.")
+        f"r+δ = {query.clearance:.3f} m (checked as {_checked_clearance(query):.3f} m, on "
+        f"polygons of {QUAD_SEGMENTS} segments a quarter circle). Move the {which} into open "
+        f"space.")
 
 
 def _same_component(free, query: PathQuery):

@@ -277,3 +277,28 @@ def test_a_survivor_stopped_inside_the_margin_steps_out_without_coming_closer(wa
     assert clearance < rho and world.clearance(out[None])[0][0] >= rho
     assert world.segment_clearance(start[None], out[None])[0][0] >= clearance - 1e-9
     assert np.linalg.norm(out - start) <= 0.6 + 1e-9
+
+
+@settings(max_examples=12, deadline=None)
+@given(room=st.floats(0.0, 0.015))
+def test_the_replan_starts_where_the_path_planner_lets_a_robot_stand(executed, room):
+    """The survivors' centroid may stop just over r + δ from the failed robot: maze-14,
+    r1 failed at 85 %, stopped 0.254 m from it, and every candidate was refused by the path
+    planner ("0.254 m from obstacle 'failed-r1', ... needs 0.250 m"), which checks a
+    clearance grown by its own tolerances. The start of every candidate is in the
+    planner's own free region."""
+    from shapely import contains_xy
+
+    from eflux_core.kernel.contracts import PathQuery
+    from eflux_plugins.ompl_path import free_region
+
+    problem, result, poses_at = executed
+    poses = dict(poses_at(3.0))
+    centroid = np.mean([poses[r][:2] for r in ("r1", "r3", "r4")], axis=0)
+    r, clearance = problem.team.robot_radius, problem.team.clearance
+    poses["r2"] = (centroid[0], centroid[1] + r + clearance + room, 0.0)
+    snapshot = take_snapshot(Trigger("robot_failed", robot="r2"), 3.0, poses, result.path,
+                             result.timed)
+    for candidate, _ in replanning_problems(problem, snapshot):
+        start = candidate.task.start
+        assert contains_xy(free_region(PathQuery.for_centroid(candidate)), *start), start

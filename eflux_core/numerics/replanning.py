@@ -349,12 +349,19 @@ def _rows(x: np.ndarray) -> list[np.ndarray]:
     return np.split(np.arange(len(x)), breaks)
 
 
+#: m beyond r + δ that γ_rem's start keeps: path planners check a clearance grown by their
+#: own tolerances (OMPL's free region by 0.6 % and 5 mm), and a failed robot's disc is a
+#: circumscribed polygon (maze-14: a centroid 0.254 m from the failed r1 was refused)
+START_ROOM = 0.02
+
+
 def _free_start(world: World, centroid: np.ndarray, rest: CentroidPath, clearance: float) -> Point:
-    """The centroid, or (when it is inside an obstacle, as between two split subgroups)
-    the first sample of γ_rem a single robot can stand on."""
+    """The centroid, or (when it is inside an obstacle, as between two split subgroups,
+    or closer to one than r + δ + START_ROOM) the first sample of γ_rem a single robot
+    can stand on."""
     candidates = np.vstack([centroid[None], rest.array[1:]])
     value, _ = world.clearance(candidates, reach=clearance + 0.1)
-    free = np.flatnonzero(value >= clearance)
+    free = np.flatnonzero(value >= clearance + START_ROOM)
     return tuple(candidates[free[0]] if free.size else centroid)
 
 
