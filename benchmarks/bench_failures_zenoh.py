@@ -251,21 +251,34 @@ def judge(problem, watch: Watch | None, failed, code, stdout: str, stderr: str) 
         return "contact", f"{robot} touches {other} at t={t:.1f} s ({len(survivors)} samples)"
     if code == 0 and outcome == "success":
         return "arrived", said
-    if code == 3 or outcome == "partial":
-        return "partial", said
+    last = {r: p for t in sorted(watch.states) for r, p in watch.states[t].items()}
+    rest = [last[r] for r in failed if r in last]
+    if code == 3 or outcome == "partial":  # right only if those held have no way either
+        ways = map_kinds.way_exists(problem, rest, held_away(problem, last, failed))
+        if not any(ways.values()):
+            return "partial", said
+        return "replan failed", f"partial, though {sum(ways.values())} of {len(ways)} held " \
+                                f"have a way: {said}"
     if outcome == "contact":
         if touches:
             t, robot, other, _ = touches[0]
             return "failed robot's contact", f"{robot} touches {other} at t={t:.1f} s: {said}"
         return "contact", f"the coordinator says contact: {mission.message[:200]}"
-    last = {r: p for t in sorted(watch.states) for r, p in watch.states[t].items()}
-    rest = [last[r] for r in failed if r in last]
     ways = map_kinds.way_exists(problem, rest, {r: p for r, p in last.items() if r not in failed})
     if outcome == "no_admissible_plan" and not any(ways.values()):
         return "rightly closed", mission.message[:200]
     why = mission.message if mission is not None else said
     return "replan failed", (f"{outcome or f'exit {code}'}: {sum(ways.values())} of {len(ways)} "
                              f"have a way: {why[:200]}")
+
+
+def held_away(problem, last: dict, failed) -> dict:
+    """Survivors that rested outside the goal area (the goal formation's reach)."""
+    import numpy as np
+
+    reach = float(np.linalg.norm(problem.team.formation.array, axis=1).max()) + 0.5
+    return {r: p for r, p in last.items()
+            if r not in failed and math.dist(p, problem.task.goal) > reach}
 
 
 def contacts(problem, states: dict) -> list[tuple[float, str, str, str]]:

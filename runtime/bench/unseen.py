@@ -7,11 +7,13 @@ process). Each outcome is judged with the independent shapely check `map_kinds.w
 over where the survivors stood and the failed robots rested:
 
 - arrived: every survivor at the goal without contact;
-- partial: the survivors with a way arrived, the others (cut off) held;
+- partial: the survivors with a way arrived, the others held, and the check finds no way
+  for any of those held;
 - rightly closed: exit 1, and the check finds no survivor with a way;
 - contact: a survivor touched something;
 - failed robot's contact: only the failed robot touched something, and that ended the run;
-- replan failed: exit 1 (or no arrival) although the check finds a way for a survivor.
+- replan failed: exit 1 (or no arrival, or survivors held) although the check finds a way
+  for a survivor that did not arrive.
 """
 
 from __future__ import annotations
@@ -82,8 +84,6 @@ def classify(problem, run, failed) -> tuple[str, str]:
                          if c.robot not in failed or (c.kind == "robot" and c.other not in failed)]
     if run.success:
         return "arrived", run.message
-    if run.outcome == "partial":
-        return "partial", run.message
     if run.outcome == "contact":
         if survivor_contacts or not last.result.contacts:
             return "contact", run.message
@@ -92,6 +92,13 @@ def classify(problem, run, failed) -> tuple[str, str]:
     final = last.poses[-1]
     rest = [tuple(final[robots.index(r), :2]) for r in failed if r in robots]
     survivors = {r: tuple(final[i, :2]) for i, r in enumerate(robots) if r not in failed}
+    if run.outcome == "partial":  # right only if those held have no way either
+        held = {r: p for r, p in survivors.items() if r in run.cut_off}
+        ways = map_kinds.way_exists(problem, rest, held)
+        if not any(ways.values()):
+            return "partial", run.message
+        return "replan failed", f"partial, though {sum(ways.values())} of {len(ways)} held " \
+                                f"have a way: {run.message}"
     ways = map_kinds.way_exists(problem, rest, survivors)
     if run.outcome == "no_admissible_plan" and not any(ways.values()):
         return "rightly closed", run.message
