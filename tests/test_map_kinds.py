@@ -76,3 +76,12 @@ def test_an_opening_in_a_wall_thinner_than_the_formation_is_its_narrowest_region
     records = planner.call("analysis", AnalysisRequest(problem, path))
     narrowest = min(r.min_width for r in records.regions)
     assert narrowest <= opening + 0.05, (narrowest, opening, [r.arc_range for r in records.regions])
+
+
+def test_every_seeded_map_loads_as_a_scenario():
+    """A map whose team does not fit its start is no map to fail robots on (l-turn-35:
+    a 3 m hexagon in a 3 m leg); its team is drawn again, the other maps stay the same."""
+    for kind in map_kinds.KINDS:
+        for seed in range(1, 61):
+            map_kinds.problem(map_kinds.generate(kind, seed))
+    assert map_kinds.generate("l-turn", 35).count == 4

@@ -29,6 +29,9 @@ Layout = tuple[tuple[float, float], tuple[float, float], tuple[float, float], li
 TEAMS = ((4, "square", 1.5), (4, "diamond", 1.5), (5, "wedge", 1.5), (6, "square", 1.5),
          (6, "hexagon", 1.5), (8, "square", 1.5), (8, "circle", 1.6), (12, "square", 1.5),
          (16, "grid", 1.5))
+#: teams drawn for a map before its scenario is kept as it is (a team that does not fit
+#: its start or goal, as a 3 m hexagon in an L-turn's 3 m leg, is drawn again)
+TEAM_DRAWS = 8
 #: how often each team is drawn: small teams more often (they are most of a benchmark's runs)
 TEAM_WEIGHTS = (3, 2, 1, 2, 1, 2, 1, 1, 1)
 
@@ -165,15 +168,29 @@ def generate(kind: str, seed: int, count: int | None = None) -> KindMap:
     weights = np.asarray(TEAM_WEIGHTS, dtype=float)
     if count is not None:
         weights = weights * np.array([n == count for n, _, _ in TEAMS])
-    n, formation, size = TEAMS[int(rng.choice(len(TEAMS), p=weights / weights.sum()))]
     blocks = [f'[[obstacles]]\nid = "o{k + 1}"\npolygon = [{", ".join(f"[{x!r}, {y!r}]" for x, y in p)}]\n'
               for k, p in enumerate(polygons)]
-    text = (f'name = "{kind}-{seed}"\ndescription = "A seeded {kind} (map_kinds, seed {seed})."\n\n'
-            f"[workspace]\nsize = [{room[0]!r}, {room[1]!r}]\n\n" + "\n".join(blocks)
-            + f'\n[team]\nrobot_radius = 0.15\nsafety_margin = 0.1\nformation = "{formation}"\n'
-              f"size = {size}\ncount = {n}\n\n[task]\nstart = [{start[0]!r}, {start[1]!r}]\n"
-              f"goal = [{goal[0]!r}, {goal[1]!r}]\n")
-    return KindMap(kind, seed, text, n)
+    for _ in range(TEAM_DRAWS):  # a team whose nominal formation fits at the start and goal
+        n, formation, size = TEAMS[int(rng.choice(len(TEAMS), p=weights / weights.sum()))]
+        text = (f'name = "{kind}-{seed}"\ndescription = "A seeded {kind} (map_kinds, seed {seed})."\n\n'
+                f"[workspace]\nsize = [{room[0]!r}, {room[1]!r}]\n\n" + "\n".join(blocks)
+                + f'\n[team]\nrobot_radius = 0.15\nsafety_margin = 0.1\nformation = "{formation}"\n'
+                  f"size = {size}\ncount = {n}\n\n[task]\nstart = [{start[0]!r}, {start[1]!r}]\n"
+                  f"goal = [{goal[0]!r}, {goal[1]!r}]\n")
+        kind_map = KindMap(kind, seed, text, n)
+        if _loads(kind_map):
+            break
+    return kind_map
+
+
+def _loads(kind_map: KindMap) -> bool:
+    from eflux_core.kernel.errors import ScenarioError
+
+    try:
+        problem(kind_map)
+    except ScenarioError:
+        return False
+    return True
 
 
 def problem(kind_map: KindMap) -> Problem:
