@@ -280,13 +280,13 @@ def test_a_survivor_stopped_inside_the_margin_steps_out_without_coming_closer(wa
 
 
 @settings(max_examples=12, deadline=None)
-@given(room=st.floats(0.0, 0.015))
+@given(room=st.floats(-0.1, 0.015))
 def test_the_replan_starts_where_the_path_planner_lets_a_robot_stand(executed, room):
     """The survivors' centroid may stop just over r + δ from the failed robot: maze-14,
     r1 failed at 85 %, stopped 0.254 m from it, and every candidate was refused by the path
     planner ("0.254 m from obstacle 'failed-r1', ... needs 0.250 m"), which checks a
-    clearance grown by its own tolerances. The start of every candidate is in the
-    planner's own free region."""
+    clearance grown by its own tolerances; or within r + δ of it (funnel-16, 0.231 m).
+    The start of every candidate is in the planner's own free region."""
     from shapely import contains_xy
 
     from eflux_core.kernel.contracts import PathQuery

@@ -358,11 +358,20 @@ START_ROOM = 0.02
 def _free_start(world: World, centroid: np.ndarray, rest: CentroidPath, clearance: float) -> Point:
     """The centroid, or (when it is inside an obstacle, as between two split subgroups,
     or closer to one than r + δ + START_ROOM) the first sample of γ_rem a single robot
-    can stand on."""
-    candidates = np.vstack([centroid[None], rest.array[1:]])
+    can stand on, or else the nearest such point within 1 m of the centroid."""
+    candidates = np.vstack([centroid[None], rest.array[1:], _rings(centroid)])
     value, _ = world.clearance(candidates, reach=clearance + 0.1)
     free = np.flatnonzero(value >= clearance + START_ROOM)
     return tuple(candidates[free[0]] if free.size else centroid)
+
+
+def _rings(centre: np.ndarray, step: float = 0.05, reach: float = 1.0,
+           directions: int = 36) -> np.ndarray:
+    """Points round `centre`, nearest first: rings every `step` out to `reach`."""
+    radii = np.arange(step, reach + 1e-9, step)
+    angles = 2 * np.pi * np.arange(directions) / directions
+    ring = np.column_stack([np.cos(angles), np.sin(angles)])
+    return (centre + radii[:, None, None] * ring[None]).reshape(-1, 2)
 
 
 def rendezvous(team: Team, snapshot: Snapshot, robot: str) -> Point:
