@@ -59,6 +59,7 @@ HEADING_WINDOW = 1.0   # m of γ averaged for the formation's heading
 #: a subgroup's route through its channel may be at most this much longer than γ there
 DETOUR_FACTOR, DETOUR_SLACK = 1.5, 1.0  # (factor, m)
 TURN_IN = 1.0          # m over which the team turns from its start heading onto γ
+REFINED_GAIN = 0.9  # Π* is refined again after an attempt that scored below this share of the one before
 LADDER = ("scale", "compress", "line")  # columns escalate as compress does, then to a line
 GATE_THICKNESS = 0.1   # m, the bar that closes a channel to a subgroup's path planner
 FIT_SLACK = 0.03       # m beyond r + δ kept when shifting a shape sideways
@@ -134,11 +135,17 @@ def _refine_again(request: WaypointRequest) -> bool:
     millimetres short, and a fresh trust region clears it where a new layout starts
     over (so a large team's Π* is offered after a full replan too, where escalating
     every adaptation of hundreds of robots only starts further off). Offered once per
-    improvement: when it did not improve, Π* is older and not offered again (nor without the refiner, which alone could make anything of it)."""
-    return (request.best is not None and bool(request.feedback) and
-            (request.feedback[-1].mode == "local-fix" or
-             len(request.problem.team.robot_ids) > LARGE_TEAM) and
-            request.best.attempt == request.attempt - 1)
+    improvement: for a team of up to LARGE_TEAM robots, not after an attempt that left as
+    many blocking violations and lowered the score by less than 1 - REFINED_GAIN (maze-28:
+    four refinements of one robot in a wall, 1.31 -> 1.29, while an escalated layout
+    clears it), nor without the refiner, which alone could make anything of it."""
+    feedback = request.feedback
+    large = len(request.problem.team.robot_ids) > LARGE_TEAM
+    improved = large or len(feedback) < 2 or feedback[-1].blocking < feedback[-2].blocking \
+        or feedback[-1].score < REFINED_GAIN * feedback[-2].score
+    return (request.best is not None and bool(feedback) and
+            (feedback[-1].mode == "local-fix" or large) and
+            request.best.attempt == request.attempt - 1 and improved)
 
 
 def rigid_fits(adaptations: list[Adaptation]) -> bool:

@@ -59,6 +59,16 @@ def test_a_maze_whose_path_hugs_a_wall_plans_whichever_end_of_the_region_binds(s
     assert result.admissible, result.final.verdict.blocking_violations[:2]
 
 
+@pytest.mark.parametrize("seed", [28, 35])
+def test_a_candidate_the_refiner_no_longer_mends_gives_way_to_an_escalated_layout(seed):
+    """Mazes 28 and 35 (8 robots, held-out seeds): Π* one robot inside a wall, refined
+    again at every attempt for a score 1 % lower each time (1.31 -> 1.29), until the five
+    attempts were spent. A retry now escalates A where the last refinement gained less
+    than 10 % and left as many blocking violations; both plan within the five."""
+    result = _plan(map_kinds.problem(map_kinds.generate("maze", seed))).run()
+    assert result.admissible, result.final.summary()
+
+
 @pytest.mark.parametrize("seed", range(1, 31))
 def test_an_opening_in_a_wall_thinner_than_the_formation_is_its_narrowest_region(seed):
     """A wall thinner than the formation's rows: centred in the opening, the nominal
