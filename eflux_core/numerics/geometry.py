@@ -432,17 +432,9 @@ class World:
         return value, owner
 
     def sees(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
-        """(S,) whether each segment a[s]-b[s] meets no obstacle: b is in sight of a."""
-        from shapely import linestrings
-
-        a = np.asarray(a, dtype=float).reshape(-1, 2)
-        b = np.asarray(b, dtype=float).reshape(-1, 2)
-        clear = np.ones(len(a), dtype=bool)
-        if self.parts.count and len(a):
-            rows, _ = self.parts.tree.query(linestrings(np.stack([a, b], axis=1)),
-                                            predicate="intersects")
-            clear[rows] = False
-        return clear
+        """(S,) whether nothing solid lies on each straight segment a[s]-b[s]."""
+        value, _ = self.segment_clearance(a, b, reach=0.01)
+        return value > 0.0
 
     def _segment_obstacles(self, a: np.ndarray, b: np.ndarray, value: np.ndarray,
                            owner: np.ndarray, reach: float) -> None:

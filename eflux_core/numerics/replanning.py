@@ -325,22 +325,16 @@ def standing_progress(world: World, path: CentroidPath, points: np.ndarray,
         behind = u < 0
         u[behind] = np.minimum(passed.along_track(xy[behind]) - passed.length, 0.0)
     ahead = np.flatnonzero(u > 0)
-    hidden = ahead[~_sees(world, xy[ahead], path.at(u[ahead]))]
+    hidden = ahead[~world.sees(xy[ahead], path.at(u[ahead]))]
     if not hidden.size:
         return u
     s = np.linspace(0.0, path.length, max(int(math.ceil(path.length / PROGRESS_SAMPLE)), 1) + 1)
     samples = path.at(s)
     for i in hidden:
-        visible = _sees(world, np.repeat(xy[i:i + 1], len(s), axis=0), samples)
+        visible = world.sees(np.repeat(xy[i:i + 1], len(s), axis=0), samples)
         near = np.linalg.norm(samples - xy[i], axis=1)
         u[i] = s[int(np.argmin(np.where(visible, near, np.inf)))] if visible.any() else 0.0
     return u
-
-
-def _sees(world: World, a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Whether nothing solid lies on each straight segment a-b."""
-    value, _ = world.segment_clearance(a, b, reach=0.01)
-    return value > 0.0
 
 
 def _rows(x: np.ndarray) -> list[np.ndarray]:
