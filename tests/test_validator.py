@@ -464,6 +464,27 @@ def test_the_near_pairs_of_a_large_team_are_every_pair_that_comes_within_reach()
     assert len(found) < len(i)  # the point: far fewer than every pair
 
 
+@settings(max_examples=25, deadline=None)
+@given(seed=st.integers(0, 10_000), leap=st.floats(1.0, 40.0))
+def test_one_robots_long_step_brings_in_no_pairs_of_the_others(seed, leap):
+    """The near pairs of robots that never come close stay the same whatever step
+    another robot takes (each pair is kept by its own half-steps, not the longest of
+    the plan's), and every pair that does come within reach is among them."""
+    from eflux_core.numerics.metrics import DENSE_PAIRS, near_pairs, swept_pair_distances
+
+    rng = np.random.default_rng(seed)
+    n = DENSE_PAIRS + 8
+    x = np.cumsum(rng.normal(0.0, 0.2, (8, n, 2)), axis=0) + rng.uniform(0, 10, (1, n, 2))
+    reach = 0.6
+    quiet = {pair for pair in zip(*near_pairs(x, reach)) if 0 not in pair}
+    x[4:, 0] += (leap, 0.0)                                    # robot 0 leaps away at station 4
+    i, j = np.triu_indices(n, 1)
+    swept = swept_pair_distances(x, i, j).min(axis=0)
+    found = set(zip(*near_pairs(x, reach)))
+    assert {(a, b) for a, b, d in zip(i, j, swept) if d < reach} <= found
+    assert {pair for pair in found if 0 not in pair} == quiet
+
+
 def test_connectivity_by_components_agrees_with_lambda2():
     from eflux_core.numerics.metrics import disconnected, normalized_laplacian
 

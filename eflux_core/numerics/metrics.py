@@ -105,20 +105,23 @@ def near_pairs(x: np.ndarray, reach: float) -> tuple[np.ndarray, np.ndarray]:
     """Pairs (i < j) of robots that may come within `reach` of each other at a station
     or while moving linearly between stations x (S, N, 2); every other pair stays at
     least `reach` apart throughout. Every pair for teams of up to DENSE_PAIRS; for larger
-    ones a k-d tree over the segments' midpoints (two robots within reach on a segment
-    have midpoints within reach plus their half-steps)."""
+    ones a k-d tree over the segments' midpoints: two robots within reach on a segment
+    have midpoints within reach plus their two half-steps there (the tree is asked for
+    the longest half-step; each pair found is kept by its own)."""
     s, n = x.shape[:2]
     if n <= DENSE_PAIRS:
         return np.triu_indices(n, 1)
     from scipy.spatial import cKDTree
 
     mid = (x[:-1] + x[1:]) / 2 if s > 1 else x
-    half = np.linalg.norm(x[1:] - x[:-1], axis=-1).max(initial=0.0) / 2 if s > 1 else 0.0
-    radius = reach + 2.0 * half
+    half = (np.linalg.norm(x[1:] - x[:-1], axis=-1) / 2 if s > 1 else np.zeros((1, n))).reshape(-1)
+    radius = reach + 2.0 * half.max(initial=0.0)
     # one tree over every segment, each lifted to its own height so none meets another's
     lift = np.repeat(np.arange(len(mid)) * (2.0 * radius + 1.0), n)
     points = np.column_stack([mid.reshape(-1, 2), lift])
     found = cKDTree(points).query_pairs(radius, output_type="ndarray")
+    apart = np.linalg.norm(points[found[:, 0], :2] - points[found[:, 1], :2], axis=1)
+    found = found[apart - half[found[:, 0]] - half[found[:, 1]] < reach]
     a, b = found[:, 0] % n, found[:, 1] % n
     key = np.unique(np.minimum(a, b) * n + np.maximum(a, b))
     return key // n, key % n
