@@ -16,7 +16,8 @@ and last stations stay fixed; the trust region is measured from the candidate Π
 blocking violations remain and the validator's score falls, the refined plan is refined
 again (PASSES in all: linearized afresh, with the robots its violations name, still
 within δ_max of Π_k); a pass that did not lower the score is tried again with the pairs
-close in one round kept in the next. In plans of more than WHOLE_PLAN waypoints only
+close in one round kept in the next (above DENSE_PAIRS robots, kept first and dropped on
+the second try). In plans of more than WHOLE_PLAN waypoints only
 those near the blocking violations move (the robots they name over their stations and a
 few more, and the robots next to them), so the problem stays small for teams of 32;
 smaller plans are refined whole. Above DENSE_PAIRS robots the QP is solved in blocks:
@@ -99,11 +100,14 @@ def _passes(candidate: np.ndarray, x: np.ndarray, verdict, world: World, team, p
             every_part: bool, validate) -> tuple[np.ndarray, object, str]:
     """Up to PASSES passes from `x` while the score falls: the refined plan, its verdict
     and the last solver status. A pass that did not lower the score is tried again with
-    the pairs of one round remembered in the next."""
+    the pairs of one round remembered in the next; a large team's passes remember first,
+    since without the rows its first pass pushed robots into neighbours that had none
+    (128 on the challenge map: 99 blocking violations to 163, then the pass again)."""
     status = "unchanged"
+    tries = (True, False) if x.shape[1] > DENSE_PAIRS else (False, True)
     for _ in range(PASSES):
         active = active_entries(verdict, team.robot_ids, x)
-        for remember in (False, True):
+        for remember in tries:
             moved, status = _rounds(candidate, x, world, team, params, active, every_part,
                                     remember)
             if moved is x:
@@ -125,11 +129,10 @@ def _rounds(candidate: np.ndarray, start: np.ndarray, world: World, team, params
     """One pass from `start`: ROUNDS of linearizing and solving, the objective and the
     trust region always measured from the candidate Π_k. An inaccurate OSQP solution is
     kept (the validator judges it) and linearized again; `start` itself when nothing
-    could be solved. With `remember` (the pass that follows one that did not lower the
-    score), a pair close in one round keeps its half-plane in the next (linearized
-    afresh) even where it has moved apart: else the next solve, free of it, may take the
-    pair back where it was, and the rounds swing between the two. Only then: the extra
-    rows cost refinements that need none of them."""
+    could be solved. With `remember` (see `_passes` for when), a pair close in one round
+    keeps its half-plane in the next (linearized afresh) even where it has moved apart:
+    else the next solve, free of it, may take the pair back where it was, and the rounds
+    swing between the two. Not always: the extra rows cost refinements that need none."""
     x, status = start, "unchanged"
     remembered = np.zeros(0, dtype=np.int64)
     for _ in range(ROUNDS):
