@@ -297,3 +297,22 @@ def test_ompl_logs_only_when_asked(eflux, corridor_file):
     assert "BITstar" not in quiet.stdout + quiet.stderr
     assert "BITstar" in loud.stdout + loud.stderr
     assert "leaked" not in quiet.stderr + loud.stderr
+
+
+@settings(max_examples=30, deadline=None)
+@given(seed=st.integers(0, 10_000), straight=st.floats(0.0, 30.0))
+def test_projection_of_many_points_is_every_segments_exactly(seed, straight):
+    """A large team's points projected on a long γ through the k-d trees get exactly the
+    arc lengths that measuring every segment against every point gives, ties included
+    (points on γ's samples, a long straight among short segments)."""
+    from eflux_core.model.path import EVERY_SEGMENT, CentroidPath
+
+    rng = np.random.default_rng(seed)
+    t = np.cumsum(rng.uniform(0.02, 0.4, 400))
+    t[200:] += straight
+    path = CentroidPath.from_points(np.column_stack([t, 3.0 * np.sin(t / 4.0)]))
+    points = path.array[rng.integers(0, 400, (600, 2))] + rng.normal(0.0, 1.0, (600, 2, 2))
+    points[0, 0] = path.array[100]                    # exactly on a sample: two segments tie
+    assert points.size // 2 * (len(path.array) - 1) > EVERY_SEGMENT
+    every = np.concatenate([path.project(row) for row in points.reshape(-1, 40, 2)])
+    assert np.array_equal(path.project(points).reshape(-1), every)

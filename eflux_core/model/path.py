@@ -12,6 +12,11 @@ from eflux_core.model.fields import to_tuple
 from eflux_core.model.problem import Point, to_points
 
 
+#: points x segments up to which `project` measures every segment against every point
+EVERY_SEGMENT = 200_000
+PIECE = 0.5  # m: the longest piece of a segment `project` indexes in its k-d tree
+
+
 @frozen
 class CentroidPath:
     """γ: a polyline the team centroid follows, resampled densely at turns and sparsely
@@ -67,8 +72,12 @@ class CentroidPath:
         return angle
 
     def project(self, points: np.ndarray) -> np.ndarray:
-        """Arc length of the closest point of γ to each of `points` (..., 2)."""
+        """Arc length of the closest point of γ to each of `points` (..., 2); of the
+        first such segment where several are as close."""
         p = np.asarray(points, dtype=float)
+        segments = len(self.array) - 1
+        if p.size // 2 * segments > EVERY_SEGMENT and np.isfinite(p).all():
+            return self._project_near(p.reshape(-1, 2)).reshape(p.shape[:-1])
         a, b = self.array[:-1], self.array[1:]
         ab = b - a
         denom = np.maximum(np.einsum("ij,ij->i", ab, ab), 1e-12)
@@ -79,6 +88,37 @@ class CentroidPath:
         k = np.argmin(d2, axis=-1)
         seg_len = np.sqrt(denom)
         arc: np.ndarray = self.s[k] + np.take_along_axis(f, k[..., None], -1)[..., 0] * seg_len[k]
+        return arc
+
+    def _project_near(self, p: np.ndarray) -> np.ndarray:
+        """`project` of points (P, 2) against only the segments that may hold the closest
+        point: those with a piece (at most PIECE long) within the distance to γ's nearest
+        sample plus half a piece, found with k-d trees. The same arithmetic per pair as
+        every segment against every point, which a large team's plan on a long γ made a
+        (P, M, 2) array of 0.6 GB."""
+        from scipy.spatial import cKDTree
+
+        a, b = self.array[:-1], self.array[1:]
+        ab = b - a
+        denom = np.maximum(np.einsum("ij,ij->i", ab, ab), 1e-12)
+        seg_len = np.sqrt(denom)
+        pieces = np.maximum(np.ceil(seg_len / PIECE).astype(int), 1)
+        parent = np.repeat(np.arange(len(a)), pieces)
+        step = np.arange(len(parent)) - np.repeat(np.cumsum(pieces) - pieces, pieces)
+        centres = a[parent] + ((step + 0.5) / pieces[parent])[:, None] * ab[parent]
+        nearest_sample = cKDTree(self.array).query(p)[0]
+        found = cKDTree(centres).query_ball_point(p, nearest_sample + PIECE / 2 + 1e-9)
+        counts = np.fromiter(map(len, found), int, len(found))
+        piece = np.fromiter((k for near in found for k in near), int, int(counts.sum()))
+        key = np.unique(np.repeat(np.arange(len(p)), counts) * len(a) + parent[piece])
+        who, seg = key // len(a), key % len(a)
+        f = np.clip(np.einsum("ij,ij->i", p[who] - a[seg], ab[seg]) / denom[seg], 0.0, 1.0)
+        d2 = np.sum((p[who] - (a[seg] + f[:, None] * ab[seg])) ** 2, axis=-1)
+        order = np.lexsort((seg, d2, who))                     # per point: least, then first
+        first = np.ones(len(order), dtype=bool)
+        first[1:] = who[order[1:]] != who[order[:-1]]
+        pick = order[first]
+        arc: np.ndarray = self.s[seg[pick]] + f[pick] * seg_len[seg[pick]]
         return arc
 
     def along_track(self, points: np.ndarray) -> np.ndarray:
