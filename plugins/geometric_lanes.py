@@ -427,11 +427,11 @@ def _ramp_clashes(w: Window, position: Lanes, frame, offsets: np.ndarray, n: int
     for a, b in ((w.begin, w.hold), (w.release, w.end)):
         u = np.linspace(a, b, max(int((b - a) / SCAN), 1) + 1)
         weight = w.weight(u)[:, None]
+        lanes = [position(i, u) for i in range(n)]
         pts = np.stack([(1 - weight) * frame.rigid(u - offsets[i, 0], offsets[i:i + 1])[:, 0]
-                        + weight * position(i, u) for i in range(n)], axis=1)
+                        + weight * lanes[i] for i in range(n)], axis=1)
         value, _ = frame.world.clearance(pts.reshape(-1, 2), clearance + 0.1)
-        lanes_ok, _ = frame.world.clearance(np.stack([position(i, u) for i in range(n)], 1)
-                                            .reshape(-1, 2), clearance + 0.1)
+        lanes_ok, _ = frame.world.clearance(np.stack(lanes, 1).reshape(-1, 2), clearance + 0.1)
         # only the blend's own fault counts: a lane that is blocked anyway is not the
         # ramp's to fix
         fault = (value < clearance - 1e-6) & (lanes_ok >= clearance)
