@@ -11,7 +11,6 @@ from attrs import field, frozen
 from eflux_core.model.fields import to_tuple
 from eflux_core.model.problem import Point, to_points
 
-
 #: points x segments up to which `project` measures every segment against every point
 EVERY_SEGMENT = 200_000
 PIECE = 0.5  # m: the longest piece of a segment `project` indexes in its k-d tree
