@@ -428,8 +428,8 @@ def _ramp_clashes(w: Window, position: Lanes, frame, offsets: np.ndarray, n: int
         u = np.linspace(a, b, max(int((b - a) / SCAN), 1) + 1)
         weight = w.weight(u)[:, None]
         lanes = [position(i, u) for i in range(n)]
-        pts = np.stack([(1 - weight) * frame.rigid(u - offsets[i, 0], offsets[i:i + 1])[:, 0]
-                        + weight * lanes[i] for i in range(n)], axis=1)
+        slots = frame.placed(u[:, None] - offsets[None, :, 0], offsets)   # (U, N, 2)
+        pts = (1 - weight)[..., None] * slots + weight[..., None] * np.stack(lanes, axis=1)
         value, _ = frame.world.clearance(pts.reshape(-1, 2), clearance + 0.1)
         lanes_ok, _ = frame.world.clearance(np.stack(lanes, 1).reshape(-1, 2), clearance + 0.1)
         # only the blend's own fault counts: a lane that is blocked anyway is not the

@@ -217,6 +217,14 @@ class Frame(SmoothCurve):
         base = self.point(s) if centre is None else centre
         return np.einsum("nj,sjk->snk", offsets, rotation) + base[:, None, :]
 
+    def placed(self, s: np.ndarray, offsets: np.ndarray) -> np.ndarray:
+        """`rigid` with each robot at an arc length of its own: offset i (N, 2) at
+        γ(s[:, i]), turned by the heading there, for s (U, N): (U, N, 2)."""
+        h = self.heading(s)
+        c, sn = np.cos(h), np.sin(h)
+        rotation = np.stack([np.stack([c, sn], -1), np.stack([-sn, c], -1)], -2)
+        return np.einsum("nj,snjk->snk", offsets, rotation) + self.point(s)
+
     def along(self, s: np.ndarray, offsets: np.ndarray) -> np.ndarray:
         """Single file: robot i at γ(s + x_i), shifted left by y_i: (S, N, 2)."""
         u = s[:, None] + offsets[None, :, 0]
