@@ -101,13 +101,19 @@ def min_pairwise_distance(positions: np.ndarray) -> np.ndarray:
     return out.reshape(p.shape[:-2])
 
 
+#: the quantile of the half-steps a large team's pair query takes as its own reach
+LONG_STEPS = 0.99
+
+
 def near_pairs(x: np.ndarray, reach: float) -> tuple[np.ndarray, np.ndarray]:
     """Pairs (i < j) of robots that may come within `reach` of each other at a station
     or while moving linearly between stations x (S, N, 2); every other pair stays at
     least `reach` apart throughout. Every pair for teams of up to DENSE_PAIRS; for larger
     ones a k-d tree over the segments' midpoints: two robots within reach on a segment
-    have midpoints within reach plus their two half-steps there (the tree is asked for
-    the longest half-step; each pair found is kept by its own)."""
+    have midpoints within reach plus their two half-steps there. The tree is asked for
+    pairs within reach plus twice the LONG_STEPS quantile of the half-steps, and each of
+    the few longer half-steps for its own neighbours (one leap of a rigid candidate would
+    otherwise widen every query); each pair found is kept by its own half-steps."""
     s, n = x.shape[:2]
     if n <= DENSE_PAIRS:
         return np.triu_indices(n, 1)
@@ -115,11 +121,20 @@ def near_pairs(x: np.ndarray, reach: float) -> tuple[np.ndarray, np.ndarray]:
 
     mid = (x[:-1] + x[1:]) / 2 if s > 1 else x
     half = (np.linalg.norm(x[1:] - x[:-1], axis=-1) / 2 if s > 1 else np.zeros((1, n))).reshape(-1)
-    radius = reach + 2.0 * half.max(initial=0.0)
+    longest = float(half.max(initial=0.0))
+    usual = float(np.quantile(half, LONG_STEPS))
     # one tree over every segment, each lifted to its own height so none meets another's
-    lift = np.repeat(np.arange(len(mid)) * (2.0 * radius + 1.0), n)
+    lift = np.repeat(np.arange(len(mid)) * (2.0 * (reach + 2.0 * longest) + 1.0), n)
     points = np.column_stack([mid.reshape(-1, 2), lift])
-    found = cKDTree(points).query_pairs(radius, output_type="ndarray")
+    tree = cKDTree(points)
+    found = tree.query_pairs(reach + 2.0 * usual, output_type="ndarray")
+    long = np.flatnonzero(half > usual)
+    if long.size:
+        balls = tree.query_ball_point(points[long], reach + half[long] + longest)
+        counts = np.fromiter(map(len, balls), int, len(balls))
+        other = np.fromiter((k for ball in balls for k in ball), int, int(counts.sum()))
+        own = np.repeat(long, counts)
+        found = np.concatenate([found.reshape(-1, 2), np.column_stack([own, other])[own != other]])
     apart = np.linalg.norm(points[found[:, 0], :2] - points[found[:, 1], :2], axis=1)
     found = found[apart - half[found[:, 0]] - half[found[:, 1]] < reach]
     a, b = found[:, 0] % n, found[:, 1] % n
