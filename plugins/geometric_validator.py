@@ -18,6 +18,7 @@ pair or obstacle, with its worst value.
 
 from __future__ import annotations
 
+import hashlib
 import math
 from collections.abc import Mapping, Sequence
 from typing import Any
@@ -52,6 +53,7 @@ LIMIT_SLACK = 1.001  # station times are written to the microsecond: limits hold
 #: every instant (the time-optimal timing slows into a corner and speeds up along a
 #: segment) shows up to 1.41 ω_max and 1.83 a_max in these estimates on the built-in
 #: scenarios, so turn rates and accelerations are refused beyond these multiples only.
+REMEMBERED = 4  # verdicts kept for plans validated again (`GeometricValidator.validate`)
 ESTIMATE_ALLOWANCE = {"omega_max": 1.5, "a_max": 2.0}
 
 
@@ -85,6 +87,7 @@ class GeometricValidator:
         self.adjacency = team.formation.adjacency
         self.start = problem.start_positions()
         self.reach = self.clearance + REACH_MARGIN
+        self._verdicts: dict[tuple, Verdict] = {}
 
     # ---- tool-calling checks -------------------------------------------------------------
 
@@ -144,6 +147,19 @@ class GeometricValidator:
     # ---- plan checks ---------------------------------------------------------------------
 
     def validate(self, plan: WaypointPlan | Mapping[str, Any]) -> Verdict:
+        """The verdict on a plan; a WaypointPlan validated lately (the candidate Stage III
+        chose by its score, the refiner's last pass) is not checked again."""
+        key = _plan_key(plan) if isinstance(plan, WaypointPlan) else None
+        if key is not None and key in self._verdicts:
+            return self._verdicts[key]
+        verdict = self._checked(plan)
+        if key is not None:
+            self._verdicts[key] = verdict
+            while len(self._verdicts) > REMEMBERED:
+                self._verdicts.pop(next(iter(self._verdicts)))
+        return verdict
+
+    def _checked(self, plan: WaypointPlan | Mapping[str, Any]) -> Verdict:
         parsed, problems = self._parse(plan)
         if problems:
             return _verdict(problems[:SCHEMA_LIMIT], None, None, None)
@@ -637,3 +653,11 @@ def _verdict(violations: list[Violation], min_clearance, min_separation, shape) 
                    min_clearance=None if min_clearance is None else _round(min_clearance),
                    min_separation=None if min_separation is None else _round(min_separation),
                    shape_error=None if shape is None else _round(shape))
+
+
+def _plan_key(plan: WaypointPlan) -> tuple:
+    """What a verdict depends on: the robots, every station's positions (digested), groups
+    and time."""
+    digest = hashlib.blake2b(np.ascontiguousarray(plan.array).tobytes(), digest_size=16)
+    return (plan.robots, digest.digest(), tuple(s.groups for s in plan.stations),
+            tuple(s.t for s in plan.stations))
