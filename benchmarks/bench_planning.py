@@ -111,14 +111,17 @@ def plan_once(registry, problem):
 def peak_memory(n: int, kind: str = "challenge") -> float:
     """Peak resident memory (bytes) of a fresh process that plans a team of n once on
     `kind` (challenge-square or a map of large_team_maps): what planning that team costs,
-    imports included."""
-    code = ("import resource, sys; sys.argv = ['x']; import bench_planning as b; "
+    imports included. Read from /proc's VmHWM, the high-water mark of the process's own
+    memory: Linux carries ru_maxrss across fork and exec, so a child of this benchmark
+    reported at least this process's own peak (every map after the first came out at
+    the challenge-128 peak)."""
+    code = ("import sys; sys.argv = ['x']; import bench_planning as b; "
             "from eflux_runtime.plugins import load_registry; "
             f"b.plan_once(load_registry(autoload=False), b.large_problem({kind!r}, {n})); "
-            "print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)")
+            "print(open('/proc/self/status').read().split('VmHWM:')[1].split()[0])")
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                           cwd=Path(__file__).parent, check=True)
-    return float(done.stdout.split()[-1]) * 1024  # ru_maxrss is in KiB on Linux
+    return float(done.stdout.split()[-1]) * 1024  # VmHWM is in kB
 
 
 def large_problem(kind: str, n: int):
