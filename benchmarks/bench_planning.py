@@ -156,7 +156,7 @@ def large(registry, counts: list[int], args) -> int:
                   f"{memory:8.1f} {(memory - floor) / n:8.2f} "
                   f"{sum(r.admissible for r in runs)}/{len(runs)}")
             report.add(f"{kind}, N={n}: T_plan", total, target=10.0 if n <= 128 else 60.0)
-            report.add(f"{kind}, N={n}: MB per robot", (memory - floor) / n / 1000)
+            report.add(f"{kind}, N={n}: MB per robot", (memory - floor) / n)
     print()
     failed = report.print(unit="s", scale=1.0)
     report.save(args.save)
