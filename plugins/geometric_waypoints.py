@@ -66,7 +66,13 @@ FIT_SLACK = 0.03       # m beyond r + δ kept when shifting a shape sideways
 FIT_RANGE = 4.0        # m looked across γ for room to shift into
 FIT_SMOOTHING = 1.2    # m of γ over which the sideways shift is averaged
 REPLAN_SEGMENTS = 12   # stations at least of a replan's short γ (spaced no closer than 0.1 m)
-ROUTE_SLACK = (0.06, 0.03)  # m beyond r + δ a survivor's way into the plan keeps, tried in turn
+#: m beyond r + δ a survivor's way into the plan keeps, tried in turn; last (almost) none:
+#: all a throat a failed robot narrows may leave (funnel-17: 0.515 m beside it, 2(r+δ) 0.5 m)
+ROUTE_SLACK = (0.06, 0.03, 0.01, 0.0)
+#: m the polyline of such a way cuts into its arcs (8 chords an arc, `shortest_disc_path`;
+#: 2 mm on a quarter turn round a failed robot), kept beyond r + δ besides a failed
+#: robot's outline (`outline_excess`) when the slack is less
+CHORD_DIP = 0.002
 STEP_OUT_STEP = 0.02        # m: the step-out's lengths, up to STEP_OUT_REACH
 STEP_OUT_REACH = 0.6        # m: how far a survivor stopped inside r + δ may step out
 STEP_OUT_DIRECTIONS = 72    # directions a step-out tries
@@ -463,10 +469,10 @@ def _around_obstacles(x: np.ndarray, s: np.ndarray, ease: np.ndarray,
                       problem: Problem) -> np.ndarray:
     """A robot stopped where the plan does not pass (beside an obstacle, on its side of a
     split) eases in along a straight blend that can cut an obstacle's corner. Such a robot
-    instead follows the shortest path that keeps r + δ (and ROUTE_SLACK) from every
-    obstacle, from where it stopped to its place in the plan; a way longer than the ease
-    takes as many metres of γ as it is long, so no chord between two stations cuts its
-    arcs."""
+    instead follows the shortest path that keeps r + δ (and the most of ROUTE_SLACK it
+    can) from every obstacle, from where it stopped to its place in the plan; a way longer
+    than the ease takes as many metres of γ as it is long, so no chord between two
+    stations cuts its arcs."""
     end = min(int(np.searchsorted(ease, 1.0)), len(ease) - 1)
     if end < 1:
         return x
@@ -488,11 +494,12 @@ def _routed(plan: np.ndarray, s: np.ndarray, ease: np.ndarray, end: int,
     """One robot's stations from where it stands along its way into `plan` (S, 2), ending
     where the plan has it at the ease's end (station `end`) or, for a longer way, as far
     along γ as the way is long; None when no way that is not a detour round an obstacle
-    keeps the slack."""
+    keeps r + δ."""
     start, ramp = plan[0], float(s[end])
     world = World(problem.workspace, problem.obstacles)
+    floor = outline_excess(problem.obstacles) + CHORD_DIP
     for slack in ROUTE_SLACK:
-        rho = problem.team.clearance + slack
+        rho = problem.team.clearance + max(slack, floor)
         out = stepped_out(world, start, rho)
         stop, route = end, None
         for _ in range(3):  # the way's length sets where it ends, which sets its length
@@ -516,6 +523,16 @@ def _routed(plan: np.ndarray, s: np.ndarray, ease: np.ndarray, end: int,
             way = CentroidPath.from_points(points)
             return way.at(np.clip(pace, 0.0, 1.0) * way.length)
     return None
+
+
+def outline_excess(obstacles) -> float:
+    """How far the circumscribed polygons of circular obstacles (failed robots) reach
+    beyond their circles: a way wound round the true circles (`shortest_disc_path`) keeps
+    r + δ from the polygons, which the validator checks, only with this much more."""
+    reach = [float(np.linalg.norm(o.array - np.asarray(o.center), axis=1).max()) - o.radius
+             for o in obstacles if o.shape == "circle" and o.center is not None
+             and o.radius is not None]
+    return max(reach, default=0.0)
 
 
 def stepped_out(world: World, start: np.ndarray, rho: float) -> np.ndarray:

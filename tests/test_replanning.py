@@ -302,3 +302,43 @@ def test_the_replan_starts_where_the_path_planner_lets_a_robot_stand(executed, r
     for candidate, _ in replanning_problems(problem, snapshot):
         start = candidate.task.start
         assert contains_xy(free_region(PathQuery.for_centroid(candidate)), *start), start
+
+
+@settings(max_examples=40, deadline=None)
+@given(width=st.floats(0.51, 0.555), behind=st.floats(0.45, 0.8), beyond=st.floats(0.25, 1.5))
+def test_a_survivor_behind_a_failed_robot_in_a_throat_eases_in_through_the_gap_it_leaves(
+        width, behind, beyond):
+    """A survivor at rest behind a robot that failed in a throat, the gap between that
+    robot and the wall a little wider than 2(r+δ) (funnel-17: 0.515 m): no way keeping a
+    slack beyond r+δ leads past it (and the plan's station at the ease's end may itself
+    keep less), so the straight blend into the plan, which passes through the failed
+    robot's margin, used to be kept. The way round keeps r+δ at every station."""
+    import attrs
+
+    from eflux_core.model.problem import Obstacle, Workspace
+    from eflux_core.numerics.geometry import World
+    from eflux_core.numerics.shortest_path import FreeSpace
+    from eflux_core.numerics.streams import smoothstep
+    from eflux_plugins.geometric_waypoints import TURN_IN, _around_obstacles
+
+    problem = scenario.load("corridor-1.2-square")
+    r, rho = problem.team.robot_radius, problem.team.clearance
+    below = -Obstacle.from_circle("unit", (0.0, 0.0), r).array[:, 1].min()
+    centre = np.array([3.0, 1.6 + width + below])  # the wall's top at y = 1.6
+    walls = (Obstacle.from_rectangle("floor", (3.0, 0.8), (2.0, 1.6)),
+             Obstacle.from_rectangle("roof", (3.0, 3.2 + centre[1] / 2 + r / 2 + 0.1),
+                                     (2.0, 4.0 - centre[1] - r - 0.2)))
+    failed = Obstacle.from_circle("failed-r4", tuple(centre), r)
+    problem = attrs.evolve(problem, workspace=Workspace.from_size(8.0, 4.0),
+                           obstacles=(*walls, failed))
+    start = centre - [behind, 0.0]
+    s = np.arange(0.0, 3.0 + 1e-9, 0.1)
+    plan = np.column_stack([centre[0] + beyond - TURN_IN + s, np.full_like(s, 1.6 + width / 2)])
+    ease = smoothstep(s / TURN_IN)
+    x = ((1 - ease)[:, None] * start + ease[:, None] * plan)[:, None]
+    space = FreeSpace(problem.workspace, problem.obstacles, rho)
+    assert space.points_free(np.stack([start, plan[10]])).all()
+    assert not space.segments_free(x[:-1, 0], x[1:, 0]).all()  # the blend passes too close
+    routed = _around_obstacles(x, s, ease, problem)[:, 0]
+    clearance, _ = World(problem.workspace, problem.obstacles).clearance(routed)
+    assert clearance.min() >= rho - 1e-6, (routed[np.argmin(clearance)], clearance.min())
