@@ -307,3 +307,24 @@ def test_two_robots_failing_side_by_side_by_the_goal_leave_every_survivor_a_way(
     (replan,) = run.replans
     assert set(replan.robots) == {"r2", "r3", "r4", "r5", "r6", "r7"}
     assert not run.episodes[-1].result.contacts
+
+
+def test_a_survivor_at_rest_behind_a_robot_failed_in_a_throat_passes_it(registry):
+    """funnel-17 (map_kinds, seed 17), r4 failing at 55 % in the throat: r3 brakes to rest
+    behind it, and the gap r4 leaves by the wall is 0.515 m, 2(r+δ) and 15 mm. No way
+    keeping 3 cm beyond r+δ passes it, so r3 eased in straight through r4's margin
+    ("0.163 m from obstacle failed-r4 at stations 1") on every attempt; its way into the
+    plan now keeps what the throat leaves, and all three survivors arrive."""
+    from eflux_core.inputs import map_kinds
+
+    problem = map_kinds.problem(map_kinds.generate("funnel", 17))
+    stages = registry.select({})
+    bus = EventBus(lambda e: None)
+    result = Planner(problem, stages, bus).run()
+    t = round(0.55 * result.timed.duration, 3)
+    trackers = trackers_of(stages, lambda p: StageContext.for_stage(p, stages, bus, "tracking"))
+    run = execute_with_failures(problem, stages, bus, result, [Failure("r4", t)], trackers)
+    assert run.success, run.message
+    (replan,) = run.replans
+    assert set(replan.robots) == {"r1", "r2", "r3"}
+    assert not run.episodes[-1].result.contacts
