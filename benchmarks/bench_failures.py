@@ -12,10 +12,13 @@ exist, or a contact. The last two are what to drive to zero; the table lists the
 
 --save writes the counts as JSON; --baseline compares the success counts with a saved run.
 
-    python benchmarks/bench_failures.py --unseen [--seeds 1,2] [--kinds funnel,neck] [--quick]
+    python benchmarks/bench_failures.py --unseen [--seeds 1,2 or 13-18] [--kinds funnel,neck]
+        [--quick] [--save F] [--baseline F]
 
 runs the failures on seeded maps of named kinds instead (`unseen_failures.py`, with an
-independent check of whether a way exists); --quick fails each robot at 55 % only.
+independent check of whether a way exists); --quick fails each robot at 55 % only. With
+--unseen, --baseline takes a saved --unseen run: the counts side by side, and every run
+(map, failed robots, moment) whose class changed.
 """
 
 from __future__ import annotations
@@ -42,7 +45,7 @@ def main() -> int:
     parser.add_argument("--robots", help="comma-separated robots to fail (default: every one)")
     parser.add_argument("--moments", type=int, default=10)
     parser.add_argument("--unseen", action="store_true", help="seeded maps of named kinds")
-    parser.add_argument("--seeds", default="1,2", help="--unseen: seeds per kind")
+    parser.add_argument("--seeds", default="1,2", help="--unseen: seeds per kind, e.g. 13-18 or 1,4")
     parser.add_argument("--kinds", help="--unseen: comma-separated kinds (default: every one)")
     parser.add_argument("--quick", action="store_true", help="--unseen: one moment, no pair")
     parser.add_argument("--workers", type=int, default=2, help="--unseen: processes")

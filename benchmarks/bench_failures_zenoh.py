@@ -31,7 +31,7 @@ import time
 from collections import Counter
 from pathlib import Path
 
-from benchlib import Report, arguments
+from benchlib import Report, arguments, seed_list
 from unseen_failures import print_kind_table
 
 from eflux_core.inputs import map_kinds
@@ -334,7 +334,7 @@ def main() -> int:
     args = parser.parse_args()
     kinds = ("funnel", "chicane") if args.quick else tuple(args.kinds.split(","))
     rows = []
-    for kind_map, per_process, which, fraction in cases(kinds, [int(s) for s in args.seeds.split(",")],
+    for kind_map, per_process, which, fraction in cases(kinds, seed_list(args.seeds),
                                                         args.quick):
         if args.maps and kind_map.name not in args.maps.split(","):
             continue

@@ -20,20 +20,14 @@ import time
 from collections import Counter
 from pathlib import Path
 
+from benchlib import seed_list
+
 from eflux_core.inputs import map_kinds
 from eflux_core.kernel.errors import EfluxError
 from eflux_core.kernel.events import EventBus
 from eflux_core.kernel.pipeline import Planner
 from eflux_runtime.plugins import load_registry
 from eflux_runtime.selection import select_with, settings_options
-
-
-def _seeds(text: str) -> list[int]:
-    seeds: list[int] = []
-    for part in text.split(","):
-        low, _, high = part.partition("-")
-        seeds.extend(range(int(low), int(high or low) + 1))
-    return seeds
 
 
 def _one_map(job: tuple[str, int]) -> dict:
@@ -63,7 +57,7 @@ def main() -> int:
     parser.add_argument("--baseline", type=Path, help="compare with rows saved by --save")
     args = parser.parse_args()
     kinds = args.kinds.split(",") if args.kinds else list(map_kinds.KINDS)
-    jobs = [(kind, seed) for seed in _seeds(args.seeds) for kind in kinds]
+    jobs = [(kind, seed) for seed in seed_list(args.seeds) for kind in kinds]
     load_registry()  # import every module before the pool forks
     planned: Counter[str] = Counter()
     rows = []

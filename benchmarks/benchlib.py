@@ -25,6 +25,28 @@ def arguments(description: str) -> argparse.ArgumentParser:
     return parser
 
 
+def seed_list(text: str) -> list[int]:
+    """Seeds as --seeds writes them: "1-20", "3,7,9-12"."""
+    seeds: list[int] = []
+    for part in text.split(","):
+        low, _, high = part.strip().partition("-")
+        seeds.extend(range(int(low), int(high or low) + 1))
+    return seeds
+
+
+def changed_runs(rows: list[dict], baseline: dict, key: tuple[str, ...]) -> list[str]:
+    """Lines naming every run whose class differs from the baseline's run of the same
+    `key` fields (a saved JSON with "runs"), and the runs only one side has."""
+    def keyed(runs):
+        return {tuple(r.get(k) for k in key): r["class"] for r in runs}
+
+    now, before = keyed(rows), keyed(baseline.get("runs", []))
+    lines = [f"{' '.join(map(str, k))}: {before[k]} -> {now[k]}"
+             for k in now if k in before and before[k] != now[k]]
+    lines += [f"{' '.join(map(str, k))}: new run, {now[k]}" for k in now if k not in before]
+    return lines
+
+
 def median_time(fn: Callable[[], object], repeat: int, warmup: int = 1) -> float:
     for _ in range(warmup):
         fn()

@@ -11,6 +11,8 @@ import json
 import multiprocessing
 from collections import Counter
 
+from benchlib import changed_runs, seed_list
+
 from eflux_core.inputs import map_kinds
 from eflux_runtime.bench.unseen import (
     FRACTIONS,
@@ -24,7 +26,7 @@ from eflux_runtime.selection import select_with, settings_options
 
 
 def run(args) -> int:
-    seeds = [int(s) for s in args.seeds.split(",")]
+    seeds = seed_list(args.seeds)
     kinds = args.kinds.split(",") if args.kinds else list(map_kinds.KINDS)
     maps = [(kind, seed) for seed in seeds for kind in kinds]
     fractions = QUICK_FRACTIONS if args.quick else FRACTIONS
@@ -45,10 +47,22 @@ def run(args) -> int:
     for outcome in (*OUTCOMES, NOT_PLANNED):
         print(f"{outcome:28s} {counts.get(outcome, 0):5d}")
     print_kind_table(rows)
+    if args.baseline:
+        compare(rows, counts, json.loads(args.baseline.read_text()))
     if args.save:
         args.save.write_text(json.dumps({"counts": dict(counts), "runs": rows}, indent=1))
     return int(counts.get("contact", 0) + counts.get("replan failed", 0)
                + counts.get("failed robot's contact", 0) > 0)
+
+
+def compare(rows: list[dict], counts: Counter, baseline: dict) -> None:
+    """The counts beside a saved run's (--save), and every run whose class changed."""
+    before = baseline.get("counts", {})
+    print(f"\n# against the baseline\n{'outcome':28s} {'now':>5s} {'before':>7s}")
+    for outcome in (*OUTCOMES, NOT_PLANNED):
+        print(f"{outcome:28s} {counts.get(outcome, 0):5d} {before.get(outcome, 0):7d}")
+    changed = changed_runs(rows, baseline, ("map", "failed", "fraction"))
+    print("\n".join(changed) if changed else "no run changed its class")
 
 
 def _one_map(job) -> list[dict]:
