@@ -48,7 +48,7 @@ from eflux_core.model.path import CentroidPath
 from eflux_core.model.plan import WaypointPlan
 from eflux_core.model.problem import Obstacle, Problem
 from eflux_core.model.strategy import Adaptation, Deformation, Subgroup
-from eflux_core.numerics.geometry import GEOMETRIC_TOLERANCE, World
+from eflux_core.numerics.geometry import GEOMETRIC_TOLERANCE, World, rings
 from eflux_core.numerics.metrics import DENSE_PAIRS
 from eflux_core.numerics.shapes import LINE_SLACK, deformed, line_offsets
 from eflux_core.numerics.shortest_path import FreeSpace, obstacles_near
@@ -552,18 +552,15 @@ def stepped_out(world: World, start: np.ndarray, rho: float) -> np.ndarray:
     clearance = float(world.clearance(start[None])[0][0])
     if clearance >= rho:
         return start
-    angles = np.linspace(0.0, 2 * math.pi, STEP_OUT_DIRECTIONS, endpoint=False)
-    steps = np.arange(1, int(STEP_OUT_REACH / STEP_OUT_STEP) + 1) * STEP_OUT_STEP
-    ends = start + (steps[:, None, None] * np.stack([np.cos(angles), np.sin(angles)], axis=1)
-                    ).reshape(-1, 2)
-    at_end = world.clearance(ends)[0]
+    around = rings(start, STEP_OUT_STEP, STEP_OUT_REACH, STEP_OUT_DIRECTIONS)
+    ends = around.reshape(-1, 2)
+    at_end = world.clearance(ends)[0].reshape(around.shape[:2])
     on_way = world.segment_clearance(np.broadcast_to(start, ends.shape), ends)[0]
-    fine = (at_end >= rho) & (on_way >= clearance - GEOMETRIC_TOLERANCE)
+    fine = (at_end >= rho) & (on_way.reshape(around.shape[:2]) >= clearance - GEOMETRIC_TOLERANCE)
     if not fine.any():
         return start
-    first = int(np.argmax(fine.reshape(len(steps), -1).any(axis=1)))  # the shortest step
-    row = np.where(fine.reshape(len(steps), -1)[first], at_end.reshape(len(steps), -1)[first], -np.inf)
-    return ends.reshape(len(steps), -1, 2)[first, int(np.argmax(row))]
+    first = int(np.argmax(fine.any(axis=1)))  # the shortest step
+    return around[first, int(np.argmax(np.where(fine[first], at_end[first], -np.inf)))]
 
 
 # ---- feedback-driven escalation -------------------------------------------------------------

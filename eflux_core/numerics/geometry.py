@@ -88,6 +88,15 @@ def _cross2(u: np.ndarray, v: np.ndarray) -> np.ndarray:
     return u[..., 0] * v[..., 1] - u[..., 1] * v[..., 0]
 
 
+def rings(centre: np.ndarray, step: float, reach: float, directions: int) -> np.ndarray:
+    """Points round `centre` (2,): rings every `step` out to `reach`, nearest first, each
+    of `directions` points from angle 0 anticlockwise: (rings, directions, 2)."""
+    radii = np.arange(1, int(reach / step + 1e-9) + 1) * step
+    angles = np.linspace(0.0, 2 * math.pi, directions, endpoint=False)
+    ring = np.column_stack([np.cos(angles), np.sin(angles)])
+    return np.asarray(centre, dtype=float) + radii[:, None, None] * ring[None]
+
+
 def point_segment_distance(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Distances from points p (P, 2) to segments a-b (E, 2): shape (P, E)."""
     ab = b - a

@@ -31,7 +31,7 @@ from eflux_core.model.formations import (
 from eflux_core.model.path import CentroidPath
 from eflux_core.model.plan import TimedPlan, WaypointPlan
 from eflux_core.model.problem import Formation, Obstacle, Point, Problem, Task, Team, to_point
-from eflux_core.numerics.geometry import World
+from eflux_core.numerics.geometry import World, rings
 from eflux_core.numerics.placement import goal_placement, unreachable
 
 TriggerKind = Literal["robot_failed", "robot_joined", "goal_changed", "formation_changed",
@@ -353,19 +353,11 @@ def _free_start(world: World, centroid: np.ndarray, rest: CentroidPath, clearanc
     """The centroid, or (when it is inside an obstacle, as between two split subgroups,
     or closer to one than r + δ + START_ROOM) the first sample of γ_rem a single robot
     can stand on, or else the nearest such point within 1 m of the centroid."""
-    candidates = np.vstack([centroid[None], rest.array[1:], _rings(centroid)])
+    candidates = np.vstack([centroid[None], rest.array[1:],
+                            rings(centroid, 0.05, 1.0, 36).reshape(-1, 2)])
     value, _ = world.clearance(candidates, reach=clearance + 0.1)
     free = np.flatnonzero(value >= clearance + START_ROOM)
     return tuple(candidates[free[0]] if free.size else centroid)
-
-
-def _rings(centre: np.ndarray, step: float = 0.05, reach: float = 1.0,
-           directions: int = 36) -> np.ndarray:
-    """Points round `centre`, nearest first: rings every `step` out to `reach`."""
-    radii = np.arange(step, reach + 1e-9, step)
-    angles = 2 * np.pi * np.arange(directions) / directions
-    ring = np.column_stack([np.cos(angles), np.sin(angles)])
-    return (centre + radii[:, None, None] * ring[None]).reshape(-1, 2)
 
 
 def rendezvous(team: Team, snapshot: Snapshot, robot: str) -> Point:
