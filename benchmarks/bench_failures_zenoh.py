@@ -43,6 +43,7 @@ FRACTIONS = (0.25, 0.55, 0.85)
 #: robots per tracker process in the three runs of a map
 LAYOUTS = (1, 2, 3)
 NOT_RUN = "not run"  # the first plan never came (no admissible plan for the whole team)
+ARRIVAL_SLACK = 0.5  # m beyond the goal area a survivor at rest counts as held away
 
 
 class Watch:
@@ -273,10 +274,9 @@ def judge(problem, watch: Watch | None, failed, code, stdout: str, stderr: str) 
 
 
 def held_away(problem, last: dict, failed) -> dict:
-    """Survivors that rested outside the goal area (the goal formation's reach)."""
-    import numpy as np
-
-    reach = float(np.linalg.norm(problem.team.formation.array, axis=1).max()) + 0.5
+    """Survivors that rested outside the goal area (`map_kinds.goal_reach`) by more than
+    ARRIVAL_SLACK."""
+    reach = map_kinds.goal_reach(problem) + ARRIVAL_SLACK
     return {r: p for r, p in last.items()
             if r not in failed and math.dist(p, problem.task.goal) > reach}
 

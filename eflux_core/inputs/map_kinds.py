@@ -219,14 +219,19 @@ def way_exists(problem: Problem, failed: Sequence[tuple[float, float]],
     blocked += [Point(p).buffer(r, 32) for p in failed]
     free = room.difference(shapely.union_all(blocked)).buffer(-margin, 16)
     parts = list(getattr(free, "geoms", [free]))
-    reach_goal = max(float(np.max(np.linalg.norm(problem.team.formation.array, axis=1))), margin)
-    goal_area = Point(problem.task.goal).buffer(reach_goal)
+    goal_area = Point(problem.task.goal).buffer(goal_reach(problem))
     good = [p for p in parts if not p.is_empty and p.intersects(goal_area)]
     out = {}
     for robot, (x, y) in survivors.items():
         here = Point(x, y)
         out[robot] = any(p.distance(here) <= reach for p in good)
     return out
+
+
+def goal_reach(problem: Problem) -> float:
+    """The goal area's radius: the goal formation's reach round the goal, at least r + δ."""
+    team = problem.team
+    return max(float(np.max(np.linalg.norm(team.formation.array, axis=1))), team.clearance)
 
 
 def robots_to_fail(robots: Sequence[str]) -> tuple[str, ...]:
