@@ -293,16 +293,7 @@ def test_two_robots_failing_side_by_side_by_the_goal_leave_every_survivor_a_way(
     0.31 m apart, a wall no robot passes, and the slot the standing order gave r5 lay
     beyond it. The survivors' goal slots are handed out by the ways to them
     (`replanning.reachable_slots`), the stations follow those ways, and all arrive."""
-    from eflux_core.inputs import map_kinds
-
-    problem = map_kinds.problem(map_kinds.generate("l-turn", 2))
-    stages = registry.select({})
-    bus = EventBus(lambda e: None)
-    result = Planner(problem, stages, bus).run()
-    t = round(0.85 * result.timed.duration, 3)
-    trackers = trackers_of(stages, lambda p: StageContext.for_stage(p, stages, bus, "tracking"))
-    run = execute_with_failures(problem, stages, bus, result, [Failure("r1", t), Failure("r8", t)],
-                                trackers)
+    run = _failing_on_map(registry, "l-turn", 2, 0.85, ("r1", "r8"))
     assert run.success, run.message
     (replan,) = run.replans
     assert set(replan.robots) == {"r2", "r3", "r4", "r5", "r6", "r7"}
@@ -315,16 +306,22 @@ def test_a_survivor_at_rest_behind_a_robot_failed_in_a_throat_passes_it(registry
     keeping 3 cm beyond r+δ passes it, so r3 eased in straight through r4's margin
     ("0.163 m from obstacle failed-r4 at stations 1") on every attempt; its way into the
     plan now keeps what the throat leaves, and all three survivors arrive."""
-    from eflux_core.inputs import map_kinds
-
-    problem = map_kinds.problem(map_kinds.generate("funnel", 17))
-    stages = registry.select({})
-    bus = EventBus(lambda e: None)
-    result = Planner(problem, stages, bus).run()
-    t = round(0.55 * result.timed.duration, 3)
-    trackers = trackers_of(stages, lambda p: StageContext.for_stage(p, stages, bus, "tracking"))
-    run = execute_with_failures(problem, stages, bus, result, [Failure("r4", t)], trackers)
+    run = _failing_on_map(registry, "funnel", 17, 0.55, ("r4",))
     assert run.success, run.message
     (replan,) = run.replans
     assert set(replan.robots) == {"r1", "r2", "r3"}
     assert not run.episodes[-1].result.contacts
+
+
+def _failing_on_map(registry, kind: str, seed: int, fraction: float, robots: tuple[str, ...]):
+    """The run of a map_kinds map with `robots` failing together at `fraction` of the plan."""
+    from eflux_core.inputs import map_kinds
+
+    problem = map_kinds.problem(map_kinds.generate(kind, seed))
+    stages = registry.select({})
+    bus = EventBus(lambda e: None)
+    result = Planner(problem, stages, bus).run()
+    t = round(fraction * result.timed.duration, 3)
+    trackers = trackers_of(stages, lambda p: StageContext.for_stage(p, stages, bus, "tracking"))
+    return execute_with_failures(problem, stages, bus, result, [Failure(r, t) for r in robots],
+                                 trackers)
