@@ -14,14 +14,18 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from eflux_core.inputs import scenario
 from eflux_core.kernel.contracts import StageContext, TimingRequest
 from eflux_core.kernel.events import EventBus
 from eflux_core.kernel.pipeline import Planner
 from eflux_core.model.problem import Obstacle, Workspace
+from eflux_core.numerics.geometry import point_segment_distance
 from eflux_core.numerics.reference import robot_references
 from eflux_core.numerics.shortest_path import (
+    ARC_EXCESS,
     disc_path_lengths,
     rest_to_rest_time,
     shortest_disc_path,
@@ -62,6 +66,27 @@ def test_a_circle_in_the_way_is_wrapped_at_its_radius_plus_the_clearance():
     expected = 2 * math.sqrt(d ** 2 - r ** 2) + r * (math.pi - 2 * math.acos(r / d))
     path = shortest_disc_path(ROOM, [disc], (1.0, 5.0), (9.0, 5.0), 0.25)
     assert path.length == pytest.approx(expected, abs=1e-6)
+
+
+@settings(max_examples=30, deadline=None)
+@given(x=st.floats(3.0, 7.0), y=st.floats(3.0, 7.0), radius=st.floats(0.05, 1.5),
+       rho=st.floats(0.05, 0.45))
+def test_the_drawn_path_keeps_the_disc_clear_of_a_circle_between_its_points(x, y, radius, rho):
+    """The points follow each arc outside its circle (chords tangent to it): every
+    segment keeps R + ρ from the circle's centre, so a path kept at exactly ρ is kept at
+    ρ where it is drawn too, and none stands more than ARC_EXCESS beyond; the length is
+    the arcs', not the polyline's."""
+    disc = Obstacle.from_circle("disc", (x, y), radius)
+    path = shortest_disc_path(ROOM, [disc], (0.5, 5.0), (9.5, 5.2), rho)
+    assert path.exact
+    centre = np.array([[x, y]])
+    gaps = point_segment_distance(centre, path.points[:-1], path.points[1:]).ravel()
+    assert gaps.min() >= radius + rho - 1e-9
+    near = np.linalg.norm(path.points - centre, axis=1) < radius + rho + 0.01
+    assert (np.linalg.norm(path.points[near] - centre, axis=1)
+            <= radius + rho + ARC_EXCESS + 1e-9).all()
+    drawn = float(np.linalg.norm(np.diff(path.points, axis=0), axis=1).sum())
+    assert path.length <= drawn
 
 
 def test_a_reflex_corner_of_the_workspace_is_rounded():

@@ -37,13 +37,14 @@ from eflux_core.numerics.geometry import (
 
 TOLERANCE = 1e-7   # m a tangent may come closer than ρ by rounding alone
 ARC_STEP = 0.02    # rad between the samples an arc is checked at
+ARC_EXCESS = 1e-4  # m the polyline of an arc may stand beyond its circle
 MAX_CIRCLES = 600  # beyond, the pairwise tangents (4 per pair) would not fit in memory
 
 
 @frozen(eq=False)
 class DiscPath:
-    """A shortest path of the disc's centre: its length and points along it (arcs
-    sampled). `exact` is False when the start or the goal is not free: the length is
+    """A shortest path of the disc's centre: its length and points along it (arcs drawn
+    as circumscribed polylines, `outside_arc`; the length is the arcs'). `exact` is False when the start or the goal is not free: the length is
     then the straight-line distance, still a lower bound."""
 
     length: float
@@ -289,16 +290,27 @@ class TangentGraph:
         return best, previous, done
 
     def _polyline(self, chain: list[int]) -> np.ndarray:
+        """The path's points, each arc drawn outside its circle (`outside_arc`)."""
         out = [self.points[chain[0]]]
         for u, v in zip(chain, chain[1:]):
-            circle = self.circle_of[u]
             if (u, v) in self.sweeps:
-                angles = self.angle_of[u] + np.linspace(0.0, self.sweeps[(u, v)], 9)[1:]
-                out.extend(self.centres[circle] + self.radii[circle]
-                           * np.column_stack([np.cos(angles), np.sin(angles)]))
-            else:
-                out.append(self.points[v])
+                circle = self.circle_of[u]
+                out.extend(outside_arc(self.centres[circle], self.radii[circle],
+                                       self.angle_of[u], self.sweeps[(u, v)]))
+            out.append(self.points[v])
         return np.array(out)
+
+
+def outside_arc(centre: np.ndarray, radius: float, start: float, sweep: float) -> np.ndarray:
+    """The inner vertices of the polyline circumscribing an arc: its chords are tangent to
+    the circle, so the polyline keeps `radius` from the centre everywhere (an inscribed
+    one cuts inside), and stands at most ARC_EXCESS beyond the circle."""
+    turn = 2.0 * math.acos(radius / (radius + ARC_EXCESS)) if radius > 0 else math.pi
+    count = max(1, int(math.ceil(abs(sweep) / turn)))
+    step = sweep / count
+    angles = start + step * (np.arange(count) + 0.5)
+    reach = radius / math.cos(0.5 * step)
+    return centre + reach * np.column_stack([np.cos(angles), np.sin(angles)])
 
 
 # ---- tangents --------------------------------------------------------------------------------
