@@ -66,13 +66,9 @@ FIT_SLACK = 0.03       # m beyond r + δ kept when shifting a shape sideways
 FIT_RANGE = 4.0        # m looked across γ for room to shift into
 FIT_SMOOTHING = 1.2    # m of γ over which the sideways shift is averaged
 REPLAN_SEGMENTS = 12   # stations at least of a replan's short γ (spaced no closer than 0.1 m)
-#: m beyond r + δ a survivor's way into the plan keeps, tried in turn; last (almost) none:
-#: all a throat a failed robot narrows may leave (funnel-17: 0.515 m beside it, 2(r+δ) 0.5 m)
+#: m beyond r + δ a survivor's way into the plan keeps, tried in turn; last none: all a
+#: throat a failed robot narrows may leave (funnel-17: 0.515 m beside it, 2(r+δ) 0.5 m)
 ROUTE_SLACK = (0.06, 0.03, 0.01, 0.0)
-#: m the polyline of such a way cuts into its arcs (8 chords an arc, `shortest_disc_path`;
-#: 2 mm on a quarter turn round a failed robot), kept beyond r + δ besides a failed
-#: robot's outline (`outline_excess`) when the slack is less
-CHORD_DIP = 0.002
 STEP_OUT_STEP = 0.02        # m: the step-out's lengths, up to STEP_OUT_REACH
 STEP_OUT_REACH = 0.6        # m: how far a survivor stopped inside r + δ may step out
 STEP_OUT_DIRECTIONS = 72    # directions a step-out tries
@@ -478,15 +474,16 @@ def _around_obstacles(x: np.ndarray, s: np.ndarray, ease: np.ndarray,
     """A robot stopped where the plan does not pass (beside an obstacle, on its side of a
     split) eases in along a straight blend that can cut an obstacle's corner. Such a robot
     instead follows the shortest path that keeps r + δ (and the most of ROUTE_SLACK it
-    can) from every obstacle, from where it stopped to its place in the plan; a way longer
+    can) from every obstacle as the validator checks it (`as_checked`), from where it stopped to its place in the plan; a way longer
     than the ease takes as many metres of γ as it is long, so no chord between two
     stations cuts its arcs."""
     end = min(int(np.searchsorted(ease, 1.0)), len(ease) - 1)
     if end < 1:
         return x
+    checked = as_checked(problem.obstacles)
     for robot in range(x.shape[1]):
         blend = x[:end + 1, robot]
-        nearby = obstacles_near(problem.obstacles, blend, 2.0)
+        nearby = obstacles_near(checked, blend, 2.0)
         if FreeSpace(problem.workspace, nearby, problem.team.clearance).segments_free(
                 blend[:-1], blend[1:]).all():
             continue
@@ -505,13 +502,13 @@ def _routed(plan: np.ndarray, s: np.ndarray, ease: np.ndarray, end: int,
     keeps r + δ."""
     start, ramp = plan[0], float(s[end])
     world = World(problem.workspace, problem.obstacles)
-    floor = outline_excess(problem.obstacles) + CHORD_DIP
+    obstacles = as_checked(problem.obstacles)
     for slack in ROUTE_SLACK:
-        rho = problem.team.clearance + max(slack, floor)
+        rho = problem.team.clearance + slack
         out = stepped_out(world, start, rho)
         stop, route = end, None
         for _ in range(3):  # the way's length sets where it ends, which sets its length
-            nearby = obstacles_near(problem.obstacles, np.stack([out, plan[stop]]), 2.0)
+            nearby = obstacles_near(obstacles, np.stack([out, plan[stop]]), 2.0)
             route = way_round(problem.workspace, nearby, out, plan[stop], rho)
             if route is None:  # none at this slack, or only round the block
                 break
@@ -533,14 +530,12 @@ def _routed(plan: np.ndarray, s: np.ndarray, ease: np.ndarray, end: int,
     return None
 
 
-def outline_excess(obstacles) -> float:
-    """How far the circumscribed polygons of circular obstacles (failed robots) reach
-    beyond their circles: a way wound round the true circles (`shortest_disc_path`) keeps
-    r + δ from the polygons, which the validator checks, only with this much more."""
-    reach = [float(np.linalg.norm(o.array - np.asarray(o.center), axis=1).max()) - o.radius
-             for o in obstacles if o.shape == "circle" and o.center is not None
-             and o.radius is not None]
-    return max(reach, default=0.0)
+def as_checked(obstacles) -> tuple[Obstacle, ...]:
+    """The obstacles as the validator checks them: a circle (a failed robot) as its
+    circumscribed polygon, so a way that keeps r + δ from them keeps it where it is
+    checked (round the true circle it would need the polygon's excess more)."""
+    return tuple(attrs.evolve(o, shape="polygon", center=None, radius=None)
+                 if o.shape == "circle" else o for o in obstacles)
 
 
 def stepped_out(world: World, start: np.ndarray, rho: float) -> np.ndarray:

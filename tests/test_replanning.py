@@ -305,14 +305,15 @@ def test_the_replan_starts_where_the_path_planner_lets_a_robot_stand(executed, r
 
 
 @settings(max_examples=40, deadline=None)
-@given(width=st.floats(0.51, 0.555), behind=st.floats(0.45, 0.8), beyond=st.floats(0.25, 1.5))
+@given(width=st.floats(0.5005, 0.555), behind=st.floats(0.45, 0.8), beyond=st.floats(0.25, 1.5))
 def test_a_survivor_behind_a_failed_robot_in_a_throat_eases_in_through_the_gap_it_leaves(
         width, behind, beyond):
     """A survivor at rest behind a robot that failed in a throat, the gap between that
     robot and the wall a little wider than 2(r+δ) (funnel-17: 0.515 m): no way keeping a
     slack beyond r+δ leads past it (and the plan's station at the ease's end may itself
     keep less), so the straight blend into the plan, which passes through the failed
-    robot's margin, used to be kept. The way round keeps r+δ at every station."""
+    robot's margin, used to be kept. The way round keeps r+δ at every station, down to a
+    gap of 2(r+δ) to the failed robot's outline, which the validator checks."""
     import attrs
 
     from eflux_core.model.problem import Obstacle, Workspace
