@@ -148,21 +148,19 @@ class GeometricValidator:
 
     def validate(self, plan: WaypointPlan | Mapping[str, Any]) -> Verdict:
         """The verdict on a plan; a WaypointPlan validated lately (the candidate Stage III
-        chose by its score, the refiner's last pass) is not checked again."""
-        key = _plan_key(plan) if isinstance(plan, WaypointPlan) else None
-        if key is not None and key in self._verdicts:
-            return self._verdicts[key]
-        verdict = self._checked(plan)
-        if key is not None:
-            self._verdicts[key] = verdict
-            while len(self._verdicts) > REMEMBERED:
-                self._verdicts.pop(next(iter(self._verdicts)))
-        return verdict
-
-    def _checked(self, plan: WaypointPlan | Mapping[str, Any]) -> Verdict:
+        chose by its score, the refiner's last pass) is not checked again. A plan that
+        does not fit the schema (a robot missing at a station) is not remembered."""
         parsed, problems = self._parse(plan)
         if problems:
             return _verdict(problems[:SCHEMA_LIMIT], None, None, None)
+        key = _plan_key(parsed)
+        if key not in self._verdicts:
+            self._verdicts[key] = self._checked(parsed)
+            while len(self._verdicts) > REMEMBERED:
+                self._verdicts.pop(next(iter(self._verdicts)))
+        return self._verdicts[key]
+
+    def _checked(self, parsed: WaypointPlan) -> Verdict:
         column = {r: k for k, r in enumerate(parsed.robots)}
         x = parsed.array[:, [column[r] for r in self.robots]]  # team order from here on
         violations: list[Violation] = []
