@@ -53,8 +53,8 @@ LIMIT_SLACK = 1.001  # station times are written to the microsecond: limits hold
 #: every instant (the time-optimal timing slows into a corner and speeds up along a
 #: segment) shows up to 1.41 ω_max and 1.83 a_max in these estimates on the built-in
 #: scenarios, so turn rates and accelerations are refused beyond these multiples only.
-REMEMBERED = 4  # verdicts kept for plans validated again (`GeometricValidator.validate`)
 ESTIMATE_ALLOWANCE = {"omega_max": 1.5, "a_max": 2.0}
+REMEMBERED = 4  # verdicts kept for plans validated again (`GeometricValidator.validate`)
 
 
 @hookimpl
