@@ -91,8 +91,8 @@ class CentroidPath:
 
     def _project_near(self, p: np.ndarray) -> np.ndarray:
         """`project` of points (P, 2) against only the segments that may hold the closest
-        point: those with a piece (at most PIECE long) within the distance to γ's nearest
-        sample plus half a piece, found with k-d trees. The same arithmetic per pair as
+        point: those with a piece (at most PIECE long) within the distance to the nearest
+        piece's centre (a point of γ) plus half a piece, found with one k-d tree. The same arithmetic per pair as
         every segment against every point, which a large team's plan on a long γ made a
         (P, M, 2) array of 0.6 GB."""
         from scipy.spatial import cKDTree
@@ -105,8 +105,8 @@ class CentroidPath:
         parent = np.repeat(np.arange(len(a)), pieces)
         step = np.arange(len(parent)) - np.repeat(np.cumsum(pieces) - pieces, pieces)
         centres = a[parent] + ((step + 0.5) / pieces[parent])[:, None] * ab[parent]
-        nearest_sample = cKDTree(self.array).query(p)[0]
-        found = cKDTree(centres).query_ball_point(p, nearest_sample + PIECE / 2 + 1e-9)
+        tree = cKDTree(centres)
+        found = tree.query_ball_point(p, tree.query(p)[0] + PIECE / 2 + 1e-9)
         counts = np.fromiter(map(len, found), int, len(found))
         piece = np.fromiter((k for near in found for k in near), int, int(counts.sum()))
         key = np.unique(np.repeat(np.arange(len(p)), counts) * len(a) + parent[piece])
