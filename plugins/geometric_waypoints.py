@@ -213,24 +213,25 @@ class Frame(SmoothCurve):
     def rigid(self, s: np.ndarray, offsets: np.ndarray, centre: np.ndarray | None = None,
               heading: np.ndarray | None = None) -> np.ndarray:
         """Offsets (N, 2) placed at each γ(s) (or at `centre`), turned by the heading: (S, N, 2)."""
-        h = self.heading(s) if heading is None else heading
-        c, sn = np.cos(h), np.sin(h)
-        rotation = np.stack([np.stack([c, sn], -1), np.stack([-sn, c], -1)], -2)  # row form
+        rotation = _rotations(self.heading(s) if heading is None else heading)
         base = self.point(s) if centre is None else centre
         return np.einsum("nj,sjk->snk", offsets, rotation) + base[:, None, :]
 
     def placed(self, s: np.ndarray, offsets: np.ndarray) -> np.ndarray:
         """`rigid` with each robot at an arc length of its own: offset i (N, 2) at
         γ(s[:, i]), turned by the heading there, for s (U, N): (U, N, 2)."""
-        h = self.heading(s)
-        c, sn = np.cos(h), np.sin(h)
-        rotation = np.stack([np.stack([c, sn], -1), np.stack([-sn, c], -1)], -2)
-        return np.einsum("nj,snjk->snk", offsets, rotation) + self.point(s)
+        return np.einsum("nj,snjk->snk", offsets, _rotations(self.heading(s))) + self.point(s)
 
     def along(self, s: np.ndarray, offsets: np.ndarray) -> np.ndarray:
         """Single file: robot i at γ(s + x_i), shifted left by y_i: (S, N, 2)."""
         u = s[:, None] + offsets[None, :, 0]
         return self.point(u) + offsets[None, :, 1, None] * self.normal(u)
+
+
+def _rotations(h: np.ndarray) -> np.ndarray:
+    """Rotation matrices (..., 2, 2) by headings h (...), in row form (offset @ R)."""
+    c, sn = np.cos(h), np.sin(h)
+    return np.stack([np.stack([c, sn], -1), np.stack([-sn, c], -1)], -2)
 
 
 # ---- placing one adaptation -----------------------------------------------------------------
@@ -474,9 +475,9 @@ def _around_obstacles(x: np.ndarray, s: np.ndarray, ease: np.ndarray,
     """A robot stopped where the plan does not pass (beside an obstacle, on its side of a
     split) eases in along a straight blend that can cut an obstacle's corner. Such a robot
     instead follows the shortest path that keeps r + δ (and the most of ROUTE_SLACK it
-    can) from every obstacle as the validator checks it (`as_checked`), from where it stopped to its place in the plan; a way longer
-    than the ease takes as many metres of γ as it is long, so no chord between two
-    stations cuts its arcs."""
+    can) from every obstacle as the validator checks it (`as_checked`), from where it
+    stopped to its place in the plan; a way longer than the ease takes as many metres of
+    γ as it is long, so no chord between two stations cuts its arcs."""
     end = min(int(np.searchsorted(ease, 1.0)), len(ease) - 1)
     if end < 1:
         return x
@@ -487,7 +488,7 @@ def _around_obstacles(x: np.ndarray, s: np.ndarray, ease: np.ndarray,
         if FreeSpace(problem.workspace, nearby, problem.team.clearance).segments_free(
                 blend[:-1], blend[1:]).all():
             continue
-        placed = _routed(x[:, robot], s, ease, end, problem)
+        placed = _routed(x[:, robot], s, ease, end, problem, checked)
         if placed is not None:  # else stopped too close to pass at that margin: the blend
             x = x.copy()
             x[:len(placed), robot] = placed
@@ -495,14 +496,13 @@ def _around_obstacles(x: np.ndarray, s: np.ndarray, ease: np.ndarray,
 
 
 def _routed(plan: np.ndarray, s: np.ndarray, ease: np.ndarray, end: int,
-            problem: Problem) -> np.ndarray | None:
+            problem: Problem, obstacles: tuple[Obstacle, ...]) -> np.ndarray | None:
     """One robot's stations from where it stands along its way into `plan` (S, 2), ending
     where the plan has it at the ease's end (station `end`) or, for a longer way, as far
     along γ as the way is long; None when no way that is not a detour round an obstacle
-    keeps r + δ."""
+    keeps r + δ from `obstacles` (`as_checked`)."""
     start, ramp = plan[0], float(s[end])
     world = World(problem.workspace, problem.obstacles)
-    obstacles = as_checked(problem.obstacles)
     for slack in ROUTE_SLACK:
         rho = problem.team.clearance + slack
         out = stepped_out(world, start, rho)
